@@ -1,0 +1,464 @@
+"""Connected quadrangle virtual tube: geometry and validation (pure numpy, no ROS).
+
+Room: layer 1, pure maths. Nothing here imports rclpy or message packages.
+
+Conventions (see ``shared/NOTES.md``):
+
+* A tube is N+1 cross-sections ``[p_fl,q, p_fr,q]``, q = 0..N; section 0 is the start line,
+  section N the finishing line; left/right as seen travelling from 0 to N.
+* Quadrangle ``Q_q`` (q = 1..N, stored at index q-1) has vertices
+  ``p_fl,q-1, p_fr,q-1, p_fr,q, p_fl,q`` (counter-clockwise) and legs
+  ``[p_fl,q-1, p_fl,q]`` (left) and ``[p_fr,q-1, p_fr,q]`` (right).
+* ``t_c,q = rot90_ccw((p_fr,q - p_fl,q) / |p_fr,q - p_fl,q|)`` points forward.
+* Leg normals ``n_l``, ``n_r`` point into the tube.
+* ``u = rot90_cw(t_c)`` is the unit lateral vector pointing right.
+
+Positions are arrays of shape ``(M, 2)`` in metres, in the tube's frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+#: Sections shorter than this are degenerate [m].
+MIN_SECTION_WIDTH = 1e-6
+
+
+class TubeError(ValueError):
+    """A tube description that violates the model; the message names the offending item."""
+
+
+def rot90_ccw(v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``(..., 2)`` by +90 degrees."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([-v[..., 1], v[..., 0]], axis=-1)
+
+
+def rot90_cw(v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``(..., 2)`` by -90 degrees."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([v[..., 1], -v[..., 0]], axis=-1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _fmt(p) -> str:
+    return "(" + ", ".join(f"{float(x):.6g}" for x in np.ravel(p)) + ")"
+
+
+@dataclass(frozen=True)
+class Trapezoid:
+    """A single trapezoid virtual tube ``T(p_fr, p_fl, p_sl, p_sr)`` (paper section III).
+
+    Attributes:
+        fl: Left finishing vertex ``p_fl`` [m].
+        fr: Right finishing vertex ``p_fr`` [m].
+        sl: Left start vertex ``p_sl`` [m].
+        sr: Right start vertex ``p_sr`` [m].
+        t_c: Forward unit normal of the two parallel bases.
+    """
+
+    fl: np.ndarray
+    fr: np.ndarray
+    sl: np.ndarray
+    sr: np.ndarray
+    t_c: np.ndarray
+
+    @property
+    def height(self) -> float:
+        """Distance between the two bases [m]."""
+        return float(self.t_c @ (self.fl - self.sl))
+
+    def revised_safety_radius(self, safety_radius: float) -> float:
+        """``r'_s`` of Proposition 1, eq. (rs'): ``r_s / min(cos theta_l, cos theta_r)`` [m]."""
+        cos_l = float(-self.t_c @ _unit(self.sl - self.fl))
+        cos_r = float(-self.t_c @ _unit(self.sr - self.fr))
+        return safety_radius / min(cos_l, cos_r)
+
+    def half_width_range(self) -> tuple[float, float]:
+        """Half-widths ``r_t`` at the start and finishing bases [m]."""
+        return (
+            0.5 * float(np.linalg.norm(self.sr - self.sl)),
+            0.5 * float(np.linalg.norm(self.fr - self.fl)),
+        )
+
+    def contains(self, points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+        """Whether each point ``(M, 2)`` lies in the closed trapezoid."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        s = pts @ self.t_c
+        ok = (s <= self.t_c @ self.fl + tol) & (s >= self.t_c @ self.sl - tol)
+        n_l = rot90_cw(_unit(self.fl - self.sl))
+        n_r = rot90_ccw(_unit(self.fr - self.sr))
+        ok &= (pts - self.fl) @ n_l >= -tol
+        ok &= (pts - self.fr) @ n_r >= -tol
+        return ok
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _line_at(point: np.ndarray, direction: np.ndarray, t: np.ndarray, offset: float):
+    """Point on the line ``point + lambda * direction`` where ``t . x = offset``."""
+    lam = (offset - t @ point) / (t @ direction)
+    return point + lam * direction
+
+
+class Tube:
+    """A validated connected quadrangle virtual tube.
+
+    Args:
+        left: Left vertices ``p_fl,0 .. p_fl,N``, shape ``(N+1, 2)`` [m].
+        right: Right vertices ``p_fr,0 .. p_fr,N``, shape ``(N+1, 2)`` [m].
+        frame_id: Frame the vertices are expressed in.
+
+    Raises:
+        TubeError: The geometry is not a valid connected quadrangle tube; the message names
+            the section or quadrangle and the values.
+    """
+
+    def __init__(self, left, right, frame_id: str = "world"):
+        left = _as_vertices(left, "left")
+        right = _as_vertices(right, "right")
+        if left.shape != right.shape:
+            raise TubeError(
+                f"tube: left has {left.shape[0]} vertices but right has {right.shape[0]}"
+            )
+        if not isinstance(frame_id, str) or not frame_id:
+            raise TubeError(f"tube.frame_id: must be a non-empty string, got {frame_id!r}")
+        left.setflags(write=False)
+        right.setflags(write=False)
+        self.left = left
+        self.right = right
+        self.frame_id = frame_id
+        self._validate()
+
+    # ----------------------------------------------------------------------------- basics
+    @property
+    def n_quads(self) -> int:
+        """Number of quadrangles N."""
+        return self.left.shape[0] - 1
+
+    def __eq__(self, other) -> bool:
+        return (
+            isinstance(other, Tube)
+            and self.frame_id == other.frame_id
+            and np.array_equal(self.left, other.left)
+            and np.array_equal(self.right, other.right)
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.frame_id, self.left.tobytes(), self.right.tobytes()))
+
+    def __repr__(self) -> str:
+        return f"Tube(N={self.n_quads}, frame_id={self.frame_id!r})"
+
+    @cached_property
+    def forward_normals(self) -> np.ndarray:
+        """``t_c,q`` for q = 0..N, shape ``(N+1, 2)``."""
+        d = self.right - self.left
+        return rot90_ccw(d / np.linalg.norm(d, axis=1, keepdims=True))
+
+    @cached_property
+    def section_widths(self) -> np.ndarray:
+        """``|p_fr,q - p_fl,q|`` for q = 0..N [m]."""
+        return np.linalg.norm(self.right - self.left, axis=1)
+
+    @cached_property
+    def left_legs(self) -> np.ndarray:
+        """Unit directions of the left legs ``p_fl,q-1 -> p_fl,q``, shape ``(N, 2)``."""
+        d = np.diff(self.left, axis=0)
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    @cached_property
+    def right_legs(self) -> np.ndarray:
+        """Unit directions of the right legs ``p_fr,q-1 -> p_fr,q``, shape ``(N, 2)``."""
+        d = np.diff(self.right, axis=0)
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    @cached_property
+    def left_normals(self) -> np.ndarray:
+        """Inward unit normals ``n_l,q`` of the left legs, shape ``(N, 2)``."""
+        return rot90_cw(self.left_legs)
+
+    @cached_property
+    def right_normals(self) -> np.ndarray:
+        """Inward unit normals ``n_r,q`` of the right legs, shape ``(N, 2)``."""
+        return rot90_ccw(self.right_legs)
+
+    def quadrangle(self, q: int) -> np.ndarray:
+        """Vertices of ``Q_q`` (q = 1..N), counter-clockwise, shape ``(4, 2)``."""
+        self._check_q(q)
+        return np.array([self.left[q - 1], self.right[q - 1], self.right[q], self.left[q]])
+
+    def outline(self) -> np.ndarray:
+        """Closed outline order: left 0..N, then right N..0, shape ``(2N+2, 2)``."""
+        return np.vstack([self.left, self.right[::-1]])
+
+    def centreline_length(self) -> float:
+        """Length of the polyline through the section midpoints [m]."""
+        mid = 0.5 * (self.left + self.right)
+        return float(np.linalg.norm(np.diff(mid, axis=0), axis=1).sum())
+
+    # ------------------------------------------------------------------- trapezoids (IV.A)
+    def _start_offsets(self, q: int) -> tuple[float, float]:
+        t = self.forward_normals[q]
+        return float(t @ self.left[q - 1]), float(t @ self.right[q - 1])
+
+    def _trapezoid_on_legs(self, q: int, t: np.ndarray, finish: float, start: float):
+        """Trapezoid between ``t.x = start`` and ``t.x = finish`` on the legs of ``Q_q``."""
+        pl, pr = self.left[q - 1], self.right[q - 1]
+        dl, dr = self.left_legs[q - 1], self.right_legs[q - 1]
+        return Trapezoid(
+            fl=_line_at(pl, dl, t, finish),
+            fr=_line_at(pr, dr, t, finish),
+            sl=_line_at(pl, dl, t, start),
+            sr=_line_at(pr, dr, t, start),
+            t_c=t,
+        )
+
+    def inscribed_trapezoid(self, q: int) -> Trapezoid:
+        """``T_Qq,i = T_Q'q ∩ T_Q''q``: its start base passes the forward-most of
+        ``p_fl,q-1``, ``p_fr,q-1`` (so its start vertices are ``p'_sl,q``, ``p'_sr,q``)."""
+        self._check_q(q)
+        t = self.forward_normals[q]
+        return self._trapezoid_on_legs(q, t, float(t @ self.left[q]), max(self._start_offsets(q)))
+
+    def circumscribed_trapezoid(self, q: int) -> Trapezoid:
+        """``T_Qq,c = T_Q'q ∪ T_Q''q``: its start base passes the rear-most start vertex."""
+        self._check_q(q)
+        t = self.forward_normals[q]
+        return self._trapezoid_on_legs(q, t, float(t @ self.left[q]), min(self._start_offsets(q)))
+
+    def bottom_trapezoid(self, q: int) -> Trapezoid | None:
+        """``T_Qq,b``: bases parallel to section q-1, one through ``p'_sl,q`` and one through
+        ``p'_sr,q``, on the legs of ``Q_q``; it moves along ``t_c,q-1`` (NOTES item 6).
+
+        Returns ``None`` when it is empty (Proposition 2: a straight joint).
+        """
+        inscribed = self.inscribed_trapezoid(q)
+        t = self.forward_normals[q - 1]
+        a, b = float(t @ inscribed.sl), float(t @ inscribed.sr)
+        if abs(a - b) <= 1e-12 * max(1.0, abs(a), abs(b)):
+            return None
+        return self._trapezoid_on_legs(q, t, max(a, b), min(a, b))
+
+    def inscribed_start_offset(self) -> np.ndarray:
+        """``t_c,q . p'_s,q``: a point of ``Q_q`` is in ``T_Qq,i`` iff ``t_c,q . p >=`` this."""
+        return np.array([max(self._start_offsets(q)) for q in range(1, self.n_quads + 1)])
+
+    def revised_safety_radii(self, safety_radius: float) -> np.ndarray:
+        """``r'_s,q`` for q = 1..N (direct switching logic, measured on ``T_Qq,c``) [m]."""
+        return np.array([
+            self.circumscribed_trapezoid(q).revised_safety_radius(safety_radius)
+            for q in range(1, self.n_quads + 1)
+        ])
+
+    def switching_margins(self, safety_radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Margins of eq. (switching), with ``r'_s,0 = r'_s,N+1 = 0``.
+
+        Returns:
+            ``(inscribed, bottom)``, each ``(N,)`` [m]: ``max(r'_s,q, r'_s,q+1)`` for
+            ``T_Qq,i`` and ``max(r'_s,q-1, r'_s,q)`` for ``T_Qq,b``.
+        """
+        r = np.concatenate([[0.0], self.revised_safety_radii(safety_radius), [0.0]])
+        return np.maximum(r[1:-1], r[2:]), np.maximum(r[:-2], r[1:-1])
+
+    def check_clearance(self, safety_radius: float, avoidance_radius: float) -> None:
+        """Theorem 2 (iii) and the knots of ``sigma_t``.
+
+        Raises:
+            TubeError: ``r_t(T_Qq,c) <= max(r'_s,q-1, r'_s,q, r'_s,q+1)`` for some q, or a
+                margin is not below the avoidance radius (``sigma_t`` needs ``r'_s < r_a``).
+        """
+        r = np.concatenate([[0.0], self.revised_safety_radii(safety_radius), [0.0]])
+        inscribed, bottom = self.switching_margins(safety_radius)
+        for q in range(1, self.n_quads + 1):
+            need = float(max(r[q - 1], r[q], r[q + 1]))
+            width = min(self.circumscribed_trapezoid(q).half_width_range())
+            if width <= need:
+                raise TubeError(
+                    f"quadrangle {q}: half-width r_t = {width:.6g} m is not above the revised "
+                    f"safety radius {need:.6g} m (Theorem 2 (iii), r_s = {safety_radius:.6g} m)"
+                )
+            margin = float(max(inscribed[q - 1], bottom[q - 1]))
+            if margin >= avoidance_radius:
+                raise TubeError(
+                    f"quadrangle {q}: revised safety radius {margin:.6g} m is not below the "
+                    f"avoidance radius r_a = {avoidance_radius:.6g} m; widen the turn or raise r_a"
+                )
+
+    # ------------------------------------------------------------------------ queries
+    @cached_property
+    def _halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Unit normals ``(N, 4, 2)`` and offsets ``(N, 4)``: ``n.x - c >= 0`` inside ``Q_q``."""
+        t = self.forward_normals
+        normals = np.stack([self.left_normals, self.right_normals, t[:-1], -t[1:]], axis=1)
+        points = np.stack([self.left[:-1], self.right[:-1], self.left[:-1], self.left[1:]], axis=1)
+        offsets = np.einsum("nkd,nkd->nk", normals, points)
+        return normals, offsets
+
+    def quadrangle_violation(self, points: np.ndarray) -> np.ndarray:
+        """Largest half-plane violation of each point for each quadrangle, ``(M, N)`` [m].
+
+        Non-positive iff the point is in that (closed) quadrangle; for a point outside, a
+        lower bound on its distance to the quadrangle.
+        """
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        normals, offsets = self._halfplanes
+        val = pts @ normals.reshape(-1, 2).T - offsets.reshape(-1)
+        return (-val).reshape(pts.shape[0], self.n_quads, 4).max(axis=2)
+
+    def locate(self, points: np.ndarray, eps_0: float = 0.0) -> np.ndarray:
+        """Which quadrangle each point is in (1..N), or N+1 once it has arrived.
+
+        Arrival is Assumption 2, eq. (arrivialairway): ``-t_c,N . (p - p_f) <= eps_0`` for
+        a point whose nearest quadrangle is ``Q_N``. A point outside the tube is assigned
+        to the quadrangle it violates least.
+
+        Args:
+            points: ``(M, 2)`` [m].
+            eps_0: Arrival tolerance [m].
+
+        Returns:
+            ``(M,)`` int array.
+        """
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        q = self.quadrangle_violation(pts).argmin(axis=1) + 1
+        ahead = pts @ self.forward_normals[-1] - self.forward_normals[-1] @ self.left[-1]
+        q[(q == self.n_quads) & (ahead >= -eps_0)] = self.n_quads + 1
+        return q
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Whether each point ``(M, 2)`` lies in the closed tube."""
+        return (self.quadrangle_violation(points) <= 0.0).any(axis=1)
+
+    def boundary_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of each point to the tube's legs, ``(M,)`` [m].
+
+        Positive inside the tube, negative outside. Only the legs count as boundary (the
+        start and finishing lines are open), as in the paper's ``dist(p_i, dQ)``.
+        """
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        a = np.concatenate([self.left[:-1], self.right[:-1]])
+        b = np.concatenate([self.left[1:], self.right[1:]])
+        ab = b - a
+        ap = pts[:, None, :] - a[None, :, :]
+        lam = np.clip(np.einsum("mkd,kd->mk", ap, ab) / np.einsum("kd,kd->k", ab, ab), 0, 1)
+        closest = a[None] + lam[..., None] * ab[None]
+        dist = np.linalg.norm(pts[:, None, :] - closest, axis=2).min(axis=1)
+        return np.where(self.contains(pts), dist, -dist)
+
+    # ---------------------------------------------------------------------- validation
+    def _check_q(self, q: int) -> None:
+        if not 1 <= q <= self.n_quads:
+            raise IndexError(f"quadrangle index {q} outside 1..{self.n_quads}")
+
+    def _validate(self) -> None:
+        n = self.n_quads
+        for q in range(n + 1):
+            if self.section_widths[q] < MIN_SECTION_WIDTH:
+                raise TubeError(
+                    f"section {q}: zero width, left {_fmt(self.left[q])} and right "
+                    f"{_fmt(self.right[q])} coincide"
+                )
+        for q in range(1, n + 1):
+            lq0, lq1 = self.left[q - 1], self.left[q]
+            if np.linalg.norm(lq1 - lq0) < MIN_SECTION_WIDTH:
+                raise TubeError(f"quadrangle {q}: left leg has zero length at {_fmt(lq0)}")
+            if np.linalg.norm(self.right[q] - self.right[q - 1]) < MIN_SECTION_WIDTH:
+                raise TubeError(
+                    f"quadrangle {q}: right leg has zero length at {_fmt(self.right[q - 1])}"
+                )
+            if _segments_cross(lq0, lq1, self.right[q - 1], self.right[q]):
+                raise TubeError(
+                    f"quadrangle {q}: left leg {_fmt(lq0)}-{_fmt(lq1)} crosses right leg "
+                    f"{_fmt(self.right[q - 1])}-{_fmt(self.right[q])}"
+                )
+            quad = self.quadrangle(q)
+            turns = _cross(np.roll(quad, -1, 0) - quad, np.roll(quad, -2, 0) - np.roll(quad, -1, 0))
+            if np.all(turns < 0):
+                raise TubeError(
+                    f"quadrangle {q}: left and right are swapped (vertices run clockwise: "
+                    f"left {_fmt(lq0)}-{_fmt(lq1)}, right {_fmt(self.right[q - 1])}-"
+                    f"{_fmt(self.right[q])})"
+                )
+            if not np.all(turns > 0):
+                raise TubeError(
+                    f"quadrangle {q}: not strictly convex (turn cross products "
+                    f"{_fmt(turns)} for vertices {_fmt(quad)})"
+                )
+            for side, legs in (("left", self.left_legs), ("right", self.right_legs)):
+                for k in (q - 1, q):
+                    along = float(self.forward_normals[k] @ legs[q - 1])
+                    if along <= 0.0:
+                        raise TubeError(
+                            f"quadrangle {q}: {side} leg does not advance along t_c,{k} "
+                            f"(cosine {along:.6g}); the turn at section {k} is too sharp"
+                        )
+        for q in range(1, n):
+            t, c = self.forward_normals[q], self.forward_normals[q] @ self.left[q]
+            for name, v in (("left", self.left[q + 1]), ("right", self.right[q + 1])):
+                if t @ v - c <= 0.0:
+                    raise TubeError(
+                        f"quadrangles {q} and {q + 1} overlap: {name} vertex {q + 1} "
+                        f"{_fmt(v)} is not ahead of section {q}"
+                    )
+        quads = [self.quadrangle(q) for q in range(1, n + 1)]
+        for a in range(n):
+            for b in range(a + 2, n):
+                if not _convex_separated(quads[a], quads[b]):
+                    raise TubeError(
+                        f"quadrangles {a + 1} and {b + 1} overlap or touch; only neighbours "
+                        f"may share a section"
+                    )
+
+
+def _as_vertices(value, name: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TubeError(f"tube.{name}: not a list of [x, y] pairs: {value!r}") from None
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise TubeError(f"tube.{name}: expected a list of [x, y] pairs, got shape {arr.shape}")
+    if arr.shape[0] < 2:
+        raise TubeError(
+            f"tube.{name}: needs at least two cross-sections (N >= 1), got {arr.shape[0]}"
+        )
+    bad = np.argwhere(~np.isfinite(arr))
+    if bad.size:
+        i = int(bad[0, 0])
+        raise TubeError(f"tube.{name}[{i}]: non-finite vertex {arr[i].tolist()}")
+    return arr
+
+
+def _segments_cross(a, b, c, d) -> bool:
+    """Whether closed segments ``[a, b]`` and ``[c, d]`` intersect."""
+    d1, d2 = _cross(b - a, c - a), _cross(b - a, d - a)
+    d3, d4 = _cross(d - c, a - c), _cross(d - c, b - c)
+    return bool(d1 * d2 <= 0 and d3 * d4 <= 0 and not (d1 == d2 == 0 and d3 == d4 == 0)) or (
+        d1 == d2 == 0 and _collinear_overlap(a, b, c, d)
+    )
+
+
+def _collinear_overlap(a, b, c, d) -> bool:
+    e = b - a
+    ta, tb = 0.0, float(e @ e)
+    tc, td = float(e @ (c - a)), float(e @ (d - a))
+    return max(min(tc, td), ta) <= min(max(tc, td), tb)
+
+
+def _convex_separated(p: np.ndarray, q: np.ndarray) -> bool:
+    """Separating axis test for two convex polygons; touching counts as not separated."""
+    for poly in (p, q):
+        edges = np.roll(poly, -1, 0) - poly
+        for axis in rot90_ccw(edges):
+            a, b = p @ axis, q @ axis
+            if a.max() < b.min() or b.max() < a.min():
+                return True
+    return False
