@@ -1,76 +1,87 @@
-"""Smooth functions and barrier functions of the paper (pure numpy, no ROS).
+"""Smooth functions and barrier functions of the paper (pure maths, no ROS).
 
-Room: layer 1, pure maths. Every function is elementwise on numpy arrays (or scalars),
-returns new arrays and is finite for every finite input (NOTES items 4 and 5).
+Room: layer 1, pure maths. Each function takes and returns plain floats and is compiled
+with numba (``cache=True``) so that the controller kernel can call it; it is callable from
+Python as well. Every function is finite for every finite input (NOTES items 4 and 5).
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-_SQRT2 = np.sqrt(2.0)
+from numba import njit
+
+_SQRT2 = math.sqrt(2.0)
 
 #: Distances are clamped to at least this before dividing by them [m] (NOTES item 5).
 MIN_DISTANCE = 1e-9
 
 
-def sigma(x, d1: float, d2: float):
+@njit(cache=True)
+def sigma(x: float, d1: float, d2: float) -> tuple[float, float]:
     """Eq. (zerofunction): 1 for ``x <= d1``, 0 for ``x >= d2``, a cubic in between.
 
-    The cubic ``A x^3 + B x^2 + C x + D`` of the paper is the cubic Hermite step with zero
-    slope at both knots, evaluated here as ``(1 - y)^2 (1 + 2 y)`` with
-    ``y = (x - d1) / (d2 - d1)``.
+    The paper's cubic ``A x^3 + B x^2 + C x + D`` is the cubic Hermite step with zero slope
+    at both knots; it is evaluated here as ``(1 - y)^2 (1 + 2 y)``, ``y = (x - d1)/(d2 - d1)``
+    (``d1 < d2`` is checked where the knots are chosen).
 
     Returns:
         ``(sigma, dsigma/dx)``.
     """
-    if not np.all(np.asarray(d2) > np.asarray(d1)):
-        raise ValueError(f"sigma: needs d1 < d2, got d1={d1}, d2={d2}")
-    y = np.clip((np.asarray(x, dtype=float) - d1) / (d2 - d1), 0.0, 1.0)
-    one_minus = 1.0 - y
-    return one_minus * one_minus * (1.0 + 2.0 * y), -6.0 * y * one_minus / (d2 - d1)
+    y = (x - d1) / (d2 - d1)
+    if y <= 0.0:
+        return 1.0, 0.0
+    if y >= 1.0:
+        return 0.0, 0.0
+    return (1.0 - y) * (1.0 - y) * (1.0 + 2.0 * y), -6.0 * y * (1.0 - y) / (d2 - d1)
 
 
-def sigma_paper(x, d1: float, d2: float):
-    """Eq. (zerofunction) with the paper's coefficients A, B, C, D (for tests)."""
-    x = np.asarray(x, dtype=float)
+def sigma_paper(x: float, d1: float, d2: float) -> float:
+    """Eq. (zerofunction) with the paper's coefficients A, B, C, D (a reference for tests)."""
     den = (d1 - d2) ** 3
     a, b = -2.0 / den, 3.0 * (d1 + d2) / den
     c, d = -6.0 * d1 * d2 / den, d2 * d2 * (3.0 * d1 - d2) / den
-    mid = ((a * x + b) * x + c) * x + d
-    return np.where(x <= d1, 1.0, np.where(x >= d2, 0.0, mid))
+    if x <= d1:
+        return 1.0
+    if x >= d2:
+        return 0.0
+    return ((a * x + b) * x + c) * x + d
 
 
-def smooth_saturation(x, eps_s: float):
-    """Eq. (sat): ``s(x, eps_s)``, equal to x up to ``x_1``, 1 from ``x_2``, a circular arc
-    in between, with ``x_2 = 1 + eps_s / tan(67.5 deg)`` and ``x_1 = x_2 - sin(45 deg) eps_s``.
+@njit(cache=True)
+def smooth_saturation(x: float, eps_s: float) -> tuple[float, float]:
+    """Eq. (sat): ``s(x, eps_s)`` equals x up to ``x_1``, 1 from ``x_2``, a circular arc in
+    between; ``x_2 = 1 + eps_s / tan(67.5 deg)``, ``x_1 = x_2 - sin(45 deg) eps_s``.
 
     Returns:
         ``(s, ds/dx)``.
     """
-    x = np.asarray(x, dtype=float)
     x2 = 1.0 + (_SQRT2 - 1.0) * eps_s  # 1 / tan(67.5 deg) = sqrt(2) - 1
     x1 = x2 - eps_s / _SQRT2
-    dz = np.clip(x, x1, x2) - x2
-    root = np.sqrt(eps_s * eps_s - dz * dz)  # >= eps_s / sqrt(2) on [x1, x2]
-    value = np.where(x <= x1, x, np.where(x >= x2, 1.0, 1.0 - eps_s + root))
-    slope = np.where(x <= x1, 1.0, np.where(x >= x2, 0.0, -dz / root))
-    return value, slope
+    if x <= x1:
+        return x, 1.0
+    if x >= x2:
+        return 1.0, 0.0
+    dz = x - x2
+    root = math.sqrt(eps_s * eps_s - dz * dz)  # >= eps_s / sqrt(2) on [x1, x2]
+    return 1.0 - eps_s + root, -dz / root
 
 
-def barrier(x, radius: float, outer: float, gain: float, eps: float, eps_s: float):
+@njit(cache=True)
+def barrier(x: float, radius: float, outer: float, gain: float, eps: float,
+            eps_s: float) -> tuple[float, float]:
     """The barrier of eqs. (Vmij) and (Vti) and its derivative in x.
 
     ``V(x) = gain * sigma(x, radius, outer) / ((1 + eps) x - radius * s(x / radius, eps_s))``
 
-    ``V_m,ij`` is ``barrier(|p_i - p_j|, 2 r_s, r_a + r_s, k2, eps_m, eps_s)`` and ``V_t,i``
-    is ``barrier(d_t,i, r'_s, r_a, k3, eps_t, eps_s)``. The denominator is positive for
-    every ``x > 0`` (NOTES item 4); x is clamped to ``MIN_DISTANCE`` first.
+    ``V_m,ij = barrier(|p_i - p_j|, 2 r_s, r_a + r_s, k2, eps_m, eps_s)`` and
+    ``V_t,i = barrier(d_t,i, r'_s, r_a, k3, eps_t, eps_s)``. The denominator is positive for
+    every ``x > 0`` (NOTES item 4); x is clamped to ``MIN_DISTANCE`` first (item 5).
 
     Args:
         x: Distance [m].
-        radius: Inner knot and scale: ``2 r_s`` or ``r'_s`` [m].
-        outer: Outer knot where the barrier vanishes: ``r_a + r_s`` or ``r_a`` [m].
+        radius: Inner knot and scale, ``2 r_s`` or ``r'_s`` [m].
+        outer: Outer knot where the barrier vanishes, ``r_a + r_s`` or ``r_a`` [m].
         gain: ``k2`` or ``k3``.
         eps: ``eps_m`` or ``eps_t``.
         eps_s: Arc size of ``s``.
@@ -78,69 +89,67 @@ def barrier(x, radius: float, outer: float, gain: float, eps: float, eps_s: floa
     Returns:
         ``(V, dV/dx)``.
     """
-    x = np.maximum(np.asarray(x, dtype=float), MIN_DISTANCE)
+    x = max(x, MIN_DISTANCE)
     sig, dsig = sigma(x, radius, outer)
+    if sig == 0.0:
+        return 0.0, 0.0
     sat, dsat = smooth_saturation(x / radius, eps_s)
     den = (1.0 + eps) * x - radius * sat
     dden = (1.0 + eps) - dsat
     return gain * sig / den, gain * (dsig * den - sig * dden) / (den * den)
 
 
-def avoidance_gain(distance, safety_radius: float, avoidance_radius: float, k2: float,
-                   eps_m: float, eps_s: float):
+@njit(cache=True)
+def avoidance_gain(distance: float, safety_radius: float, avoidance_radius: float, k2: float,
+                   eps_m: float, eps_s: float) -> float:
     """``b_ij = -dV_m,ij/d|p~_m,ij| / |p~_m,ij|`` (below eq. controller1) [1/s].
 
     Non-negative; zero from ``r_a + r_s`` on.
     """
-    r = np.maximum(np.asarray(distance, dtype=float), MIN_DISTANCE)
+    r = max(distance, MIN_DISTANCE)
     _, dv = barrier(r, 2.0 * safety_radius, avoidance_radius + safety_radius, k2, eps_m, eps_s)
     return -dv / r
 
 
-def panel_potential_gradient(points, a, b, d: float):
+@njit(cache=True)
+def _panel_primitive(t: float, h: float, c: float, d: float) -> float:
+    rho = math.sqrt(h * h + t * t)
+    return math.atan(t * d / (c * rho)) + math.atan(t / c)
+
+
+@njit(cache=True)
+def panel_potential_gradient(px: float, py: float, ax: float, ay: float, bx: float,
+                             by: float, d: float) -> tuple[float, float]:
     """Gradient of the single-panel potential eq. (PanelPF), in closed form.
 
-    ``phi(p, a, b, d) = integral over the segment [a, b] of ln(|p - x| - d) dx``. Its
-    gradient points away from the panel. With ``t`` the coordinate along the panel relative
-    to the foot of p, ``h`` the distance of p from the panel's line and
+    ``phi(p, a, b, d)`` is the integral over the segment ``[a, b]`` of ``ln(|p - x| - d)``.
+    Its gradient points away from the panel. With ``t`` the coordinate along the panel
+    relative to the foot of p, ``h`` the distance of p from the panel's line and
     ``c = sqrt(h^2 - d^2)``:
 
-    * along the panel: ``ln(|p - a| - d) - ln(|p - b| - d)``;
-    * away from it: ``(h / c) [atan(t d / (c rho)) + atan(t / c)]`` from ``t = -x_0`` to
-      ``t = L - x_0``, ``rho = sqrt(h^2 + t^2)``.
+    * along the panel (a to b): ``ln(|p - a| - d) - ln(|p - b| - d)``;
+    * away from it: ``(h / c) [atan(t d / (c rho)) + atan(t / c)]`` taken from
+      ``t = -x_0`` to ``t = L - x_0``, with ``rho = sqrt(h^2 + t^2)``.
 
-    Points within d of the panel are outside phi's domain; their distances are clamped
-    to ``MIN_DISTANCE`` above d so that the result stays finite and repulsive.
-
-    Args:
-        points: ``(M, 2)`` [m].
-        a, b: Panel end points ``(2,)`` or ``(M, 2)`` [m].
-        d: Threshold distance [m].
+    Points within d of the panel are outside phi's domain; their distances are clamped to
+    ``MIN_DISTANCE`` above d so that the result stays finite and repulsive.
 
     Returns:
-        ``(M, 2)``.
+        ``(dphi/dx, dphi/dy)``.
     """
-    p = np.atleast_2d(np.asarray(points, dtype=float))
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    ab = b - a
-    length = np.sqrt((ab * ab).sum(axis=-1))
-    e = ab / length[..., None]
-    ap = p - a
-    x0 = (ap * e).sum(axis=-1)
-    normal = ap - x0[..., None] * e
-    h = np.sqrt((normal * normal).sum(axis=-1))
-    n_hat = np.where(h[..., None] > 0, normal / np.maximum(h, MIN_DISTANCE)[..., None], 0.0)
-    h = np.maximum(h, d + MIN_DISTANCE)
-    c = np.sqrt(np.maximum(h * h - d * d, MIN_DISTANCE * MIN_DISTANCE))
-
-    def primitive(t):
-        rho = np.sqrt(h * h + t * t)
-        return np.arctan(t * d / (c * rho)) + np.arctan(t / c)
-
-    along_n = (h / c) * (primitive(length - x0) - primitive(-x0))
-    rho_a = np.maximum(np.sqrt((ap * ap).sum(axis=-1)) - d, MIN_DISTANCE)
-    bp = p - b
-    rho_b = np.maximum(np.sqrt((bp * bp).sum(axis=-1)) - d, MIN_DISTANCE)
-    along_e = np.log(rho_a) - np.log(rho_b)
-    return along_e[..., None] * e + along_n[..., None] * n_hat
+    ex, ey = bx - ax, by - ay
+    length = math.sqrt(ex * ex + ey * ey)
+    ex, ey = ex / length, ey / length
+    apx, apy = px - ax, py - ay
+    x0 = apx * ex + apy * ey
+    nx, ny = apx - x0 * ex, apy - x0 * ey
+    h = math.sqrt(nx * nx + ny * ny)
+    if h > 0.0:
+        nx, ny = nx / h, ny / h
+    h = max(h, d + MIN_DISTANCE)
+    c = math.sqrt(max(h * h - d * d, MIN_DISTANCE * MIN_DISTANCE))
+    along_n = (h / c) * (_panel_primitive(length - x0, h, c, d) - _panel_primitive(-x0, h, c, d))
+    rho_a = max(math.sqrt(apx * apx + apy * apy) - d, MIN_DISTANCE)
+    rho_b = max(math.hypot(px - bx, py - by) - d, MIN_DISTANCE)
+    along_e = math.log(rho_a) - math.log(rho_b)
+    return along_e * ex + along_n * nx, along_e * ey + along_n * ny

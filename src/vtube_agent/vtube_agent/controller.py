@@ -1,9 +1,9 @@
-"""The paper's distributed swarm controller with its switching logic (pure numpy, no ROS).
+"""The paper's distributed swarm controller with its switching logic (pure maths, no ROS).
 
 Room: layer 1, pure maths. A node calls :func:`velocity_command` with the agent's own
 position and the positions of the others; the batch simulator calls
-:func:`swarm_velocities` for all agents at once. Both run the same per-pair and per-agent
-arithmetic in the same order, so they agree exactly.
+:func:`swarm_velocities` for all agents at once. Both run the same compiled kernel (numba)
+over the same pairs in the same order, so they agree exactly.
 
 Laws (``ControllerParams.law``):
 
@@ -24,8 +24,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
-from vtube_msgs_py.tube import Tube, rot90_cw
+from vtube_msgs_py.tube import Tube, TubeError, rot90_cw
 
 from vtube_agent.barrier import MIN_DISTANCE, avoidance_gain, barrier, panel_potential_gradient
 
@@ -62,9 +63,9 @@ class ControllerParams:
     eps_m: float = 1e-6
     eps_s: float = 1e-6
     eps_t: float = 1e-6
-    eps_0: float = 1e-3
+    eps_0: float = 0.0
     law: str = "modified"
-    panel_extension: float = 100.0
+    panel_extension: float = 1.0e6
 
     def __post_init__(self):
         for name in ("safety_radius", "avoidance_radius", "k1", "k2", "k3", "eps_m", "eps_s",
@@ -88,30 +89,42 @@ class ControllerParams:
         if self.law not in LAWS:
             raise ValueError(f"controller.law: must be one of {LAWS}, got {self.law!r}")
 
+    @classmethod
+    def from_settings(cls, safety_radius: float, avoidance_radius: float,
+                      settings: dict | None = None) -> ControllerParams:
+        """Parameters from radii and a ``controller`` mapping of a scenario file."""
+        unknown = sorted(set(settings or {}) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"controller: unknown setting {unknown[0]!r}")
+        return cls(safety_radius, avoidance_radius, **(settings or {}))
+
+
+
 
 @dataclass(frozen=True)
 class _Geometry:
-    """Per-trapezoid arrays for the switching logic; trapezoid k = 2 (q - 1) + {0: T_Qq,i,
-    1: T_Qq,b}. An empty bottom trapezoid (straight joint) repeats the inscribed one."""
+    """Arrays for the switching logic. Trapezoid k = 2 (q - 1) + 0 is ``T_Qq,i`` and
+    k = 2 (q - 1) + 1 is ``T_Qq,b``; an empty bottom trapezoid (straight joint, Proposition
+    2) repeats the inscribed one."""
 
-    t: np.ndarray  # (2N, 2) forward unit normal of the trapezoid
+    t: np.ndarray  # (2N, 2) forward unit normal of trapezoid k
     u: np.ndarray  # (2N, 2) lateral unit vector pointing right
-    lat_l: np.ndarray  # (2N, 2): u . p_l(s) = lat_l[0] + lat_l[1] s
-    lat_r: np.ndarray  # (2N, 2): u . p_r(s) = lat_r[0] + lat_r[1] s
-    margin: np.ndarray  # (2N,) revised safety radius used on it [m]
-    finish: np.ndarray  # (2N, 2, 2) finishing vertices (fl, fr) [m]
-    start: np.ndarray  # (2N, 2, 2) start vertices (sl, sr) [m]
+    lat: np.ndarray  # (2N, 4): u.p_l(s) = lat[0] + lat[1] s, u.p_r(s) = lat[2] + lat[3] s
+    margin: np.ndarray  # (2N,) revised safety radius used on trapezoid k [m]
+    outer: np.ndarray  # (2N,) outer knot of sigma_t on trapezoid k [m]
+    panels: np.ndarray  # (2N, 2, 2, 2): [side l/r][extended start, finishing vertex] [m]
+    start: np.ndarray  # (2N, 2, 2): start vertices [side l/r] [m]
+    halfplanes: np.ndarray  # (N, 4, 3): n_x, n_y, c with n.p - c >= 0 inside Q_q
+    sections: np.ndarray  # (N+1, 3): t_c,q and t_c,q . p_fl,q
     inscribed_offset: np.ndarray  # (N,) t_c,q . p'_s,q
-    t_last: np.ndarray  # (2,) t_c,N
-    finish_offset: float  # t_c,N . p_f
 
 
 @lru_cache(maxsize=16)
-def _geometry(tube: Tube, safety_radius: float) -> _Geometry:
-    n = tube.n_quads
+def _geometry(tube: Tube, safety_radius: float, avoidance_radius: float,
+              panel_extension: float) -> _Geometry:
     inscribed_margin, bottom_margin = tube.switching_margins(safety_radius)
     rows = []
-    for q in range(1, n + 1):
+    for q in range(1, tube.n_quads + 1):
         inscribed = tube.inscribed_trapezoid(q)
         bottom = tube.bottom_trapezoid(q)
         rows.append((inscribed, inscribed_margin[q - 1]))
@@ -120,162 +133,171 @@ def _geometry(tube: Tube, safety_radius: float) -> _Geometry:
     u = rot90_cw(t)
 
     def lateral(points, legs):
-        # p(s) = P + (s - t.P) / (t.d) d on the leg line through P with direction d.
+        # The leg line through P with direction d meets t.x = s at P + (s - t.P)/(t.d) d.
         dirs = np.repeat(legs, 2, axis=0)
         beta = (u * dirs).sum(1) / (t * dirs).sum(1)
-        alpha = (u * points).sum(1) - beta * (t * points).sum(1)
-        return np.stack([alpha, beta], axis=1)
+        return (u * points).sum(1) - beta * (t * points).sum(1), beta
 
     finish = np.array([[r[0].fl, r[0].fr] for r in rows])
+    start = np.array([[r[0].sl, r[0].sr] for r in rows])
+    margin = np.array([r[1] for r in rows])
+    back = start - finish
+    back_len = np.linalg.norm(back, axis=2, keepdims=True)
+    ext = finish + back * (1.0 + panel_extension / np.maximum(back_len, MIN_DISTANCE))
+    normals, offsets = tube.halfplanes
+    sec_t = tube.forward_normals
     return _Geometry(
-        t=t,
-        u=u,
-        lat_l=lateral(finish[:, 0], tube.left_legs),
-        lat_r=lateral(finish[:, 1], tube.right_legs),
-        margin=np.array([r[1] for r in rows]),
-        finish=finish,
-        start=np.array([[r[0].sl, r[0].sr] for r in rows]),
+        t=t, u=u,
+        lat=np.column_stack(lateral(finish[:, 0], tube.left_legs)
+                            + lateral(finish[:, 1], tube.right_legs)),
+        margin=margin,
+        # sigma_t = sigma(d_t, r'_s, r_a). A bottom margin can reach r_a at a sharp turn;
+        # there the barrier starts where the perpendicular distance to the leg is r_a.
+        outer=np.where(margin < avoidance_radius, avoidance_radius,
+                       margin * avoidance_radius / safety_radius),
+        panels=np.stack([ext, finish], axis=2),
+        start=start,
+        halfplanes=np.concatenate([normals, offsets[..., None]], axis=2),
+        sections=np.column_stack([sec_t, (sec_t * tube.left).sum(1)]),
         inscribed_offset=tube.inscribed_start_offset(),
-        t_last=tube.forward_normals[-1].copy(),
-        finish_offset=float(tube.forward_normals[-1] @ tube.left[-1]),
     )
 
 
-def check_tube(tube: Tube, params: ControllerParams) -> None:
-    """Check a tube against the controller: Theorem 2 (iii), and for the ``panel`` law the
-    DirL2/DirR2 conditions for the chosen extended legs.
+def _geo(tube: Tube, params: ControllerParams) -> _Geometry:
+    return _geometry(tube, params.safety_radius, params.avoidance_radius,
+                     params.panel_extension)
 
-    Raises:
-        vtube_msgs_py.tube.TubeError: the message names the quadrangle and values.
+
+@njit(cache=True)
+def _select(pos, halfplanes, sections, inscribed_offset, eps_0):
+    """Trapezoid index of each agent (eq. switching) and whether it has arrived.
+
+    The quadrangle is the one whose half-planes the point violates least (the containing
+    one for a point in the tube), as in ``Tube.locate``.
     """
-    tube.check_clearance(params.safety_radius, params.avoidance_radius)
-    if params.law == "panel":
-        check_panel_directions(tube, params)
-
-
-def check_panel_directions(tube: Tube, params: ControllerParams, samples: int = 15) -> float:
-    """DirL2/DirR2: inside every trapezoid of the switching logic, at points at least
-    ``r'_s`` from both legs, each panel's velocity contribution ``k3 grad(phi)`` must have a
-    non-negative component along ``t_c`` and point away from its leg.
-
-    Returns:
-        The smallest forward component found [m/s].
-
-    Raises:
-        vtube_msgs_py.tube.TubeError: a sample point violates the conditions.
-    """
-    from vtube_msgs_py.tube import TubeError
-
-    geo = _geometry(tube, params.safety_radius)
-    worst = np.inf
-    grid = np.linspace(0.0, 1.0, samples)
-    for k in range(geo.t.shape[0]):
-        (fl, fr), (sl, sr) = geo.finish[k], geo.start[k]
-        if np.allclose(fl, sl) and np.allclose(fr, sr):
-            continue
-        a, b = np.meshgrid(grid, grid)
-        left = sl + a.reshape(-1, 1) * (fl - sl)
-        right = sr + a.reshape(-1, 1) * (fr - sr)
-        pts = left + b.reshape(-1, 1) * (right - left)
-        d_t, _ = _lateral_state(geo, np.full(len(pts), k), pts)
-        pts = pts[d_t > geo.margin[k]]
-        if not len(pts):
-            continue
-        for side, (vert, start) in (("left", (fl, sl)), ("right", (fr, sr))):
-            contrib = params.k3 * panel_potential_gradient(
-                pts, _extended_start(vert, start, params.panel_extension), vert,
-                params.safety_radius)
-            forward = contrib @ geo.t[k]
-            inward = geo.u[k] if side == "left" else -geo.u[k]
-            away = contrib @ inward
-            worst = min(worst, float(forward.min()))
-            if forward.min() < -1e-9 or away.min() < -1e-9:
-                i = int(np.argmin(np.minimum(forward, away)))
-                raise TubeError(
-                    f"quadrangle {k // 2 + 1}: {side} panel extended by "
-                    f"{params.panel_extension:g} m violates DirL2/DirR2 at "
-                    f"({pts[i, 0]:.6g}, {pts[i, 1]:.6g}): forward {forward[i]:.3g}, "
-                    f"away {away[i]:.3g}; raise panel_extension"
-                )
-    return worst
-
-
-def _extended_start(vertex, start, extension):
-    d = start - vertex
-    return vertex + d * (1.0 + extension / np.sqrt((d * d).sum(axis=-1, keepdims=True)))
-
-
-def _select(geo: _Geometry, tube: Tube, positions: np.ndarray, eps_0: float):
-    """Trapezoid index k per agent (eq. switching) and the arrived mask."""
-    q = tube.locate(positions, eps_0)
-    arrived = q > tube.n_quads
-    qi = np.minimum(q, tube.n_quads) - 1
-    s = (positions * tube.forward_normals[qi + 1]).sum(axis=1)
-    k = 2 * qi + (s < geo.inscribed_offset[qi])
+    m, n = pos.shape[0], halfplanes.shape[0]
+    k = np.empty(m, np.int64)
+    arrived = np.empty(m, np.bool_)
+    for a in range(m):
+        px, py = pos[a, 0], pos[a, 1]
+        best, qi = np.inf, 0
+        for q in range(n):
+            worst = -np.inf
+            for e in range(4):
+                v = halfplanes[q, e, 2] - (halfplanes[q, e, 0] * px + halfplanes[q, e, 1] * py)
+                worst = max(worst, v)
+            if worst < best:
+                best, qi = worst, q
+        ahead = sections[n, 0] * px + sections[n, 1] * py - sections[n, 2]
+        arrived[a] = qi == n - 1 and ahead >= -eps_0
+        s = sections[qi + 1, 0] * px + sections[qi + 1, 1] * py
+        k[a] = 2 * qi + (1 if s < inscribed_offset[qi] else 0)
     return k, arrived
 
 
-def _lateral_state(geo: _Geometry, k: np.ndarray, positions: np.ndarray):
-    """``d_t`` and ``sign(w)`` of each agent on its trapezoid (NOTES item 3)."""
-    t, u = geo.t[k], geo.u[k]
-    s = (positions * t).sum(axis=1)
-    lat_l = geo.lat_l[k, 0] + geo.lat_l[k, 1] * s
-    lat_r = geo.lat_r[k, 0] + geo.lat_r[k, 1] * s
-    w = (positions * u).sum(axis=1) - 0.5 * (lat_l + lat_r)
-    return 0.5 * (lat_r - lat_l) - np.abs(w), np.sign(w)
+@njit(cache=True)
+def _dense_pairs(pos, reach, active, rows):
+    """Ordered pairs (i, j), i < rows, i != j, both active, closer than reach; by i, then j."""
+    m = pos.shape[0]
+    pi = np.empty(rows * m, np.int64)
+    pj = np.empty(rows * m, np.int64)
+    count = 0
+    r2 = reach * reach
+    for i in range(rows):
+        if not active[i]:
+            continue
+        for j in range(m):
+            if j == i or not active[j]:
+                continue
+            dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
+            if dx * dx + dy * dy < r2:
+                pi[count], pj[count] = i, j
+                count += 1
+    return pi[:count], pj[:count]
 
 
-def _pair_terms(params: ControllerParams, offsets: np.ndarray, owner: np.ndarray, m: int):
-    """Sum over neighbours of ``b_ij (p_i - p_j)`` per agent, in the order given.
+@njit(cache=True)
+def _commands(pos, vm, k, arrived, pair_i, pair_j, rows, t, u, lat, margin, outer, panels,
+              t_last, r_s, r_a, k1, k2, k3, eps_m, eps_s, eps_t, panel_law):
+    """Commands of agents 0..rows-1. Pairs are summed in the order given."""
+    out = np.zeros((rows, 2))
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        if i >= rows:
+            continue
+        dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
+        b = avoidance_gain(np.sqrt(dx * dx + dy * dy), r_s, r_a, k2, eps_m, eps_s)
+        out[i, 0] += b * dx
+        out[i, 1] += b * dy
+    for a in range(rows):
+        px, py, v_max = pos[a, 0], pos[a, 1], vm[a]
+        if arrived[a]:
+            # Removed from the tube (NOTES item 7): fly on along t_c,N.
+            out[a, 0], out[a, 1] = v_max * t_last[0], v_max * t_last[1]
+            continue
+        c = k[a]
+        tx, ty = t[c, 0], t[c, 1]
+        if not panel_law:
+            # Eq. (controller2): v = sat(v_m t_c + sum_j b_ij p~_ij - (I - P_t) c_i, v_m).
+            ux, uy = u[c, 0], u[c, 1]
+            s = px * tx + py * ty
+            lat_l = lat[c, 0] + lat[c, 1] * s
+            lat_r = lat[c, 2] + lat[c, 3] * s
+            w = px * ux + py * uy - 0.5 * (lat_l + lat_r)
+            d_t = 0.5 * (lat_r - lat_l) - abs(w)
+            _, dv = barrier(d_t, margin[c], outer[c], k3, eps_t, eps_s)
+            # -(I - P_t) c_i = dV_t/dd_t sign(w) u (NOTES item 3); dV_t/dd_t <= 0.
+            side = 1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0)
+            out[a, 0] += v_max * tx + dv * side * ux
+            out[a, 1] += v_max * ty + dv * side * uy
+        else:
+            # Eq. (controller1): v = -sat(P_t sat(k1 p~'_l) - sum_j b_ij p~_ij + dV_tl + dV_tr)
+            # with V_t = -k3 phi (NOTES item 1) and the modified finishing line p_fr + v_m/k1 t_c.
+            fx, fy = panels[c, 1, 1, 0], panels[c, 1, 1, 1]
+            e = k1 * ((px - fx) * tx + (py - fy) * ty) - v_max
+            e = min(max(e, -v_max), v_max)
+            out[a, 0] -= e * tx
+            out[a, 1] -= e * ty
+            for side in range(2):
+                gx, gy = panel_potential_gradient(
+                    px, py, panels[c, side, 0, 0], panels[c, side, 0, 1],
+                    panels[c, side, 1, 0], panels[c, side, 1, 1], r_s)
+                out[a, 0] += k3 * gx
+                out[a, 1] += k3 * gy
+        norm = np.sqrt(out[a, 0] * out[a, 0] + out[a, 1] * out[a, 1])
+        if norm > v_max:
+            out[a, 0] *= v_max / norm
+            out[a, 1] *= v_max / norm
+    return out
 
-    Args:
-        offsets: ``(K, 2)`` ``p_i - p_j`` for K ordered pairs, grouped by owner i [m].
-        owner: ``(K,)`` i of each pair.
-        m: Number of agents.
+
+def _run(tube, params, pos, vm, k, arrived, pair_i, pair_j, rows):
+    geo = _geo(tube, params)
+    return _commands(pos, vm, k, arrived, pair_i, pair_j, rows, geo.t, geo.u, geo.lat,
+                     geo.margin, geo.outer, geo.panels, geo.sections[-1, :2].copy(),
+                     params.safety_radius, params.avoidance_radius, params.k1, params.k2,
+                     params.k3, params.eps_m, params.eps_s, params.eps_t,
+                     params.law == "panel")
+
+
+def _as_points(name: str, value) -> np.ndarray:
+    arr = np.ascontiguousarray(value, dtype=float).reshape(-1, 2)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: non-finite value in {arr.tolist()}")
+    return arr
+
+
+def select_trapezoids(tube: Tube, params: ControllerParams, positions):
+    """Eq. (switching) for each position ``(M, 2)``.
+
+    Returns:
+        ``(quadrangle, bottom, arrived)``: quadrangle q (1..N) whose trapezoids apply,
+        whether the bottom trapezoid ``T_Qq,b`` (else ``T_Qq,i``) is used, and arrival.
     """
-    r = np.sqrt(offsets[:, 0] * offsets[:, 0] + offsets[:, 1] * offsets[:, 1])
-    b = avoidance_gain(r, params.safety_radius, params.avoidance_radius, params.k2,
-                       params.eps_m, params.eps_s)
-    # bincount adds sequentially in input order, the same for one agent or for all.
-    return np.stack([np.bincount(owner, b * offsets[:, 0], minlength=m),
-                     np.bincount(owner, b * offsets[:, 1], minlength=m)], axis=1)
-
-
-def _commands(tube: Tube, params: ControllerParams, positions: np.ndarray,
-              max_speeds: np.ndarray, k: np.ndarray, arrived: np.ndarray,
-              avoidance: np.ndarray) -> np.ndarray:
-    """Per-agent command from its trapezoid, its position and its avoidance sum."""
-    geo = _geometry(tube, params.safety_radius)
-    t = geo.t[k]
-    if params.law == "modified":
-        d_t, side = _lateral_state(geo, k, positions)
-        margin = geo.margin[k]
-        _, dv = barrier(d_t, margin, params.avoidance_radius, params.k3, params.eps_t,
-                        params.eps_s)
-        # -(I - P_t) c_i = dV_t/dd_t * sign(w) * u  (NOTES item 3); dV_t/dd_t <= 0.
-        keep = (dv * side)[:, None] * geo.u[k]
-        raw = max_speeds[:, None] * t + avoidance + keep
-    else:
-        fl, fr = geo.finish[k, 0], geo.finish[k, 1]
-        sl, sr = geo.start[k, 0], geo.start[k, 1]
-        # Line term towards the modified finishing line p'_fr = p_fr + (v_m / k1) t_c.
-        e = params.k1 * ((positions - fr) * t).sum(axis=1) - max_speeds
-        line = np.clip(e, -max_speeds, max_speeds)[:, None] * t
-        keep = params.k3 * (
-            panel_potential_gradient(positions, _extended_start(fl, sl, params.panel_extension),
-                                     fl, params.safety_radius)
-            + panel_potential_gradient(positions, _extended_start(fr, sr, params.panel_extension),
-                                       fr, params.safety_radius))
-        raw = -line + avoidance + keep
-    raw = np.where(arrived[:, None], max_speeds[:, None] * geo.t_last, raw)
-    norm = np.sqrt(raw[:, 0] * raw[:, 0] + raw[:, 1] * raw[:, 1])
-    scale = np.where(norm > max_speeds, max_speeds / np.maximum(norm, MIN_DISTANCE), 1.0)
-    return raw * scale[:, None]
-
-
-def _check_finite(name: str, value: np.ndarray) -> None:
-    if not np.all(np.isfinite(value)):
-        raise ValueError(f"{name}: non-finite value in {value.tolist()}")
+    geo = _geo(tube, params)
+    k, arrived = _select(_as_points("positions", positions), geo.halfplanes, geo.sections,
+                         geo.inscribed_offset, params.eps_0)
+    return k // 2 + 1, (k % 2 == 1) & (tube.bottom_trapezoids_present[k // 2]), arrived
 
 
 def velocity_command(tube: Tube, params: ControllerParams, position, max_speed: float,
@@ -287,28 +309,22 @@ def velocity_command(tube: Tube, params: ControllerParams, position, max_speed: 
         params: Controller parameters.
         position: Own position ``(2,)`` [m].
         max_speed: Own ``v_m,i`` [m/s].
-        neighbour_positions: Positions of the other agents ``(K, 2)`` [m], any order, any
-            range (those out of range or arrived are ignored). No IDs are needed.
+        neighbour_positions: Positions of the other agents ``(K, 2)`` [m], any order and
+            range (those beyond ``r_a + r_s`` or arrived are ignored). No IDs are needed.
 
     Returns:
         Velocity command ``(2,)`` in the tube frame [m/s].
     """
-    p = np.asarray(position, dtype=float).reshape(1, 2)
-    others = np.asarray(neighbour_positions, dtype=float).reshape(-1, 2)
-    _check_finite("position", p)
-    _check_finite("neighbour_positions", others)
-    vm = np.array([float(max_speed)])
-    if not vm[0] > 0:
+    pos = np.vstack([_as_points("position", position),
+                     _as_points("neighbour_positions", neighbour_positions)])
+    if not float(max_speed) > 0:
         raise ValueError(f"max_speed: must be > 0, got {max_speed!r}")
-    geo = _geometry(tube, params.safety_radius)
-    k, arrived = _select(geo, tube, np.vstack([p, others]), params.eps_0)
-    avoidance = np.zeros((1, 2))
-    if not arrived[0] and len(others):
-        offsets = p - others
-        reach = params.avoidance_radius + params.safety_radius
-        near = ~arrived[1:] & ((offsets * offsets).sum(axis=1) < reach * reach)
-        avoidance = _pair_terms(params, offsets[near], np.zeros(int(near.sum()), int), 1)
-    return _commands(tube, params, p, vm, k[:1], arrived[:1], avoidance)[0]
+    geo = _geo(tube, params)
+    k, arrived = _select(pos, geo.halfplanes, geo.sections, geo.inscribed_offset, params.eps_0)
+    pair_i, pair_j = _dense_pairs(pos, params.avoidance_radius + params.safety_radius,
+                                  ~arrived, 1)
+    vm = np.array([float(max_speed)])
+    return _run(tube, params, pos, vm, k, arrived, pair_i, pair_j, 1)[0]
 
 
 def swarm_velocities(tube: Tube, params: ControllerParams, positions, max_speeds,
@@ -322,49 +338,92 @@ def swarm_velocities(tube: Tube, params: ControllerParams, positions, max_speeds
         positions: ``(M, 2)`` [m].
         max_speeds: ``(M,)`` or a scalar [m/s].
         arrived: Optional ``(M,)`` bool of agents already known to have arrived (a simulator
-            keeps this sticky); ORed with the arrival test on the positions.
+            keeps arrival sticky); ORed with the arrival test on the positions.
 
     Returns:
         ``(M, 2)`` velocity commands [m/s].
     """
-    p = np.asarray(positions, dtype=float).reshape(-1, 2)
-    _check_finite("positions", p)
-    m = p.shape[0]
-    vm = np.broadcast_to(np.asarray(max_speeds, dtype=float), (m,))
-    if m and not np.all(vm > 0):
+    pos = _as_points("positions", positions)
+    m = pos.shape[0]
+    vm = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speeds, dtype=float), (m,)))
+    if not np.all(vm > 0):
         raise ValueError(f"max_speeds: must all be > 0, got {vm.tolist()}")
-    geo = _geometry(tube, params.safety_radius)
-    k, done = _select(geo, tube, p, params.eps_0)
+    geo = _geo(tube, params)
+    k, done = _select(pos, geo.halfplanes, geo.sections, geo.inscribed_offset, params.eps_0)
     if arrived is not None:
-        done = done | np.asarray(arrived, dtype=bool)
-    i, j = neighbour_pairs(p, params.avoidance_radius + params.safety_radius, ~done)
-    avoidance = _pair_terms(params, p[i] - p[j], i, m)
-    return _commands(tube, params, p, vm, k, done, avoidance)
+        done |= np.asarray(arrived, dtype=bool)
+    pair_i, pair_j = neighbour_pairs(pos, params.avoidance_radius + params.safety_radius, ~done)
+    return _run(tube, params, pos, vm, k, done, pair_i, pair_j, m)
 
 
 def neighbour_pairs(positions: np.ndarray, reach: float, active: np.ndarray):
-    """Ordered pairs ``(i, j)``, i != j, both active, ``|p_i - p_j| < reach``, sorted by
-    i then j. Dense for few agents, ``scipy.spatial.cKDTree`` beyond that.
-
-    Returns:
-        ``(i, j)`` int arrays.
-    """
+    """Ordered pairs ``(i, j)``, i != j, both active, ``|p_i - p_j| < reach`` [m], sorted by
+    i then j: a dense scan for few agents, ``scipy.spatial.cKDTree`` beyond that."""
     m = positions.shape[0]
     if m <= DENSE_NEIGHBOUR_LIMIT:
-        d = positions[:, None, :] - positions[None, :, :]
-        near = (d * d).sum(axis=2) < reach * reach
-        near &= active[:, None] & active[None, :]
-        np.fill_diagonal(near, False)
-        return np.nonzero(near)
+        return _dense_pairs(positions, reach, active, m)
     idx = np.flatnonzero(active)
     pairs = cKDTree(positions[idx]).query_pairs(reach, output_type="ndarray")
-    if not len(pairs):
-        return np.zeros(0, int), np.zeros(0, int)
     a, b = idx[pairs[:, 0]], idx[pairs[:, 1]]
-    # query_pairs uses <= reach; keep the strict test of the dense path.
     dd = positions[a] - positions[b]
-    keep = (dd * dd).sum(axis=1) < reach * reach
+    keep = dd[:, 0] * dd[:, 0] + dd[:, 1] * dd[:, 1] < reach * reach  # strict, as dense
     a, b = a[keep], b[keep]
     i, j = np.concatenate([a, b]), np.concatenate([b, a])
     order = np.lexsort((j, i))
     return i[order], j[order]
+
+
+def check_tube(tube: Tube, params: ControllerParams) -> None:
+    """Check a tube against the controller: Theorem 2 (iii), the knots of ``sigma_t``, and
+    for the ``panel`` law DirL2/DirR2 for the chosen extended legs.
+
+    Raises:
+        vtube_msgs_py.tube.TubeError: naming the quadrangle and the values.
+    """
+    tube.check_clearance(params.safety_radius, params.avoidance_radius)
+    if params.law == "panel":
+        check_panel_directions(tube, params)
+
+
+def check_panel_directions(tube: Tube, params: ControllerParams, samples: int = 15) -> float:
+    """DirL2/DirR2: in every trapezoid of the switching logic, at sample points farther than
+    ``r'_s`` from both legs (where agents are kept), each panel's velocity contribution
+    ``k3 grad(phi)`` has a non-negative component along ``t_c`` and points away from its leg.
+
+    Returns:
+        The smallest forward component found [m/s].
+
+    Raises:
+        vtube_msgs_py.tube.TubeError: a sample point violates the conditions.
+    """
+    geo = _geo(tube, params)
+    grid = np.linspace(0.0, 1.0, samples)
+    a, b = (g.reshape(-1, 1) for g in np.meshgrid(grid, grid))
+    worst = np.inf
+    for c in range(geo.t.shape[0]):
+        ext, finish, start = geo.panels[c, :, 0], geo.panels[c, :, 1], geo.start[c]
+        left = start[0] + a * (finish[0] - start[0])
+        right = start[1] + a * (finish[1] - start[1])
+        pts = left + b * (right - left)
+        tx, ty = geo.t[c]
+        s = pts @ geo.t[c]
+        lat_l = geo.lat[c, 0] + geo.lat[c, 1] * s
+        lat_r = geo.lat[c, 2] + geo.lat[c, 3] * s
+        w = pts @ geo.u[c] - 0.5 * (lat_l + lat_r)
+        pts = pts[0.5 * (lat_r - lat_l) - np.abs(w) > geo.margin[c]]
+        legs = finish - start
+        legs /= np.linalg.norm(legs, axis=1, keepdims=True)
+        for side, inward in ((0, rot90_cw(legs[0])), (1, -rot90_cw(legs[1]))):
+            for px, py in pts:
+                gx, gy = panel_potential_gradient(px, py, *ext[side], *finish[side],
+                                                  params.safety_radius)
+                forward = params.k3 * (gx * tx + gy * ty)
+                away = params.k3 * (gx * inward[0] + gy * inward[1])
+                worst = min(worst, forward)
+                if forward < -1e-9 or away < -1e-9:
+                    raise TubeError(
+                        f"quadrangle {c // 2 + 1}: {('left', 'right')[side]} panel extended "
+                        f"by {params.panel_extension:g} m violates DirL2/DirR2 at "
+                        f"({px:.6g}, {py:.6g}): forward {forward:.3g}, away {away:.3g} m/s; "
+                        f"raise panel_extension")
+    return worst

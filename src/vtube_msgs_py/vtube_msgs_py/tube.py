@@ -248,6 +248,11 @@ class Tube:
             return None
         return self._trapezoid_on_legs(q, t, max(a, b), min(a, b))
 
+    @cached_property
+    def bottom_trapezoids_present(self) -> np.ndarray:
+        """Whether ``T_Qq,b`` is non-empty, q = 1..N, ``(N,)`` bool."""
+        return np.array([self.bottom_trapezoid(q) is not None for q in range(1, self.n_quads + 1)])
+
     def inscribed_start_offset(self) -> np.ndarray:
         """``t_c,q . p'_s,q``: a point of ``Q_q`` is in ``T_Qq,i`` iff ``t_c,q . p >=`` this."""
         return np.array([max(self._start_offsets(q)) for q in range(1, self.n_quads + 1)])
@@ -260,42 +265,57 @@ class Tube:
         ])
 
     def switching_margins(self, safety_radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """Margins of eq. (switching), with ``r'_s,0 = r'_s,N+1 = 0``.
+        """Margins (revised safety radii) used on the trapezoids of eq. (switching).
+
+        ``T_Qq,i`` uses the paper's ``max(r'_s,q, r'_s,q+1)``. ``T_Qq,b`` moves along
+        ``t_c,q-1`` on the legs of ``Q_q``; the paper gives it ``max(r'_s,q-1, r'_s,q)``, but
+        its legs measured against ``t_c,q-1`` need ``r'_s,b = r_s / min(cos)`` of its own,
+        which is larger at sharp turns (NOTES item 6). The larger of the two is used: a
+        smaller margin lets an agent's disc touch the leg (for the paper's tube, by 4 cm in
+        ``T_Q2,b``). ``r'_s,0 = r'_s,N+1 = 0``.
 
         Returns:
-            ``(inscribed, bottom)``, each ``(N,)`` [m]: ``max(r'_s,q, r'_s,q+1)`` for
-            ``T_Qq,i`` and ``max(r'_s,q-1, r'_s,q)`` for ``T_Qq,b``.
+            ``(inscribed, bottom)``, each ``(N,)`` [m].
         """
         r = np.concatenate([[0.0], self.revised_safety_radii(safety_radius), [0.0]])
-        return np.maximum(r[1:-1], r[2:]), np.maximum(r[:-2], r[1:-1])
+        exact = np.array([
+            0.0 if (b := self.bottom_trapezoid(q)) is None else b.revised_safety_radius(
+                safety_radius)
+            for q in range(1, self.n_quads + 1)
+        ])
+        return np.maximum(r[1:-1], r[2:]), np.maximum(np.maximum(r[:-2], r[1:-1]), exact)
 
     def check_clearance(self, safety_radius: float, avoidance_radius: float) -> None:
-        """Theorem 2 (iii) and the knots of ``sigma_t``.
+        """Theorem 2 (iii), the bottom trapezoids' width, and the knots of ``sigma_t``.
 
         Raises:
-            TubeError: ``r_t(T_Qq,c) <= max(r'_s,q-1, r'_s,q, r'_s,q+1)`` for some q, or a
-                margin is not below the avoidance radius (``sigma_t`` needs ``r'_s < r_a``).
+            TubeError: ``r_t(T_Qq,c) <= max(r'_s,q-1, r'_s,q, r'_s,q+1)`` for some q, a
+                non-empty ``T_Qq,b`` no wider than its margin, or ``r'_s,q >= r_a``
+                (``sigma_t = sigma(x, r'_s, r_a)`` needs ``r'_s < r_a``).
         """
         r = np.concatenate([[0.0], self.revised_safety_radii(safety_radius), [0.0]])
-        inscribed, bottom = self.switching_margins(safety_radius)
+        _, bottom = self.switching_margins(safety_radius)
         for q in range(1, self.n_quads + 1):
+            if r[q] >= avoidance_radius:
+                raise TubeError(
+                    f"quadrangle {q}: revised safety radius r'_s = {r[q]:.6g} m is not below "
+                    f"the avoidance radius r_a = {avoidance_radius:.6g} m (legs too steep)")
             need = float(max(r[q - 1], r[q], r[q + 1]))
             width = min(self.circumscribed_trapezoid(q).half_width_range())
             if width <= need:
                 raise TubeError(
                     f"quadrangle {q}: half-width r_t = {width:.6g} m is not above the revised "
-                    f"safety radius {need:.6g} m (Theorem 2 (iii), r_s = {safety_radius:.6g} m)"
-                )
-            margin = float(max(inscribed[q - 1], bottom[q - 1]))
-            if margin >= avoidance_radius:
+                    f"safety radius {need:.6g} m (Theorem 2 (iii), r_s = {safety_radius:.6g} m)")
+            trapezoid = self.bottom_trapezoid(q)
+            if trapezoid is not None and min(trapezoid.half_width_range()) <= bottom[q - 1]:
                 raise TubeError(
-                    f"quadrangle {q}: revised safety radius {margin:.6g} m is not below the "
-                    f"avoidance radius r_a = {avoidance_radius:.6g} m; widen the turn or raise r_a"
-                )
+                    f"quadrangle {q}: bottom trapezoid half-width "
+                    f"{min(trapezoid.half_width_range()):.6g} m is not above its revised "
+                    f"safety radius {bottom[q - 1]:.6g} m")
 
     # ------------------------------------------------------------------------ queries
     @cached_property
-    def _halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
+    def halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
         """Unit normals ``(N, 4, 2)`` and offsets ``(N, 4)``: ``n.x - c >= 0`` inside ``Q_q``."""
         t = self.forward_normals
         normals = np.stack([self.left_normals, self.right_normals, t[:-1], -t[1:]], axis=1)
@@ -310,7 +330,7 @@ class Tube:
         lower bound on its distance to the quadrangle.
         """
         pts = np.atleast_2d(np.asarray(points, dtype=float))
-        normals, offsets = self._halfplanes
+        normals, offsets = self.halfplanes
         val = pts @ normals.reshape(-1, 2).T - offsets.reshape(-1)
         return (-val).reshape(pts.shape[0], self.n_quads, 4).max(axis=2)
 

@@ -1,0 +1,36 @@
+# vtube: `make demo` and `make test` set everything up in .venv first (idempotent).
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.vtube-installed
+PACKAGES := src/vtube_msgs_py src/vtube_agent src/vtube_tube_server src/vtube_sim
+DEMO_OUT ?= runs/demo
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+
+.PHONY: setup demo batch-demo test lint bench clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet $(foreach p,$(PACKAGES),-e $(p))
+	touch $(STAMP)
+
+# A previous demo run is kept, renamed with its time, never overwritten.
+demo: setup
+	@if [ -e $(DEMO_OUT) ]; then mv $(DEMO_OUT) $(DEMO_OUT).$$(date -r $(DEMO_OUT) +%Y%m%d-%H%M%S); fi
+	$(VENV)/bin/vtube-batch config/paper_sim.yaml --out $(DEMO_OUT)
+	@echo "bag: $(DEMO_OUT)/bag  summary: $(DEMO_OUT)/summary.json  figures: $(DEMO_OUT)/snapshots.png $(DEMO_OUT)/distances.png"
+
+test: setup
+	$(PY) -m pytest -q
+
+lint: setup
+	$(VENV)/bin/ruff check src test
+
+bench: setup
+	$(PY) test/bench/bench_core.py
+
+clean:
+	rm -rf build install log .pytest_cache

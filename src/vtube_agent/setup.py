@@ -1,0 +1,25 @@
+"""ament_python package vtube_agent; also installs with pip."""
+
+from setuptools import setup
+
+PACKAGE = "vtube_agent"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=[PACKAGE],
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ],
+    install_requires=['setuptools', 'numpy', 'scipy', 'numba'],
+    zip_safe=True,
+    maintainer="vtube developers",
+    maintainer_email="dev@vtube.local",
+    description="vtube agent: the paper's distributed swarm controller and its per-agent rclpy node",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+        ],
+    },
+)

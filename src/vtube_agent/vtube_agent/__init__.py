@@ -1,0 +1,1 @@
+"""vtube agent: the paper's distributed swarm controller and its per-agent rclpy node."""

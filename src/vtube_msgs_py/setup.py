@@ -1,0 +1,25 @@
+"""ament_python package vtube_msgs_py; also installs with pip."""
+
+from setuptools import setup
+
+PACKAGE = "vtube_msgs_py"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=[PACKAGE],
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ],
+    install_requires=['setuptools', 'numpy', 'pyyaml'],
+    zip_safe=True,
+    maintainer="vtube developers",
+    maintainer_email="dev@vtube.local",
+    description="vtube tube model, scenario files and conversions to common_interfaces messages",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+        ],
+    },
+)

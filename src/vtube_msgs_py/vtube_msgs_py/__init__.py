@@ -1,0 +1,1 @@
+"""vtube tube model, scenario files and conversions to common_interfaces messages."""

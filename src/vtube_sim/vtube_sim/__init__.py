@@ -1,0 +1,1 @@
+"""vtube simulation: mocap-like sim node, batch simulator, recorder, launcher and reports."""

@@ -1,0 +1,1 @@
+"""vtube tube server: publishes the latched tube and its markers."""
