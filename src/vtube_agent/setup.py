@@ -16,7 +16,7 @@ setup(
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",
-    description="vtube agent: the paper's distributed swarm controller and its per-agent rclpy node",
+    description="vtube agent: the distributed swarm controller and its rclpy node",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

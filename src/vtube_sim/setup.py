@@ -16,7 +16,7 @@ setup(
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",
-    description="vtube simulation: mocap-like sim node, batch simulator, recorder, launcher and reports",
+    description="vtube simulation: sim node, batch simulator, recorder, launcher, reports",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

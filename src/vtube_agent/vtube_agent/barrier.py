@@ -113,8 +113,18 @@ def avoidance_gain(distance: float, safety_radius: float, avoidance_radius: floa
 
 @njit(cache=True)
 def _panel_primitive(t: float, h: float, c: float, d: float) -> float:
+    """``integral of h / (rho (rho - d)) dt`` up to the factor ``h / c``, for h > d."""
     rho = math.sqrt(h * h + t * t)
     return math.atan(t * d / (c * rho)) + math.atan(t / c)
+
+
+@njit(cache=True)
+def _panel_primitive_beyond(t: float, h: float, k: float, d: float) -> float:
+    """The same for h < d, ``k = sqrt(d^2 - h^2)``, on a stretch where ``|t| > k``
+    (past an end of the panel): atan(z / (i k)) continues to -i atanh(z / k)."""
+    rho = math.sqrt(h * h + t * t)
+    y1, y2 = t * d / (k * rho), t / k
+    return -0.5 * (math.log(abs((1.0 + y1) / (1.0 - y1))) + math.log(abs((1.0 + y2) / (1.0 - y2))))
 
 
 @njit(cache=True)
@@ -131,6 +141,8 @@ def panel_potential_gradient(px: float, py: float, ax: float, ay: float, bx: flo
     * away from it: ``(h / c) [atan(t d / (c rho)) + atan(t / c)]`` taken from
       ``t = -x_0`` to ``t = L - x_0``, with ``rho = sqrt(h^2 + t^2)``.
 
+    Past an end of the panel a point may be nearer than d to its line but farther than d
+    from every panel point; there ``c`` is imaginary and the atan terms continue to atanh.
     Points within d of the panel are outside phi's domain; their distances are clamped to
     ``MIN_DISTANCE`` above d so that the result stays finite and repulsive.
 
@@ -146,10 +158,21 @@ def panel_potential_gradient(px: float, py: float, ax: float, ay: float, bx: flo
     h = math.sqrt(nx * nx + ny * ny)
     if h > 0.0:
         nx, ny = nx / h, ny / h
-    h = max(h, d + MIN_DISTANCE)
-    c = math.sqrt(max(h * h - d * d, MIN_DISTANCE * MIN_DISTANCE))
-    along_n = (h / c) * (_panel_primitive(length - x0, h, c, d) - _panel_primitive(-x0, h, c, d))
-    rho_a = max(math.sqrt(apx * apx + apy * apy) - d, MIN_DISTANCE)
-    rho_b = max(math.hypot(px - bx, py - by) - d, MIN_DISTANCE)
+    dist_a = math.sqrt(apx * apx + apy * apy)
+    dist_b = math.hypot(px - bx, py - by)
+    beyond = x0 < 0.0 or x0 > length
+    if h < MIN_DISTANCE and beyond and min(dist_a, dist_b) > d:
+        along_n = 0.0  # on the panel's line past an end: no normal component
+    elif h < d - MIN_DISTANCE and beyond and min(dist_a, dist_b) > d:
+        k = math.sqrt(d * d - h * h)
+        along_n = (h / k) * (_panel_primitive_beyond(length - x0, h, k, d)
+                             - _panel_primitive_beyond(-x0, h, k, d))
+    else:
+        h = max(h, d + MIN_DISTANCE)
+        c = math.sqrt(max(h * h - d * d, MIN_DISTANCE * MIN_DISTANCE))
+        along_n = (h / c) * (_panel_primitive(length - x0, h, c, d)
+                             - _panel_primitive(-x0, h, c, d))
+    rho_a = max(dist_a - d, MIN_DISTANCE)
+    rho_b = max(dist_b - d, MIN_DISTANCE)
     along_e = math.log(rho_a) - math.log(rho_b)
     return along_e * ex + along_n * nx, along_e * ey + along_n * ny

@@ -26,9 +26,9 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
-from vtube_msgs_py.tube import Tube, TubeError, rot90_cw
 
 from vtube_agent.barrier import MIN_DISTANCE, avoidance_gain, barrier, panel_potential_gradient
+from vtube_msgs_py.tube import Tube, TubeError, rot90_cw
 
 LAWS = ("modified", "panel")
 

@@ -103,7 +103,7 @@ def tube_to_markers(tube: Tube, stamp: Time | None = None, positions=None,
     sections.scale.x = 0.02
     sections.color = ColorRGBA(r=0.4, g=0.4, b=0.8, a=1.0)
     sections.pose.orientation.w = 1.0
-    for left, right in zip(tube.left, tube.right):
+    for left, right in zip(tube.left, tube.right, strict=True):
         sections.points += [Point(x=float(left[0]), y=float(left[1])),
                             Point(x=float(right[0]), y=float(right[1]))]
     markers = [outline, sections]

@@ -401,7 +401,8 @@ class Tube:
                     f"{_fmt(self.right[q - 1])}-{_fmt(self.right[q])}"
                 )
             quad = self.quadrangle(q)
-            turns = _cross(np.roll(quad, -1, 0) - quad, np.roll(quad, -2, 0) - np.roll(quad, -1, 0))
+            edges = np.roll(quad, -1, 0) - quad
+            turns = _cross(edges, np.roll(edges, -1, 0))
             if np.all(turns < 0):
                 raise TubeError(
                     f"quadrangle {q}: left and right are swapped (vertices run clockwise: "
@@ -413,22 +414,9 @@ class Tube:
                     f"quadrangle {q}: not strictly convex (turn cross products "
                     f"{_fmt(turns)} for vertices {_fmt(quad)})"
                 )
-            for side, legs in (("left", self.left_legs), ("right", self.right_legs)):
-                for k in (q - 1, q):
-                    along = float(self.forward_normals[k] @ legs[q - 1])
-                    if along <= 0.0:
-                        raise TubeError(
-                            f"quadrangle {q}: {side} leg does not advance along t_c,{k} "
-                            f"(cosine {along:.6g}); the turn at section {k} is too sharp"
-                        )
-        for q in range(1, n):
-            t, c = self.forward_normals[q], self.forward_normals[q] @ self.left[q]
-            for name, v in (("left", self.left[q + 1]), ("right", self.right[q + 1])):
-                if t @ v - c <= 0.0:
-                    raise TubeError(
-                        f"quadrangles {q} and {q + 1} overlap: {name} vertex {q + 1} "
-                        f"{_fmt(v)} is not ahead of section {q}"
-                    )
+        # A strictly convex Q_q has its other vertices strictly ahead of section q-1 and
+        # behind section q, so neighbours cannot overlap and every leg advances along both
+        # t_c,q-1 and t_c,q (the bottom trapezoid's revised radius is then finite).
         quads = [self.quadrangle(q) for q in range(1, n + 1)]
         for a in range(n):
             for b in range(a + 2, n):

@@ -15,9 +15,17 @@ from pathlib import Path
 import numpy as np
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+
 from vtube_msgs_py.conversions import polygon_to_tube, time_to_nanoseconds
 from vtube_msgs_py.tube import Tube, TubeError
 

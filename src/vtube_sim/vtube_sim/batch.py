@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
 from vtube_agent.controller import LAWS, ControllerParams, check_tube, swarm_velocities
 from vtube_msgs_py.conversions import (
     position_to_pose_stamped,
@@ -23,7 +24,6 @@ from vtube_msgs_py.conversions import (
 )
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.tube import TubeError
-
 from vtube_sim.bag import TUBE_TOPIC, BagError, BagWriter, qos_metadata
 from vtube_sim.report import _summary_line, write_report
 

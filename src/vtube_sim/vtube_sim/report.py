@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
-from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 
+from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_sim.bag import BagError, Trajectories, read_trajectories
 
 #: Grid rate of the metrics [Hz].
@@ -101,7 +101,7 @@ def summarize(metrics: RunMetrics, safety_radius: float | None = None,
         "all_passed": all_passed,
         "completion_time": float(np.nanmax(metrics.pass_times)) if all_passed else None,
         "pass_times": {n: (None if np.isnan(t) else float(t))
-                       for n, t in zip(metrics.names, metrics.pass_times)},
+                       for n, t in zip(metrics.names, metrics.pass_times, strict=True)},
         "min_pair_distance": _nanmin(metrics.min_pair),
         "min_boundary_distance": _nanmin(metrics.min_boundary),
         "safety_radius": safety_radius,
@@ -145,10 +145,10 @@ def plot_snapshots(path, traj: Trajectories, metrics: RunMetrics,
     fig = Figure(figsize=(10, count * (8.0 * span[1] / max(span[0], 1e-9) + 0.7)))
     axes = fig.subplots(count, 1, squeeze=False)[:, 0]
     radius = safety_radius if safety_radius else 0.02 * max(span)
-    for ax, t in zip(axes, instants):
+    for ax, t in zip(axes, instants, strict=True):
         k = int(np.clip(np.searchsorted(metrics.grid, t), 0, metrics.grid.size - 1))
         ax.add_patch(Polygon(outline, closed=True, facecolor="0.93", edgecolor="0.2"))
-        for left, right in zip(tube.left, tube.right):
+        for left, right in zip(tube.left, tube.right, strict=True):
             ax.plot(*np.stack([left, right]).T, color="0.6", lw=0.6)
         shown = ~np.isnan(metrics.positions[k, :, 0])
         p = metrics.positions[k, shown]
@@ -201,7 +201,8 @@ def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
     traj = read_trajectories(bag)
     metrics = compute_metrics(traj, rate)
     r_s = scenario.safety_radius if scenario else None
-    speeds = dict(zip(scenario.names, map(float, scenario.max_speeds))) if scenario else None
+    speeds = ({n: float(v) for n, v in zip(scenario.names, scenario.max_speeds, strict=True)}
+              if scenario else None)
     summary = summarize(metrics, r_s, compute_time_per_step, extra)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
