@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from scipy.integrate import quad
+
 from vtube_agent.barrier import (
     avoidance_gain,
     barrier,

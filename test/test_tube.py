@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.tube import Tube, TubeError
 

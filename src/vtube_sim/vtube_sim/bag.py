@@ -23,7 +23,7 @@ from rosbags.interfaces import (
     QosReliability,
     QosTime,
 )
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from vtube_msgs_py.conversions import polygon_to_tube, time_to_nanoseconds
@@ -172,7 +172,7 @@ def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
                 name = name_of[conn.id]
                 times[name].append(stamp)
                 positions[name].append((msg.pose.position.x, msg.pose.position.y))
-    except AnyReaderError as exc:
+    except (AnyReaderError, ReaderError, OSError) as exc:
         raise BagError(f"{path}: not a readable rosbag2: {exc}") from None
     names = sorted((n for n in times if times[n]), key=natural_key)
     t0_ns = min(times[n][0] for n in names) if names else 0

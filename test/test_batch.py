@@ -1,0 +1,141 @@
+"""End to end: the paper's simulation through the batch simulator, judged from its bag by
+metrics recomputed here from the recorded poses; the command-line tools' error paths."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from vtube_msgs_py.scenario import load_scenario
+from vtube_sim.bag import read_trajectories
+from vtube_sim.batch import simulate
+
+PAPER = load_scenario("config/paper_sim.yaml")
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    summary = simulate(PAPER, out, progress=False)
+    return out, summary
+
+
+def _segment_distance(p, a, b):
+    ab = b - a
+    lam = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(p - (a + lam[:, None] * ab), axis=1)
+
+
+def test_paper_scenario_passes_safely_judged_from_the_bag(paper_run):
+    out, _ = paper_run
+    traj = read_trajectories(out / "bag")
+    assert traj.names == list(PAPER.names)
+    times = traj.times[traj.names[0]]
+    assert all(np.array_equal(traj.times[n], times) for n in traj.names)
+    assert np.median(np.diff(times)) == pytest.approx(0.01)  # 100 Hz poses
+    pos = np.stack([traj.positions[n] for n in traj.names], axis=1)  # (T, M, 2)
+    np.testing.assert_allclose(pos[0], PAPER.positions)
+    tube = traj.tube
+    t_n = tube.forward_normals[-1]
+    crossed = pos @ t_n >= t_n @ tube.left[-1]
+    passed = np.logical_or.accumulate(crossed, axis=0)
+    assert passed[-1].all(), "every one of the 20 agents crosses the finishing line"
+    legs = [(tube.left[q], tube.left[q + 1]) for q in range(tube.n_quads)]
+    legs += [(tube.right[q], tube.right[q + 1]) for q in range(tube.n_quads)]
+    min_pair, min_boundary = np.inf, np.inf
+    for k in range(len(times)):
+        inside = pos[k, ~passed[k]]
+        if len(inside) >= 2:
+            d = np.linalg.norm(inside[:, None] - inside[None], axis=2)
+            min_pair = min(min_pair, d[np.triu_indices(len(inside), 1)].min())
+        if len(inside):
+            min_boundary = min(min_boundary, min(_segment_distance(inside, a, b).min()
+                                                 for a, b in legs))
+    assert min_pair > 2 * PAPER.safety_radius
+    assert min_boundary > PAPER.safety_radius
+    # The 3.0 m/s group starts last and overtakes: some fast agent finishes before a slow one.
+    first_pass = passed.argmax(axis=0)
+    fast, slow = PAPER.max_speeds == 3.0, PAPER.max_speeds == 0.9
+    assert first_pass[fast].min() < first_pass[slow].max()
+
+
+def test_summary_and_figures(paper_run):
+    out, summary = paper_run
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk == summary
+    assert summary["agents"] == 20 and summary["passed"] == 20 and summary["all_passed"]
+    assert summary["completion_time"] == pytest.approx(max(summary["pass_times"].values()))
+    assert 30.0 < summary["completion_time"] < 50.0
+    assert summary["min_pair_distance"] > 1.0 and summary["min_boundary_distance"] > 0.5
+    assert summary["pair_violation_samples"] == 0 == summary["boundary_violation_samples"]
+    assert summary["safety_radius"] == 0.5
+    assert 0 < summary["compute_time_per_step"] < 0.01
+    for name in ("snapshots.png", "distances.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_bag_is_mcap_rosbag2_version_9(paper_run):
+    out, _ = paper_run
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())
+    meta = meta["rosbag2_bagfile_information"]
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert topics["/vtube/tube"]["message_count"] == 1
+    assert topics["/vtube/tube"]["topic_metadata"]["type"] == "geometry_msgs/msg/PolygonStamped"
+    tube_qos = topics["/vtube/tube"]["topic_metadata"]["offered_qos_profiles"]
+    assert "transient_local" in str(tube_qos)
+    assert topics["/agent_0/pose"]["topic_metadata"]["type"] == "geometry_msgs/msg/PoseStamped"
+    assert topics["/agent_19/cmd_vel"]["topic_metadata"]["type"] == "geometry_msgs/msg/Twist"
+    assert topics["/agent_0/pose"]["message_count"] == topics["/agent_0/cmd_vel"]["message_count"]
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_report_cli_reproduces_the_batch_summary(paper_run, tmp_path):
+    out, summary = paper_run
+    res = _cli("vtube_sim.report", str(out / "bag"), "--out", str(tmp_path),
+               "--scenario", "config/paper_sim.yaml")
+    assert res.returncode == 0, res.stderr
+    again = json.loads((tmp_path / "summary.json").read_text())
+    for key in ("passed", "completion_time", "pass_times", "min_pair_distance",
+                "min_boundary_distance"):
+        assert again[key] == summary[key]
+    assert again["compute_time_per_step"] is None
+    assert "20/20 passed" in res.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (("vtube_sim.batch", "missing.yaml", "--out", "{tmp}/x"), "missing.yaml: cannot read"),
+    (("vtube_sim.batch", "config/paper_lab.yaml", "--out", "{tmp}/x", "--dt", "-1"),
+     "--dt: must be finite and > 0, got -1"),
+    (("vtube_sim.report", "{tmp}", "--out", "{tmp}/r"), "not a readable rosbag2"),
+    (("vtube_sim.report", "{tmp}/nothing", "--out", "{tmp}/r"), "no such bag"),
+])
+def test_cli_errors_are_one_line(tmp_path, args, message):
+    res = _cli(*(a.format(tmp=tmp_path) for a in args))
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in res.stderr
+
+
+def test_batch_never_overwrites_a_bag(tmp_path):
+    (tmp_path / "bag").mkdir()
+    res = _cli("vtube_sim.batch", "config/paper_lab.yaml", "--out", str(tmp_path), "--quiet")
+    assert res.returncode == 2 and "already exists" in res.stderr
+    assert list((tmp_path / "bag").iterdir()) == []
+
+
+def test_lab_scenario_with_both_laws(tmp_path):
+    lab = load_scenario("config/paper_lab.yaml")
+    for law in ("modified", "panel"):
+        s = simulate(lab, tmp_path / law, law=law, progress=False)
+        assert s["all_passed"] and s["controller"] == law
+        assert s["min_pair_distance"] > 2 * lab.safety_radius
+        assert s["min_boundary_distance"] > lab.safety_radius

@@ -1,0 +1,95 @@
+"""Scenario files: the shipped ones load; every bad input is a one-line ScenarioError."""
+
+import textwrap
+
+import numpy as np
+import pytest
+
+from vtube_msgs_py.scenario import ScenarioError, load_scenario, load_tube
+
+GOOD = """
+tube:
+  left:  [[0, 2], [6, 2]]
+  right: [[0, -2], [6, -2]]
+agents:
+  safety_radius: 0.3
+  avoidance_radius: 0.6
+  positions: [[1, 0], [1, 1]]
+  max_speed: 1.0
+"""
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "s.yaml"
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def test_paper_scenarios_load():
+    sim = load_scenario("config/paper_sim.yaml")
+    assert sim.n_agents == 20 and sim.names[0] == "agent_0" and sim.names[-1] == "agent_19"
+    assert sorted(set(sim.max_speeds)) == [0.9, 1.6, 2.3, 3.0]
+    assert np.all(sim.max_speeds[sim.positions[:, 0] == 0.0] == 3.0)
+    assert sim.tube.n_quads == 4 and sim.tube.bottom_trapezoid(1) is None
+    lab = load_scenario("config/paper_lab.yaml")
+    assert lab.n_agents == 4 and lab.safety_radius == 0.2 and lab.avoidance_radius == 0.4
+    assert lab.tube.n_quads == 4 and lab.tube.bottom_trapezoid(1) is None
+    assert np.all(lab.max_speeds == 0.4) and lab.duration == 40.0
+
+
+def test_defaults(tmp_path):
+    s = load_scenario(_write(tmp_path, GOOD))
+    assert s.dt == 0.001 and s.duration == 60.0 and s.controller == {}
+    assert s.names == ("agent_0", "agent_1") and s.tube.frame_id == "world"
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("max_speed: 1.0", "max_speed: [1.0]"), "agents.max_speed: 1 speeds for 2 agents"),
+    (("max_speed: 1.0", "max_speed: -1"), "agents.max_speed: must be finite and > 0, got -1"),
+    (("max_speed: 1.0", "max_speed: fast"), "agents.max_speed: must be a number, got 'fast'"),
+    (("avoidance_radius: 0.6", "avoidance_radius: 0.3"), "must be greater than safety_radius"),
+    (("[1, 1]]", "[1, 0.5]]"), "agents agent_0 and agent_1: safety discs overlap, distance 0.5"),
+    (("[1, 1]]", "[1, 1.8]]"), "agents.positions[1] (agent_1) at (1, 1.8) is too close"),
+    (("[1, 1]]", "[1, 3]]"), "agents.positions[1] (agent_1) at (1, 3) is outside the tube"),
+    (("[1, 1]]", "[7, 0]]"), "is outside the tube"),
+    (("max_speed: 1.0", "max_speed: 1.0\n  colour: red"), "agents: unknown key 'colour'"),
+    (("  max_speed: 1.0", ""), "agents: missing key 'max_speed'"),
+    (("right: [[0, -2], [6, -2]]", "right: [[0, -2], [6, 2]]"), "section 1: zero width"),
+    (("left:  [[0, 2], [6, 2]]", "left:  [[0, 2]]"), "tube.left: needs at least two"),
+])
+def test_bad_scenarios(tmp_path, edit, message):
+    text = GOOD.replace(*edit)
+    assert text != GOOD
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(_write(tmp_path, text))
+    assert message in str(err.value)
+    assert "\n" not in str(err.value) and str(tmp_path) in str(err.value)
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("controller: {k2: 1.0, gain: 3}", "controller: unknown key 'gain'"),
+    ("controller: {k2: one}", "controller.k2: must be a number, got 'one'"),
+    ("sim: {dt: 0}", "sim.dt: must be finite and > 0, got 0"),
+    ("sim: {steps: 10}", "sim: unknown key 'steps'"),
+    ("extra: 1", "scenario: unknown key 'extra'"),
+])
+def test_bad_optional_sections(tmp_path, extra, message):
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(_write(tmp_path, GOOD + extra + "\n"))
+
+
+def test_unreadable_and_invalid_yaml(tmp_path):
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path / "missing.yaml")
+    with pytest.raises(ScenarioError, match="not valid YAML at line"):
+        load_scenario(_write(tmp_path, "tube: [\n"))
+    with pytest.raises(ScenarioError, match="scenario: expected a mapping"):
+        load_scenario(_write(tmp_path, "- 1\n"))
+
+
+def test_load_tube_accepts_a_bare_tube_file(tmp_path):
+    path = tmp_path / "t.yaml"
+    path.write_text("left: [[0, 1], [3, 1]]\nright: [[0, -1], [3, -1]]\nframe_id: map\n")
+    tube = load_tube(path)
+    assert tube.frame_id == "map" and tube.n_quads == 1
+    assert load_tube("config/paper_sim.yaml").n_quads == 4
