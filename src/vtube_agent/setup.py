@@ -20,6 +20,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "vtube-agent = vtube_agent.node:main",
         ],
     },
 )

@@ -20,8 +20,11 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'vtube-batch = vtube_sim.batch:main',
-            'vtube-report = vtube_sim.report:main',
+            "vtube-batch = vtube_sim.batch:main",
+            "vtube-report = vtube_sim.report:main",
+            "vtube-sim = vtube_sim.sim_node:main",
+            "vtube-record = vtube_sim.recorder:main",
+            "vtube-launch = vtube_sim.launch:main",
         ],
     },
 )

@@ -27,9 +27,9 @@ from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from vtube_msgs_py.conversions import polygon_to_tube, time_to_nanoseconds
+from vtube_msgs_py.qos import TUBE_TOPIC
 from vtube_msgs_py.tube import Tube, TubeError
 
-TUBE_TOPIC = "/vtube/tube"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 TUBE_TYPE = "geometry_msgs/msg/PolygonStamped"
 #: Pose topics whose last-but-one component names the agent: /<name>/pose,

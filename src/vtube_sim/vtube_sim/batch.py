@@ -25,6 +25,7 @@ from vtube_msgs_py.conversions import (
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.tube import TubeError
 from vtube_sim.bag import TUBE_TOPIC, BagError, BagWriter, qos_metadata
+from vtube_sim.kinematics import single_integrator_step
 from vtube_sim.report import _summary_line, write_report
 
 #: Rate at which poses and commands are recorded [Hz].
@@ -93,7 +94,7 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
                 bar.update(record_every)
             if step == steps:
                 break
-            p = p + dt * v
+            p = single_integrator_step(p, v, dt)
         bar.close()
     return write_report(bag_path, out, scenario, compute_time_per_step=compute / max(calls, 1),
                         extra={"controller": params.law, "dt": dt, "steps": calls})

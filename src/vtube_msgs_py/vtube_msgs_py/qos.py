@@ -1,0 +1,60 @@
+"""Named QoS profiles and topic names of vtube's ROS interface (one place for all nodes).
+
+Room: ROS interface constants. Importing this module touches no global rclpy state.
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: The tube, latched: a late joiner (an agent restarted mid-run, the recorder) still gets the
+#: last tube; reliable so it is never lost; depth 1 since only the newest tube matters.
+TUBE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: Tube markers: latched like the tube, so RViz or Foxglove opened later still draws it.
+MARKERS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: Poses, as motion capture drivers publish them (vrpn_mocap, motion_capture_tracking): best
+#: effort, since a late pose is worthless and a newer one follows; keep the last 5. A best
+#: effort subscriber also matches reliable publishers.
+POSE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Velocity commands: reliable so a command is not silently lost on a lossy link; depth 1
+#: because only the newest command may be acted on.
+CMD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: /diagnostics, the ROS default (reliable, keep last 10), as diagnostic_aggregator expects.
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+TUBE_TOPIC = "/vtube/tube"
+MARKERS_TOPIC = "/vtube/tube_markers"
+POSES_TOPIC = "/vtube/poses"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+
+def pose_topic(name: str) -> str:
+    """``/<name>/pose``."""
+    return f"/{name}/pose"
+
+
+def cmd_topic(name: str) -> str:
+    """``/<name>/cmd_vel``."""
+    return f"/{name}/cmd_vel"

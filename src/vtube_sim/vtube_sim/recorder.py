@@ -1,0 +1,109 @@
+"""``vtube-record``: writes vtube's topics, serialized as received, into a rosbag2 (MCAP).
+
+Room: node and I/O. Subscribes (raw, no deserialisation) to the tube, the markers, the
+aggregated poses, ``/diagnostics``, ``/<name>/pose`` and ``/<name>/cmd_vel`` of the named
+agents, and every other topic that discovery finds matching ``patterns``. Each message is
+written with its receive time. On SIGINT or SIGTERM the bag is closed, so it is complete.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import importlib
+import sys
+from pathlib import Path
+
+from rclpy.node import Node
+from vtube_msgs_py import qos
+from vtube_msgs_py.node_support import Param, declare, spin_node
+
+from vtube_sim.bag import BagError, BagWriter, qos_metadata
+
+PARAMS = [
+    Param("out", "", "bag directory to create (must not exist)"),
+    Param("agents", [""], "agent names whose pose and cmd_vel topics are recorded from the start"),
+    Param("patterns", ["/*/pose", "/*/cmd_vel", "/vtube/*", "/diagnostics"],
+          "globs of further topics to record when discovery finds them"),
+    Param("discovery_period", 0.5, "how often to look for new topics [s]", 0.05, 60.0),
+]
+
+KNOWN = {
+    qos.TUBE_TOPIC: "geometry_msgs/msg/PolygonStamped",
+    qos.MARKERS_TOPIC: "visualization_msgs/msg/MarkerArray",
+    qos.POSES_TOPIC: "geometry_msgs/msg/PoseArray",
+    qos.DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
+}
+
+
+def get_message(msgtype: str):
+    """The rclpy message class of ``pkg/msg/Type``."""
+    package, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def _profiles(topic: str):
+    """(subscription QoS, QoS recorded in the bag) for a topic."""
+    if topic in (qos.TUBE_TOPIC, qos.MARKERS_TOPIC):
+        return qos.TUBE_QOS, qos_metadata(latched=True)
+    if topic.endswith("/pose") or topic == qos.POSES_TOPIC:
+        return qos.POSE_QOS, qos_metadata(latched=False, reliable=False, depth=5)
+    return qos.DIAGNOSTICS_QOS, qos_metadata(latched=False)
+
+
+class Recorder(Node):
+    """Records raw messages to an MCAP rosbag2."""
+
+    def __init__(self, **kwargs):
+        super().__init__("vtube_recorder", **kwargs)
+        p = declare(self, PARAMS)
+        if not p["out"]:
+            raise ValueError("parameter out: must name the bag directory to create")
+        self.patterns = [x for x in p["patterns"] if x]
+        self.bag = BagWriter(Path(p["out"]))
+        self.bag.__enter__()
+        self.subs = {}
+        self.counts = {}
+        topics = dict(KNOWN)
+        for name in filter(None, p["agents"]):
+            topics[qos.pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
+            topics[qos.cmd_topic(name)] = "geometry_msgs/msg/Twist"
+        for topic, msgtype in topics.items():
+            self._record(topic, msgtype)
+        self.create_timer(p["discovery_period"], self._discover)
+
+    def _record(self, topic: str, msgtype: str) -> None:
+        sub_qos, bag_qos = _profiles(topic)
+        self.bag.add_topic(topic, msgtype, bag_qos)
+        self.counts[topic] = 0
+        self.subs[topic] = self.create_subscription(
+            get_message(msgtype), topic, lambda data, t=topic: self._write(t, data), sub_qos,
+            raw=True)
+
+    def _write(self, topic: str, data: bytes) -> None:
+        if self.bag is None:
+            return
+        self.bag.write_raw(topic, self.get_clock().now().nanoseconds, data)
+        self.counts[topic] += 1
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subs or len(types) != 1:
+                continue
+            if any(fnmatch.fnmatchcase(topic, pat) for pat in self.patterns):
+                self._record(topic, types[0])
+
+    def destroy_node(self):
+        if self.bag is not None:
+            self.bag.close()
+            self.bag = None
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    return spin_node(Recorder, "vtube-record", args,
+                     "Record vtube's topics into a rosbag2 (MCAP) that ros2 bag reads.",
+                     errors=(ValueError, OSError, BagError))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

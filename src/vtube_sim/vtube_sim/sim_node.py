@@ -1,0 +1,128 @@
+"""``vtube-sim``: stands in for the drones and the motion capture system.
+
+Room: node. Subscribes every ``/<name>/cmd_vel``; a physics timer at ``physics_rate``
+integrates single integrators (an agent whose command is older than ``cmd_timeout`` gets
+zero velocity, like a drone's offboard failsafe); a mocap timer at ``mocap_rate`` publishes
+every ``/<name>/pose`` (``PoseStamped``, sensor-data QoS, stamped with the capture time) and
+the aggregated ``/vtube/poses`` (``PoseArray``), with optional noise, latency and dropout.
+Physics never publishes. Names and initial positions come from the scenario file.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist
+from rclpy.node import Node
+from rclpy.time import Time
+from std_msgs.msg import Header
+from vtube_msgs_py import qos
+from vtube_msgs_py.conversions import position_to_pose, twist_to_velocity
+from vtube_msgs_py.node_support import Param, declare, spin_node
+from vtube_msgs_py.scenario import load_scenario
+
+from vtube_sim.kinematics import MocapModel, single_integrator_step
+
+PARAMS = [
+    Param("scenario_file", "", "scenario YAML: agent names, initial positions, tube frame"),
+    Param("physics_rate", 500.0, "integration rate [Hz]", 1.0, 10000.0),
+    Param("mocap_rate", 120.0, "pose publishing rate [Hz]", 1.0, 1000.0),
+    Param("cmd_timeout", 0.2, "commands older than this count as zero [s]", 1e-3, 60.0),
+    Param("noise_std", 0.0, "mocap position noise, standard deviation per axis [m]", 0.0, 10.0),
+    Param("latency", 0.0, "mocap latency [s]", 0.0, 10.0),
+    Param("dropout", 0.0, "probability a body is missing from a mocap frame", 0.0, 0.99),
+    Param("seed", 0, "random seed of the mocap model", 0, 2**31 - 1),
+    Param("max_step", 0.05, "longest physics step after a stall [s]", 1e-4, 1.0),
+]
+
+
+class SimNode(Node):
+    """Single-integrator agents seen through a mocap model."""
+
+    def __init__(self, **kwargs):
+        super().__init__("vtube_sim", **kwargs)
+        p = declare(self, PARAMS)
+        if not p["scenario_file"]:
+            raise ValueError("parameter scenario_file: must name a scenario YAML file")
+        scenario = load_scenario(p["scenario_file"])
+        self.names = scenario.names
+        self.frame_id = scenario.tube.frame_id
+        self.positions = np.array(scenario.positions, dtype=float)
+        m = len(self.names)
+        self.commands = np.zeros((m, 2))
+        self.command_time = np.full(m, -np.inf)
+        self.rejected = 0
+        self.cmd_timeout = p["cmd_timeout"]
+        self.max_step = p["max_step"]
+        self.mocap = MocapModel(p["noise_std"], p["latency"], p["dropout"], p["seed"])
+        self.mocap.record(time.monotonic(), self.positions)
+        self.clock_offset = time.time() - time.monotonic()
+        self.pose_pubs = [self.create_publisher(PoseStamped, qos.pose_topic(n), qos.POSE_QOS)
+                          for n in self.names]
+        self.array_pub = self.create_publisher(PoseArray, qos.POSES_TOPIC, qos.POSE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                                              qos.DIAGNOSTICS_QOS)
+        for i, name in enumerate(self.names):
+            self.create_subscription(Twist, qos.cmd_topic(name),
+                                     lambda msg, i=i: self._on_cmd(i, msg), qos.CMD_QOS)
+        self.last_physics = time.monotonic()
+        self.create_timer(1.0 / p["physics_rate"], self._on_physics)
+        self.create_timer(1.0 / p["mocap_rate"], self._on_mocap)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _on_cmd(self, i: int, msg: Twist) -> None:
+        v = twist_to_velocity(msg)
+        if not np.all(np.isfinite(v)):
+            self.rejected += 1
+            return
+        self.commands[i] = v
+        self.command_time[i] = time.monotonic()
+
+    def _on_physics(self) -> None:
+        now = time.monotonic()
+        dt = min(now - self.last_physics, self.max_step)
+        self.last_physics = now
+        fresh = now - self.command_time <= self.cmd_timeout
+        velocities = np.where(fresh[:, None], self.commands, 0.0)
+        self.positions = single_integrator_step(self.positions, velocities, dt)
+        self.mocap.record(now, self.positions)
+
+    def _on_mocap(self) -> None:
+        frame = self.mocap.observe(time.monotonic())
+        if frame is None:
+            return
+        capture, positions, visible = frame
+        stamp = Time(seconds=capture + self.clock_offset).to_msg()
+        header = Header(frame_id=self.frame_id, stamp=stamp)
+        poses = []
+        for i in np.flatnonzero(visible):
+            pose = position_to_pose(positions[i])
+            self.pose_pubs[i].publish(PoseStamped(header=header, pose=pose))
+            poses.append(pose)
+        self.array_pub.publish(PoseArray(header=header, poses=poses))
+
+    def _publish_diagnostics(self) -> None:
+        stale = time.monotonic() - self.command_time > self.cmd_timeout
+        status = DiagnosticStatus(name="vtube_sim", hardware_id="sim")
+        if stale.any():
+            status.level = DiagnosticStatus.WARN
+            status.message = "holding still (no fresh cmd_vel): " + ", ".join(
+                n for n, s in zip(self.names, stale, strict=True) if s)
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "all agents commanded"
+        status.values = [KeyValue(key="agents", value=str(len(self.names))),
+                         KeyValue(key="rejected_commands", value=str(self.rejected))]
+        self.diag_pub.publish(DiagnosticArray(
+            header=Header(stamp=self.get_clock().now().to_msg()), status=[status]))
+
+
+def main(args=None) -> int:
+    return spin_node(SimNode, "vtube-sim", args,
+                     "Single-integrator agents published like a motion capture system.")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""``vtube-tube-server``: loads the tube, validates it and publishes it latched with markers.
+
+Room: node. Publishes ``/vtube/tube`` (``PolygonStamped``, transient local) and
+``/vtube/tube_markers`` (``MarkerArray``, transient local); serves ``~/reload``
+(``std_srvs/Trigger``): re-reads ``tube_file`` and republishes, or refuses with the reason and
+keeps the previous tube. Reports on ``/diagnostics`` at 1 Hz.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PolygonStamped
+from rclpy.node import Node
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+from vtube_msgs_py import qos
+from vtube_msgs_py.conversions import tube_to_markers, tube_to_polygon
+from vtube_msgs_py.node_support import Param, declare, spin_node
+from vtube_msgs_py.scenario import ScenarioError, load_tube
+
+PARAMS = [
+    Param("tube_file", "", "scenario or tube YAML file holding the tube"),
+    Param("safety_radius", 0.0, "if > 0, also require Theorem 2 (iii) for this r_s [m]",
+          0.0, 100.0),
+    Param("avoidance_radius", 0.0, "r_a for the clearance check with safety_radius [m]",
+          0.0, 100.0),
+]
+
+
+class TubeServer(Node):
+    """Publishes one validated tube, latched."""
+
+    def __init__(self, **kwargs):
+        super().__init__("vtube_tube_server", **kwargs)
+        self.params = declare(self, PARAMS)
+        if not self.params["tube_file"]:
+            raise ValueError("parameter tube_file: must name a scenario or tube YAML file")
+        self.tube = self._load()  # an invalid tube at start-up is fatal
+        self.tube_pub = self.create_publisher(PolygonStamped, qos.TUBE_TOPIC, qos.TUBE_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, qos.MARKERS_TOPIC, qos.MARKERS_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                                              qos.DIAGNOSTICS_QOS)
+        self.create_service(Trigger, "~/reload", self._on_reload)
+        self.last_refusal = ""
+        self.reloads = 0
+        self._publish()
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _load(self):
+        tube = load_tube(self.params["tube_file"])
+        r_s, r_a = self.params["safety_radius"], self.params["avoidance_radius"]
+        if r_s > 0:
+            if r_a <= r_s:
+                raise ValueError(f"parameter avoidance_radius: {r_a:g} m must be greater than "
+                                 f"safety_radius {r_s:g} m")
+            tube.check_clearance(r_s, r_a)
+        return tube
+
+    def _publish(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self.tube_pub.publish(tube_to_polygon(self.tube, stamp))
+        self.marker_pub.publish(tube_to_markers(self.tube, stamp))
+
+    def _on_reload(self, request, response):
+        try:
+            self.tube = self._load()
+        except (ScenarioError, ValueError) as exc:
+            self.last_refusal = str(exc)
+            response.success, response.message = False, f"refused, previous tube kept: {exc}"
+            self.get_logger().error(response.message)
+            return response
+        self.reloads += 1
+        self.last_refusal = ""
+        self._publish()
+        response.success = True
+        response.message = f"published {self.tube.n_quads} quadrangles from " \
+                           f"{self.params['tube_file']}"
+        return response
+
+    def _publish_diagnostics(self) -> None:
+        status = DiagnosticStatus(name="vtube_tube_server", hardware_id="tube")
+        if self.last_refusal:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"last reload refused: {self.last_refusal}"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "publishing the tube"
+        status.values = [KeyValue(key="quadrangles", value=str(self.tube.n_quads)),
+                         KeyValue(key="frame_id", value=self.tube.frame_id),
+                         KeyValue(key="reloads", value=str(self.reloads))]
+        self.diag_pub.publish(DiagnosticArray(
+            header=Header(stamp=self.get_clock().now().to_msg()), status=[status]))
+
+
+def main(args=None) -> int:
+    return spin_node(TubeServer, "vtube-tube-server", args,
+                     "Publish a validated virtual tube, latched, with its markers.")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
