@@ -118,7 +118,7 @@ class AgentCore:
 
     def _frame_ok(self, frame_id: str, now: float, what: str) -> bool:
         if self.tube is not None and frame_id and frame_id != self.tube.frame_id:
-            self._reject(f"{what}: frame {frame_id!r} is not the tube frame "
+            self.reject(f"{what}: frame {frame_id!r} is not the tube frame "
                          f"{self.tube.frame_id!r}", now)
             return False
         return True
@@ -126,11 +126,12 @@ class AgentCore:
     def _accept(self, position, frame_id: str, now: float, what: str) -> np.ndarray | None:
         position = np.asarray(position, dtype=float)
         if not np.all(np.isfinite(position)):
-            self._reject(f"{what}: non-finite position {position.tolist()}", now)
+            self.reject(f"{what}: non-finite position {position.tolist()}", now)
             return None
         return position if self._frame_ok(frame_id, now, what) else None
 
-    def _reject(self, reason: str, now: float) -> None:
+    def reject(self, reason: str, now: float) -> None:
+        """Count an input that could not be used (reported in the status)."""
         self.rejected += 1
         self.last_reject = (reason, now)
 
@@ -141,14 +142,14 @@ class AgentCore:
         if p is not None and math.isfinite(yaw):
             self.own = _Pose(p, yaw, stamp, now)
         elif p is not None:
-            self._reject(f"own pose: non-finite yaw {yaw!r}", now)
+            self.reject(f"own pose: non-finite yaw {yaw!r}", now)
 
     def on_pose_array(self, positions, frame_id: str, now: float) -> None:
         """Every agent's position ``(K, 2)`` [m]; non-finite entries are dropped."""
         positions = np.asarray(positions, dtype=float).reshape(-1, 2)
         finite = np.all(np.isfinite(positions), axis=1)
         if not finite.all():
-            self._reject(f"pose array: {int((~finite).sum())} non-finite entries", now)
+            self.reject(f"pose array: {int((~finite).sum())} non-finite entries", now)
         if self._frame_ok(frame_id, now, "pose array"):
             self.array = (positions[finite], now)
 

@@ -27,14 +27,8 @@ from std_msgs.msg import Header
 from vtube_agent.agent_core import CMD_MODES, AgentConfig, AgentCore
 from vtube_agent.controller import LAWS, ControllerParams
 from vtube_msgs_py import qos
-from vtube_msgs_py.conversions import (
-    polygon_to_tube,
-    pose_array_to_positions,
-    pose_to_position,
-    quaternion_to_yaw,
-    time_to_seconds,
-    velocity_to_twist,
-)
+from vtube_msgs_py.cdr import decode_pose_array, decode_pose_stamped
+from vtube_msgs_py.conversions import polygon_to_tube, velocity_to_twist
 from vtube_msgs_py.node_support import Param, declare, spin_node
 from vtube_msgs_py.tube import TubeError
 
@@ -105,11 +99,12 @@ class AgentNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
         self.create_subscription(PolygonStamped, p["tube_topic"], self._on_tube, qos.TUBE_QOS)
-        self.create_subscription(PoseStamped, self.pose_topic, self._on_own_pose, qos.POSE_QOS)
+        self.create_subscription(PoseStamped, self.pose_topic, self._on_own_pose, qos.POSE_QOS,
+                                 raw=True)
         self.neighbour_subs = {}
         if p["neighbours"] == "poses":
             self.create_subscription(PoseArray, p["poses_topic"], self._on_pose_array,
-                                     qos.POSE_QOS)
+                                     qos.POSE_QOS, raw=True)
         else:
             self.create_timer(p["discovery_period"], self._discover)
         self.periods = deque(maxlen=STATS_WINDOW)
@@ -130,14 +125,33 @@ class AgentNode(Node):
         except TubeError as exc:
             self.tube_error = str(exc)
 
-    def _on_own_pose(self, msg: PoseStamped) -> None:
-        self.core.on_own_pose(pose_to_position(msg.pose), quaternion_to_yaw(msg.pose.orientation),
-                              msg.header.frame_id, time_to_seconds(msg.header.stamp),
-                              time.monotonic())
+    # Poses arrive raw (CDR bytes) and are decoded with numpy: see vtube_msgs_py.cdr.
+    def _on_own_pose(self, data: bytes) -> None:
+        now = time.monotonic()
+        try:
+            sec, nanosec, frame, position, yaw = decode_pose_stamped(data)
+        except ValueError as exc:
+            self.core.reject(f"own pose: {exc}", now)
+            return
+        self.core.on_own_pose(position, yaw, frame, sec + 1e-9 * nanosec, now)
 
-    def _on_pose_array(self, msg: PoseArray) -> None:
-        self.core.on_pose_array(pose_array_to_positions(msg), msg.header.frame_id,
-                                time.monotonic())
+    def _on_pose_array(self, data: bytes) -> None:
+        now = time.monotonic()
+        try:
+            _, _, frame, positions = decode_pose_array(data)
+        except ValueError as exc:
+            self.core.reject(f"pose array: {exc}", now)
+            return
+        self.core.on_pose_array(positions, frame, now)
+
+    def _on_neighbour_pose(self, key: str, data: bytes) -> None:
+        now = time.monotonic()
+        try:
+            _, _, frame, position, _ = decode_pose_stamped(data)
+        except ValueError as exc:
+            self.core.reject(f"{key}: {exc}", now)
+            return
+        self.core.on_neighbour_pose(key, position, frame, now)
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -146,10 +160,8 @@ class AgentNode(Node):
                     or not fnmatch.fnmatchcase(topic, self.neighbour_pattern)):
                 continue
             self.neighbour_subs[topic] = self.create_subscription(
-                PoseStamped, topic,
-                lambda msg, key=topic: self.core.on_neighbour_pose(
-                    key, pose_to_position(msg.pose), msg.header.frame_id, time.monotonic()),
-                qos.POSE_QOS)
+                PoseStamped, topic, lambda data, key=topic: self._on_neighbour_pose(key, data),
+                qos.POSE_QOS, raw=True)
 
     def _on_control(self) -> None:
         now = time.monotonic()

@@ -9,6 +9,7 @@ as :class:`Param` rows; :func:`declare` declares each with a ``ParameterDescript
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from dataclasses import dataclass
 
@@ -16,6 +17,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 
@@ -71,7 +73,12 @@ def spin_node(factory, prog: str, args=None, description: str = "",
                         help="rclpy executor (default: events)")
     argv = sys.argv if args is None else list(args)
     opts = parser.parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
+    # Our own SIGINT/SIGTERM handlers: they only ask the loop to stop, so no callback ever
+    # runs against a context that a signal already shut down.
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    previous = {s: signal.signal(s, lambda *_: stop.append(True))
+                for s in (signal.SIGINT, signal.SIGTERM)}
     node = None
     try:
         try:
@@ -82,8 +89,8 @@ def spin_node(factory, prog: str, args=None, description: str = "",
         executor = make_executor(opts.executor)
         executor.add_node(node)
         # EventsExecutor.spin() of these Jazzy wheels (rclpy 7.1.6) never runs timers and
-        # ignores SIGINT/SIGTERM; spin_once in a loop does both (test_node_support.py).
-        while rclpy.ok():
+        # ignores signals; spin_once in a loop does both (test_node_support.py).
+        while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -91,4 +98,6 @@ def spin_node(factory, prog: str, args=None, description: str = "",
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return 0

@@ -23,6 +23,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseArray
+from rclpy.signals import SignalHandlerOptions
+
+from vtube_msgs_py import qos
+from vtube_msgs_py.cdr import decode_pose_array
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.tube import TubeError
 
@@ -144,20 +150,15 @@ class Monitor:
     """Watches ``/vtube/poses`` in the launcher's own rclpy node for the progress line."""
 
     def __init__(self, scenario: Scenario):
-        import rclpy
-        from geometry_msgs.msg import PoseArray
-        from vtube_msgs_py import qos
-        from vtube_msgs_py.conversions import pose_array_to_positions
-
-        self.rclpy, self.scenario = rclpy, scenario
-        rclpy.init(args=[], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.scenario = scenario
+        rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("vtube_launch_monitor")
         self.positions = None
         self.passed_count = 0
         self.min_pair, self.min_boundary = np.inf, np.inf
         self.node.create_subscription(
             PoseArray, qos.POSES_TOPIC,
-            lambda msg: self._update(pose_array_to_positions(msg)), qos.POSE_QOS)
+            lambda data: self._update(decode_pose_array(data)[3]), qos.POSE_QOS, raw=True)
 
     def _update(self, positions: np.ndarray) -> None:
         tube = self.scenario.tube
@@ -174,7 +175,7 @@ class Monitor:
                                     float(tube.boundary_distance(inside).min()))
 
     def spin(self, seconds: float) -> None:
-        self.rclpy.spin_once(self.node, timeout_sec=seconds)
+        rclpy.spin_once(self.node, timeout_sec=seconds)
 
     @property
     def all_passed(self) -> bool:
@@ -189,7 +190,7 @@ class Monitor:
 
     def close(self) -> None:
         self.node.destroy_node()
-        self.rclpy.try_shutdown()
+        rclpy.try_shutdown()
 
 
 def agent_parameters(scenario: Scenario, i: int, control_rate: float) -> dict:
@@ -207,7 +208,6 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
         sim_params: dict | None = None) -> tuple[int, dict | None]:
     """Launch, supervise and report one run; returns ``(exit code, summary)``."""
     from vtube_agent.controller import ControllerParams, check_tube, swarm_velocities
-
     from vtube_sim.report import write_report
 
     scenario = load_scenario(scenario_path)

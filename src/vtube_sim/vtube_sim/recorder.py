@@ -14,9 +14,9 @@ import sys
 from pathlib import Path
 
 from rclpy.node import Node
+
 from vtube_msgs_py import qos
 from vtube_msgs_py.node_support import Param, declare, spin_node
-
 from vtube_sim.bag import BagError, BagWriter, qos_metadata
 
 PARAMS = [

@@ -17,13 +17,13 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist
 from rclpy.node import Node
-from rclpy.time import Time
 from std_msgs.msg import Header
+
 from vtube_msgs_py import qos
-from vtube_msgs_py.conversions import position_to_pose, twist_to_velocity
+from vtube_msgs_py.cdr import encode_pose_array, encode_pose_stamped
+from vtube_msgs_py.conversions import twist_to_velocity
 from vtube_msgs_py.node_support import Param, declare, spin_node
 from vtube_msgs_py.scenario import load_scenario
-
 from vtube_sim.kinematics import MocapModel, single_integrator_step
 
 PARAMS = [
@@ -95,14 +95,15 @@ class SimNode(Node):
         if frame is None:
             return
         capture, positions, visible = frame
-        stamp = Time(seconds=capture + self.clock_offset).to_msg()
-        header = Header(frame_id=self.frame_id, stamp=stamp)
-        poses = []
+        # Published as CDR bytes built with numpy (vtube_msgs_py.cdr): far cheaper than
+        # building and serialising 21 message objects 120 times a second.
+        ns = int(round((capture + self.clock_offset) * 1e9))
+        sec, nanosec = divmod(ns, 1_000_000_000)
         for i in np.flatnonzero(visible):
-            pose = position_to_pose(positions[i])
-            self.pose_pubs[i].publish(PoseStamped(header=header, pose=pose))
-            poses.append(pose)
-        self.array_pub.publish(PoseArray(header=header, poses=poses))
+            self.pose_pubs[i].publish(encode_pose_stamped(
+                sec, nanosec, self.frame_id, positions[i, 0], positions[i, 1]))
+        self.array_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
+                                                 positions[visible]))
 
     def _publish_diagnostics(self) -> None:
         stale = time.monotonic() - self.command_time > self.cmd_timeout

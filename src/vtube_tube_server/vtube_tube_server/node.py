@@ -16,6 +16,7 @@ from rclpy.node import Node
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
+
 from vtube_msgs_py import qos
 from vtube_msgs_py.conversions import tube_to_markers, tube_to_polygon
 from vtube_msgs_py.node_support import Param, declare, spin_node

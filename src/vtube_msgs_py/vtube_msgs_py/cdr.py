@@ -1,0 +1,101 @@
+"""Pose messages straight to and from their CDR wire bytes, with numpy.
+
+Room: layer 2, message conversions. rclpy needs about 200 us to deserialise a
+``PoseArray`` of 20 poses into Python objects and 20 us for one ``PoseStamped``; at 120 Hz
+in every agent process that alone eats a large share of a 2-core machine. Nodes therefore
+take these two types raw (``raw=True``) and publish them as bytes, through the functions
+here, which produce and accept exactly the bytes rclpy's serialiser does (a test checks it).
+
+CDR: a 4-byte encapsulation header (``00 01 00 00`` little endian), then the fields with
+each primitive aligned to its size, counted from the end of the header.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+_LE_HEADER = b"\x00\x01\x00\x00"
+
+
+def _align(offset: int, size: int) -> int:
+    """Align a payload offset (counted from byte 4) to ``size``."""
+    return 4 + ((offset - 4 + size - 1) // size) * size
+
+
+def _encode_header(sec: int, nanosec: int, frame_id: str) -> bytearray:
+    frame = frame_id.encode() + b"\x00"
+    out = bytearray(_LE_HEADER)
+    out += struct.pack("<iII", sec, nanosec, len(frame))
+    out += frame
+    return out
+
+
+def _pad(out: bytearray, size: int) -> None:
+    out += b"\x00" * (_align(len(out), size) - len(out))
+
+
+def _decode_header(data) -> tuple[str, int, int, str, int]:
+    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError(f"not a CDR message: header {bytes(data[:4]).hex()}")
+    endian = "<" if data[1] == 1 else ">"
+    sec, nanosec, length = struct.unpack_from(endian + "iII", data, 4)
+    if length == 0 or 16 + length > len(data):
+        raise ValueError(f"CDR message: bad frame_id length {length} in {len(data)} bytes")
+    frame = bytes(data[16:16 + length - 1]).decode("utf-8", "replace")
+    return endian, sec, nanosec, frame, 16 + length
+
+
+def yaw_from_xyzw(x, y, z, w):
+    """Yaw (rotation about z) of quaternions [rad]; works on arrays."""
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def encode_pose_stamped(sec: int, nanosec: int, frame_id: str, x: float, y: float,
+                        yaw: float = 0.0) -> bytes:
+    """``geometry_msgs/PoseStamped`` bytes of a planar pose (z = 0) [m, rad]."""
+    out = _encode_header(sec, nanosec, frame_id)
+    _pad(out, 8)
+    out += struct.pack("<7d", x, y, 0.0, 0.0, 0.0, np.sin(0.5 * yaw), np.cos(0.5 * yaw))
+    return bytes(out)
+
+
+def decode_pose_stamped(data) -> tuple[int, int, str, np.ndarray, float]:
+    """``(sec, nanosec, frame_id, position (2,) [m], yaw [rad])`` of PoseStamped bytes."""
+    endian, sec, nanosec, frame, offset = _decode_header(data)
+    offset = _align(offset, 8)
+    if offset + 56 > len(data):
+        raise ValueError(f"PoseStamped: {len(data)} bytes is too short")
+    x, y, _, qx, qy, qz, qw = struct.unpack_from(endian + "7d", data, offset)
+    return sec, nanosec, frame, np.array([x, y]), float(yaw_from_xyzw(qx, qy, qz, qw))
+
+
+def encode_pose_array(sec: int, nanosec: int, frame_id: str, positions) -> bytes:
+    """``geometry_msgs/PoseArray`` bytes of planar positions ``(K, 2)`` [m], identity
+    orientations."""
+    positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+    out = _encode_header(sec, nanosec, frame_id)
+    _pad(out, 4)
+    out += struct.pack("<I", len(positions))
+    if len(positions):
+        _pad(out, 8)
+    poses = np.zeros((len(positions), 7), "<f8")
+    poses[:, :2] = positions
+    poses[:, 6] = 1.0
+    out += poses.tobytes()
+    return bytes(out)
+
+
+def decode_pose_array(data) -> tuple[int, int, str, np.ndarray]:
+    """``(sec, nanosec, frame_id, positions (K, 2) [m])`` of PoseArray bytes."""
+    endian, sec, nanosec, frame, offset = _decode_header(data)
+    offset = _align(offset, 4)
+    (count,) = struct.unpack_from(endian + "I", data, offset)
+    if count == 0:
+        return sec, nanosec, frame, np.zeros((0, 2))
+    offset = _align(offset + 4, 8)
+    if offset + 56 * count > len(data):
+        raise ValueError(f"PoseArray: {count} poses do not fit in {len(data)} bytes")
+    poses = np.frombuffer(data, endian + "f8", count=7 * count, offset=offset).reshape(count, 7)
+    return sec, nanosec, frame, poses[:, :2].astype(float)
