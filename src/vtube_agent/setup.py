@@ -21,6 +21,7 @@ setup(
     entry_points={
         "console_scripts": [
             "vtube-agent = vtube_agent.node:main",
+            "vtube-agent-container = vtube_agent.container:main",
         ],
     },
 )

@@ -29,7 +29,7 @@ from vtube_agent.controller import LAWS, ControllerParams
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_pose_array, decode_pose_stamped
 from vtube_msgs_py.conversions import polygon_to_tube, velocity_to_twist
-from vtube_msgs_py.node_support import Param, declare, spin_node
+from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
 from vtube_msgs_py.tube import TubeError
 
 NEIGHBOUR_MODES = ("poses", "topics")
@@ -73,11 +73,12 @@ PARAMS = [
 STATS_WINDOW = 500
 
 
-class AgentNode(Node):
-    """One agent: caches poses and the tube, computes its command on a timer."""
+class AgentNode(TickingNode):
+    """One agent: callbacks cache poses and the tube; a fixed-rate job computes and
+    publishes the command."""
 
-    def __init__(self, **kwargs):
-        super().__init__("vtube_agent", **kwargs)
+    def __init__(self, node_name: str = "vtube_agent", **kwargs):
+        super().__init__(node_name, **kwargs)
         p = declare(self, PARAMS)
         name = p["name"] or self.get_name()
         for key, allowed in (("law", LAWS), ("neighbours", NEIGHBOUR_MODES),
@@ -98,24 +99,23 @@ class AgentNode(Node):
                                              qos.CMD_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
-        self.create_subscription(PolygonStamped, p["tube_topic"], self._on_tube, qos.TUBE_QOS)
-        self.create_subscription(PoseStamped, self.pose_topic, self._on_own_pose, qos.POSE_QOS,
+        self.subscribe(PolygonStamped, p["tube_topic"], self._on_tube, qos.TUBE_QOS)
+        self.subscribe(PoseStamped, self.pose_topic, self._on_own_pose, qos.POSE_QOS,
                                  raw=True)
         self.neighbour_subs = {}
         if p["neighbours"] == "poses":
-            self.create_subscription(PoseArray, p["poses_topic"], self._on_pose_array,
+            self.subscribe(PoseArray, p["poses_topic"], self._on_pose_array,
                                      qos.POSE_QOS, raw=True)
         else:
-            self.create_timer(p["discovery_period"], self._discover)
+            self.every(p["discovery_period"], self._discover)
         self.periods = deque(maxlen=STATS_WINDOW)
-        self.ages = deque(maxlen=STATS_WINDOW)
         self.latencies = deque(maxlen=STATS_WINDOW)
         self.compute = deque(maxlen=STATS_WINDOW)
         self.last_tick = None
         self.last_step = None
         self.tube_error = None
-        self.create_timer(1.0 / p["control_rate"], self._on_control)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.every(1.0 / p["control_rate"], self._on_control)
+        self.every(1.0, self._publish_diagnostics)
 
     # ------------------------------------------------------------------ callbacks
     def _on_tube(self, msg: PolygonStamped) -> None:
@@ -153,31 +153,28 @@ class AgentNode(Node):
             return
         self.core.on_neighbour_pose(key, position, frame, now)
 
-    def _discover(self) -> None:
+    def _discover(self, now: float) -> None:
         for topic, types in self.get_topic_names_and_types():
             if (topic in self.neighbour_subs or topic == self.pose_topic
                     or "geometry_msgs/msg/PoseStamped" not in types
                     or not fnmatch.fnmatchcase(topic, self.neighbour_pattern)):
                 continue
-            self.neighbour_subs[topic] = self.create_subscription(
+            self.neighbour_subs[topic] = self.subscribe(
                 PoseStamped, topic, lambda data, key=topic: self._on_neighbour_pose(key, data),
                 qos.POSE_QOS, raw=True)
 
-    def _on_control(self) -> None:
-        now = time.monotonic()
+    def _on_control(self, now: float) -> None:
         if self.last_tick is not None:
             self.periods.append(now - self.last_tick)
         self.last_tick = now
         step = self.core.step(now)
         self.cmd_pub.publish(velocity_to_twist(step.output))
-        done = time.monotonic()
-        self.compute.append(done - now)
+        self.compute.append(time.monotonic() - now)
         if step.pose_stamp is not None:
-            self.ages.append(done - self.core.own.received)
             self.latencies.append(time.time() - step.pose_stamp)
         self.last_step = step
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, now: float) -> None:
         step = self.last_step
         status = DiagnosticStatus(name=f"vtube_agent: {self.agent_name}",
                                   hardware_id=self.agent_name)
@@ -194,8 +191,6 @@ class AgentNode(Node):
             "rejected_inputs": self.core.rejected,
             "control_period_median_ms": _ms(self.periods, 50),
             "control_period_p99_ms": _ms(self.periods, 99),
-            "pose_age_median_ms": _ms(self.ages, 50),
-            "pose_age_p99_ms": _ms(self.ages, 99),
             "stamp_to_command_median_ms": _ms(self.latencies, 50),
             "stamp_to_command_p99_ms": _ms(self.latencies, 99),
             "compute_median_ms": _ms(self.compute, 50),

@@ -1,5 +1,5 @@
-"""What vtube's nodes share: parameters declared from one table, the executor, and the
-Jazzy ``main()`` shape.
+"""What vtube's nodes share: parameters declared from one table, a node base whose periodic
+work runs from the spin loop, the executor, and the Jazzy ``main()`` shape.
 
 Room: ROS node glue (no maths, no message conversions). Nodes list their parameters once
 as :class:`Param` rows; :func:`declare` declares each with a ``ParameterDescriptor``
@@ -9,14 +9,17 @@ as :class:`Param` rows; :func:`declare` declares each with a ``ParameterDescript
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
+import time
 from dataclasses import dataclass
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
@@ -48,8 +51,70 @@ def declare(node, params: list[Param]) -> dict:
     return {p.name: node.get_parameter(p.name).value for p in params}
 
 
-#: Longest wait of one spin_once; bounds how long a shutdown request goes unnoticed [s].
+#: Longest sleep of the spin loop; bounds how long a shutdown request goes unnoticed [s].
 SPIN_TIMEOUT = 0.1
+#: Most callbacks one drain runs before periodic work gets its turn.
+MAX_DRAIN = 10000
+
+
+class TickingNode(Node):
+    """A node whose periodic work runs from the spin loop instead of rclpy timers.
+
+    On this 2-core machine every wake-up of a Python process costs 0.1 to 0.5 ms (measured:
+    an idle node with one 50 Hz rclpy timer uses 1 to 1.5 % of a core more than without it),
+    and with one wake-up per message an agent receiving two 120 Hz pose topics used 7 % of a
+    core, 20 agents saturating both cores. The loop (:func:`step_nodes`) instead sleeps
+    until the next periodic job is due, runs every pending callback in one go, then the job:
+    a handful of wake-ups per control period, whatever the message rates. Callbacks still
+    only cache; jobs compute.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.activity = 0
+        self._jobs = []
+
+    def every(self, period: float, job) -> None:
+        """Run ``job(now)`` every ``period`` seconds [s], monotonic clock."""
+        self._jobs.append([period, job, time.monotonic() + period])
+
+    def subscribe(self, msg_type, topic: str, callback, qos_profile, **kwargs):
+        """``create_subscription`` whose callback also counts as activity (see drain)."""
+        def counted(msg):
+            self.activity += 1
+            callback(msg)
+        return self.create_subscription(msg_type, topic, counted, qos_profile, **kwargs)
+
+    def next_due(self) -> float:
+        return min((j[2] for j in self._jobs), default=math.inf)
+
+    def run_due(self, now: float) -> None:
+        for job in self._jobs:
+            if now >= job[2]:
+                job[1](now)
+                # Fell more than a period behind: skip ahead rather than burst.
+                job[2] = job[2] + job[0] if now - job[2] < job[0] else now + job[0]
+
+
+def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT) -> None:
+    """One turn of the spin loop: sleep until the earliest job is due (at most max_wait),
+    run every pending callback, then every due job."""
+    ticking = [n for n in nodes if isinstance(n, TickingNode)]
+    now = time.monotonic()
+    due = min((n.next_due() for n in ticking), default=math.inf)
+    wait = min(max(due - now, 0.0), max_wait)
+    if wait > 0:
+        time.sleep(wait)
+    idle = 0
+    for _ in range(MAX_DRAIN):
+        before = sum(n.activity for n in ticking)
+        executor.spin_once(timeout_sec=0.0)
+        idle = idle + 1 if sum(n.activity for n in ticking) == before else 0
+        if idle >= 2:
+            break
+    now = time.monotonic()
+    for n in ticking:
+        n.run_due(now)
 
 
 def make_executor(kind: str):
@@ -63,7 +128,7 @@ def make_executor(kind: str):
 
 def spin_node(factory, prog: str, args=None, description: str = "",
               errors: tuple = (ValueError, OSError)) -> int:
-    """Init, build the node, spin until Ctrl-C or shutdown, clean up.
+    """Init, build the node, run the spin loop until Ctrl-C, SIGTERM or shutdown, clean up.
 
     A node whose construction raises one of ``errors`` or a parameter error (a bad value on
     the command line) prints one line naming it and returns 2.
@@ -88,10 +153,10 @@ def spin_node(factory, prog: str, args=None, description: str = "",
             return 2
         executor = make_executor(opts.executor)
         executor.add_node(node)
-        # EventsExecutor.spin() of these Jazzy wheels (rclpy 7.1.6) never runs timers and
-        # ignores signals; spin_once in a loop does both (test_node_support.py).
+        # Not executor.spin(): EventsExecutor.spin() of these Jazzy wheels (rclpy 7.1.6)
+        # never runs timers and ignores signals (test_nodes.py checks our loop instead).
         while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            step_nodes(executor, [node])
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -29,6 +29,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_pose_array
+from vtube_msgs_py.node_support import TickingNode, make_executor, step_nodes
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.tube import TubeError
 
@@ -146,23 +147,25 @@ class Supervisor:
         return [c for c in self.children if c.crashed()]
 
 
-class Monitor:
-    """Watches ``/vtube/poses`` in the launcher's own rclpy node for the progress line."""
+class Monitor(TickingNode):
+    """Watches ``/vtube/poses`` from the launcher process for the progress line; the latest
+    array is cached and evaluated at 10 Hz."""
 
     def __init__(self, scenario: Scenario):
+        super().__init__("vtube_launch_monitor")
         self.scenario = scenario
-        rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("vtube_launch_monitor")
-        self.positions = None
+        self.latest = None
         self.passed_count = 0
         self.min_pair, self.min_boundary = np.inf, np.inf
-        self.node.create_subscription(
-            PoseArray, qos.POSES_TOPIC,
-            lambda data: self._update(decode_pose_array(data)[3]), qos.POSE_QOS, raw=True)
+        self.subscribe(PoseArray, qos.POSES_TOPIC, lambda data: setattr(self, "latest", data),
+                       qos.POSE_QOS, raw=True)
+        self.every(0.1, self._update)
 
-    def _update(self, positions: np.ndarray) -> None:
+    def _update(self, now: float) -> None:
+        if self.latest is None:
+            return
+        positions = decode_pose_array(self.latest)[3]
         tube = self.scenario.tube
-        self.positions = positions
         passed = tube.locate(positions) > tube.n_quads
         self.passed_count = int(passed.sum())
         inside = positions[~passed]
@@ -174,23 +177,15 @@ class Monitor:
             self.min_boundary = min(self.min_boundary,
                                     float(tube.boundary_distance(inside).min()))
 
-    def spin(self, seconds: float) -> None:
-        rclpy.spin_once(self.node, timeout_sec=seconds)
-
     @property
     def all_passed(self) -> bool:
         return self.passed_count == self.scenario.n_agents
 
     def line(self, elapsed: float) -> str:
-        n = self.passed_count
         pair = "n/a" if not np.isfinite(self.min_pair) else f"{self.min_pair:.3f} m"
         bound = "n/a" if not np.isfinite(self.min_boundary) else f"{self.min_boundary:.3f} m"
-        return (f"[{elapsed:6.1f} s] passed {n}/{self.scenario.n_agents}  "
+        return (f"[{elapsed:6.1f} s] passed {self.passed_count}/{self.scenario.n_agents}  "
                 f"min pair {pair}  min boundary {bound}")
-
-    def close(self) -> None:
-        self.node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def agent_parameters(scenario: Scenario, i: int, control_rate: float) -> dict:
@@ -203,9 +198,22 @@ def agent_parameters(scenario: Scenario, i: int, control_rate: float) -> dict:
     return params
 
 
+def _groups(m: int, size: int) -> list[list[int]]:
+    return [list(range(i, min(i + size, m))) for i in range(0, m, size)]
+
+
+def write_params_file(path: Path, nodes: dict) -> None:
+    """A ROS 2 parameters file: ``{node: {ros__parameters: {...}}}``."""
+    import yaml
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({name: {"ros__parameters": params}
+                                    for name, params in nodes.items()}, sort_keys=False))
+
+
 def run(scenario_path: Path, out: Path, duration: float | None = None,
         control_rate: float = 50.0, executor: str = "events", progress: bool = True,
-        sim_params: dict | None = None) -> tuple[int, dict | None]:
+        sim_params: dict | None = None, agents_per_process: int = 1) -> tuple[int, dict | None]:
     """Launch, supervise and report one run; returns ``(exit code, summary)``."""
     from vtube_agent.controller import ControllerParams, check_tube, swarm_velocities
     from vtube_sim.report import write_report
@@ -219,6 +227,8 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
     duration = scenario.duration if duration is None else duration
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"--duration: must be finite and > 0, got {duration}")
+    if agents_per_process < 1:
+        raise ValueError(f"--agents-per-process: must be >= 1, got {agents_per_process}")
     bag = out / "bag"
     if bag.exists():
         raise ValueError(f"{bag}: already exists; choose a new output directory")
@@ -248,17 +258,30 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
         sup.start("sim", ros_command("vtube_sim.sim_node", "vtube_sim",
                                      {"scenario_file": str(scenario_path), **(sim_params or {})},
                                      ex))
-        for i, name in enumerate(scenario.names):
-            sup.start(name, ros_command("vtube_agent.node", name,
-                                        agent_parameters(scenario, i, control_rate), ex),
+        for group in _groups(scenario.n_agents, agents_per_process):
+            names = [scenario.names[i] for i in group]
+            params_file = out / "params" / f"{names[0]}.yaml"
+            write_params_file(params_file, {scenario.names[i]: agent_parameters(
+                scenario, i, control_rate) for i in group})
+            tail = ["--ros-args", "--params-file", str(params_file)]
+            if len(names) == 1:
+                cmd = [sys.executable, "-m", "vtube_agent.node", *ex, *tail, "-r",
+                       f"__node:={names[0]}"]
+            else:
+                cmd = [sys.executable, "-m", "vtube_agent.container", "--names", *names, *ex,
+                       *tail]
+            sup.start("+".join(names) if len(names) < 4 else f"{names[0]}..{names[-1]}", cmd,
                       critical=False)
+        rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
         monitor = Monitor(scenario)
+        spinner = make_executor(executor)
+        spinner.add_node(monitor)
         start, done_at, last_print = time.monotonic(), None, 0.0
         tty = progress and sys.stderr.isatty()
         print(f"vtube-launch: ROS_DOMAIN_ID={domain}, {scenario.n_agents} agents, logs in "
               f"{out / 'logs'}", file=sys.stderr)
         while not interrupted:
-            monitor.spin(0.05)
+            step_nodes(spinner, [monitor], max_wait=0.05)
             elapsed = time.monotonic() - start
             if done_at is None and monitor.all_passed:
                 done_at = elapsed
@@ -278,7 +301,8 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
         sup.stop([recorder])
     finally:
         if monitor is not None:
-            monitor.close()
+            monitor.destroy_node()
+        rclpy.try_shutdown()
         sup.stop(sup.children)
         signal.signal(signal.SIGINT, previous)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -291,6 +315,7 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
         summary = write_report(bag, out, scenario, extra={
             "crashed": [c.name for c in crashed], "ros_domain_id": domain,
             "executor": executor, "control_rate": control_rate,
+            "agents_per_process": agents_per_process,
             "agent_diagnostics": agent_diagnostics(bag)})
     else:
         print(f"vtube-launch: the recorder left no complete bag in {bag}", file=sys.stderr)
@@ -324,11 +349,15 @@ def main(argv=None) -> int:
     parser.add_argument("--control-rate", type=float, default=50.0,
                         help="agents' control rate [Hz] (default 50)")
     parser.add_argument("--executor", choices=("events", "single"), default="events")
+    parser.add_argument("--agents-per-process", type=int, default=1,
+                        help="host this many agent nodes per process (default 1: one process "
+                             "per agent)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     try:
         code, summary = run(args.scenario, args.out, args.duration, args.control_rate,
-                            args.executor, progress=not args.quiet)
+                            args.executor, progress=not args.quiet,
+                            agents_per_process=args.agents_per_process)
     except (ScenarioError, TubeError, ValueError, RuntimeError) as exc:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2

@@ -13,10 +13,10 @@ import importlib
 import sys
 from pathlib import Path
 
-from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from vtube_msgs_py import qos
-from vtube_msgs_py.node_support import Param, declare, spin_node
+from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
 from vtube_sim.bag import BagError, BagWriter, qos_metadata
 
 PARAMS = [
@@ -26,6 +26,11 @@ PARAMS = [
           "globs of further topics to record when discovery finds them"),
     Param("discovery_period", 0.5, "how often to look for new topics [s]", 0.05, 60.0),
 ]
+
+#: How often pending messages are written [Hz]; queues are deep enough for several periods.
+DRAIN_RATE = 100.0
+#: Queue depth of recorded best-effort pose topics (120 Hz mocap: 0.4 s).
+RECORD_DEPTH = 50
 
 KNOWN = {
     qos.TUBE_TOPIC: "geometry_msgs/msg/PolygonStamped",
@@ -46,11 +51,12 @@ def _profiles(topic: str):
     if topic in (qos.TUBE_TOPIC, qos.MARKERS_TOPIC):
         return qos.TUBE_QOS, qos_metadata(latched=True)
     if topic.endswith("/pose") or topic == qos.POSES_TOPIC:
-        return qos.POSE_QOS, qos_metadata(latched=False, reliable=False, depth=5)
-    return qos.DIAGNOSTICS_QOS, qos_metadata(latched=False)
+        return (QoSProfile(depth=RECORD_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT),
+                qos_metadata(latched=False, reliable=False, depth=5))
+    return QoSProfile(depth=RECORD_DEPTH), qos_metadata(latched=False)
 
 
-class Recorder(Node):
+class Recorder(TickingNode):
     """Records raw messages to an MCAP rosbag2."""
 
     def __init__(self, **kwargs):
@@ -69,13 +75,15 @@ class Recorder(Node):
             topics[qos.cmd_topic(name)] = "geometry_msgs/msg/Twist"
         for topic, msgtype in topics.items():
             self._record(topic, msgtype)
-        self.create_timer(p["discovery_period"], self._discover)
+        self.every(p["discovery_period"], self._discover)
+        # Callbacks are drained at this rate; messages wait in their DDS queues meanwhile.
+        self.every(1.0 / DRAIN_RATE, lambda now: None)
 
     def _record(self, topic: str, msgtype: str) -> None:
         sub_qos, bag_qos = _profiles(topic)
         self.bag.add_topic(topic, msgtype, bag_qos)
         self.counts[topic] = 0
-        self.subs[topic] = self.create_subscription(
+        self.subs[topic] = self.subscribe(
             get_message(msgtype), topic, lambda data, t=topic: self._write(t, data), sub_qos,
             raw=True)
 
@@ -85,7 +93,7 @@ class Recorder(Node):
         self.bag.write_raw(topic, self.get_clock().now().nanoseconds, data)
         self.counts[topic] += 1
 
-    def _discover(self) -> None:
+    def _discover(self, now: float) -> None:
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subs or len(types) != 1:
                 continue

@@ -1,11 +1,12 @@
 """``vtube-sim``: stands in for the drones and the motion capture system.
 
-Room: node. Subscribes every ``/<name>/cmd_vel``; a physics timer at ``physics_rate``
-integrates single integrators (an agent whose command is older than ``cmd_timeout`` gets
-zero velocity, like a drone's offboard failsafe); a mocap timer at ``mocap_rate`` publishes
-every ``/<name>/pose`` (``PoseStamped``, sensor-data QoS, stamped with the capture time) and
-the aggregated ``/vtube/poses`` (``PoseArray``), with optional noise, latency and dropout.
-Physics never publishes. Names and initial positions come from the scenario file.
+Room: node. Subscribes every ``/<name>/cmd_vel``. A job at ``mocap_rate`` first advances
+the physics to now, in steps of at most ``1 / physics_rate``, integrating single
+integrators with the latest commands (an agent whose command is older than ``cmd_timeout``
+gets zero velocity, like a drone's offboard failsafe), then publishes every
+``/<name>/pose`` (``PoseStamped``, sensor-data QoS, stamped with the capture time) and the
+aggregated ``/vtube/poses`` (``PoseArray``), with optional noise, latency and dropout. The
+physics step never publishes. Names and initial positions come from the scenario file.
 """
 
 from __future__ import annotations
@@ -16,13 +17,12 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist
-from rclpy.node import Node
 from std_msgs.msg import Header
 
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import encode_pose_array, encode_pose_stamped
 from vtube_msgs_py.conversions import twist_to_velocity
-from vtube_msgs_py.node_support import Param, declare, spin_node
+from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.kinematics import MocapModel, single_integrator_step
 
@@ -35,11 +35,10 @@ PARAMS = [
     Param("latency", 0.0, "mocap latency [s]", 0.0, 10.0),
     Param("dropout", 0.0, "probability a body is missing from a mocap frame", 0.0, 0.99),
     Param("seed", 0, "random seed of the mocap model", 0, 2**31 - 1),
-    Param("max_step", 0.05, "longest physics step after a stall [s]", 1e-4, 1.0),
 ]
 
 
-class SimNode(Node):
+class SimNode(TickingNode):
     """Single-integrator agents seen through a mocap model."""
 
     def __init__(self, **kwargs):
@@ -56,7 +55,7 @@ class SimNode(Node):
         self.command_time = np.full(m, -np.inf)
         self.rejected = 0
         self.cmd_timeout = p["cmd_timeout"]
-        self.max_step = p["max_step"]
+        self.physics_step = 1.0 / p["physics_rate"]
         self.mocap = MocapModel(p["noise_std"], p["latency"], p["dropout"], p["seed"])
         self.mocap.record(time.monotonic(), self.positions)
         self.clock_offset = time.time() - time.monotonic()
@@ -66,12 +65,11 @@ class SimNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
         for i, name in enumerate(self.names):
-            self.create_subscription(Twist, qos.cmd_topic(name),
-                                     lambda msg, i=i: self._on_cmd(i, msg), qos.CMD_QOS)
+            self.subscribe(Twist, qos.cmd_topic(name), lambda msg, i=i: self._on_cmd(i, msg),
+                           qos.CMD_QOS)
         self.last_physics = time.monotonic()
-        self.create_timer(1.0 / p["physics_rate"], self._on_physics)
-        self.create_timer(1.0 / p["mocap_rate"], self._on_mocap)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.every(1.0 / p["mocap_rate"], self._on_mocap)
+        self.every(1.0, self._publish_diagnostics)
 
     def _on_cmd(self, i: int, msg: Twist) -> None:
         v = twist_to_velocity(msg)
@@ -81,17 +79,21 @@ class SimNode(Node):
         self.commands[i] = v
         self.command_time[i] = time.monotonic()
 
-    def _on_physics(self) -> None:
-        now = time.monotonic()
-        dt = min(now - self.last_physics, self.max_step)
+    def advance(self, now: float) -> None:
+        """Physics: integrate from the last advance to ``now`` [s, monotonic]."""
+        t = self.last_physics
+        while t < now:
+            dt = min(self.physics_step, now - t)
+            fresh = t - self.command_time <= self.cmd_timeout
+            velocities = np.where(fresh[:, None], self.commands, 0.0)
+            self.positions = single_integrator_step(self.positions, velocities, dt)
+            t += dt
         self.last_physics = now
-        fresh = now - self.command_time <= self.cmd_timeout
-        velocities = np.where(fresh[:, None], self.commands, 0.0)
-        self.positions = single_integrator_step(self.positions, velocities, dt)
         self.mocap.record(now, self.positions)
 
-    def _on_mocap(self) -> None:
-        frame = self.mocap.observe(time.monotonic())
+    def _on_mocap(self, now: float) -> None:
+        self.advance(now)
+        frame = self.mocap.observe(now)
         if frame is None:
             return
         capture, positions, visible = frame
@@ -105,7 +107,7 @@ class SimNode(Node):
         self.array_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
                                                  positions[visible]))
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, now: float) -> None:
         stale = time.monotonic() - self.command_time > self.cmd_timeout
         status = DiagnosticStatus(name="vtube_sim", hardware_id="sim")
         if stale.any():

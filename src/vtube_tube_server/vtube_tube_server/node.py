@@ -12,14 +12,13 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PolygonStamped
-from rclpy.node import Node
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from vtube_msgs_py import qos
 from vtube_msgs_py.conversions import tube_to_markers, tube_to_polygon
-from vtube_msgs_py.node_support import Param, declare, spin_node
+from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
 from vtube_msgs_py.scenario import ScenarioError, load_tube
 
 PARAMS = [
@@ -31,7 +30,7 @@ PARAMS = [
 ]
 
 
-class TubeServer(Node):
+class TubeServer(TickingNode):
     """Publishes one validated tube, latched."""
 
     def __init__(self, **kwargs):
@@ -48,7 +47,7 @@ class TubeServer(Node):
         self.last_refusal = ""
         self.reloads = 0
         self._publish()
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.every(1.0, self._publish_diagnostics)
 
     def _load(self):
         tube = load_tube(self.params["tube_file"])
@@ -81,7 +80,7 @@ class TubeServer(Node):
                            f"{self.params['tube_file']}"
         return response
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, now: float) -> None:
         status = DiagnosticStatus(name="vtube_tube_server", hardware_id="tube")
         if self.last_refusal:
             status.level = DiagnosticStatus.WARN

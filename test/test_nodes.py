@@ -1,0 +1,266 @@
+"""The nodes through real DDS (in this process, isolated domain): agent failsafes as seen on
+its topics, live tube updates and a restarted tube server, neighbour discovery, the tube
+server's reload, and the executor's timers and shutdown."""
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
+from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
+from vtube_agent.node import AgentNode
+from vtube_msgs_py import cdr, qos
+from vtube_msgs_py.conversions import polygon_to_tube, tube_to_polygon
+from vtube_msgs_py.node_support import make_executor
+from vtube_msgs_py.tube import Tube
+from vtube_tube_server.node import TubeServer
+
+STRAIGHT = Tube([[0, 2], [10, 2]], [[0, -2], [10, -2]])
+TURNED = Tube([[0, 2], [2, 6]], [[0, -2], [6, 4]])
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ros():
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+class Harness:
+    """A test node that plays mocap and the tube server and listens to an agent."""
+
+    def __init__(self, name="agent_0"):
+        self.node = rclpy.create_node(f"harness_{name}")
+        self.tube_pub = self.node.create_publisher(PolygonStamped, qos.TUBE_TOPIC, qos.TUBE_QOS)
+        self.pose_pub = self.node.create_publisher(PoseStamped, qos.pose_topic(name),
+                                                   qos.POSE_QOS)
+        self.array_pub = self.node.create_publisher(PoseArray, qos.POSES_TOPIC, qos.POSE_QOS)
+        self.cmds, self.diags = [], []
+        self.node.create_subscription(Twist, qos.cmd_topic(name),
+                                      lambda m: self.cmds.append(m), qos.CMD_QOS)
+        self.node.create_subscription(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                                      lambda m: self.diags.extend(
+                                          s for s in m.status if name in s.name), 10)
+        self.nodes = [self.node]
+        self.executor = make_executor("events")
+        self.executor.add_node(self.node)
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def remove(self, node):
+        self.executor.remove_node(node)
+        self.nodes.remove(node)
+        node.destroy_node()
+
+    def pose(self, x, y, frame="world", yaw=0.0):
+        ns = time.time_ns()
+        self.pose_pub.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, frame, x, y,
+                                                      yaw))
+
+    def spin(self, seconds, pose=None):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            if pose is not None:
+                self.pose(*pose)
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def wait_for(self, predicate, timeout=5.0, pose=None):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pose is not None:
+                self.pose(*pose)
+            self.executor.spin_once(timeout_sec=0.01)
+            if predicate():
+                return True
+        return False
+
+    def last_cmd(self):
+        return np.array([self.cmds[-1].linear.x, self.cmds[-1].linear.y])
+
+    def close(self):
+        for n in list(self.nodes):
+            self.executor.remove_node(n)
+            n.destroy_node()
+
+
+def make_agent(name="agent_0", **params):
+    defaults = {"name": name, "safety_radius": 0.3, "avoidance_radius": 0.6, "max_speed": 1.0,
+                "pose_timeout": 0.3, "neighbour_timeout": 0.3}
+    defaults.update(params)
+    return AgentNode(parameter_overrides=[Parameter(k, value=v) for k, v in defaults.items()])
+
+
+@pytest.fixture
+def harness():
+    h = Harness()
+    yield h
+    h.close()
+
+
+def test_agent_hovers_without_tube_then_flies_then_hovers_on_stale_pose(harness):
+    agent = harness.add(make_agent())
+    harness.spin(0.5, pose=(1.0, 0.0))
+    assert harness.cmds and not harness.last_cmd().any(), "no tube yet: zero command"
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+    assert harness.wait_for(lambda: harness.last_cmd()[0] > 0.99, pose=(1.0, 0.0))
+    np.testing.assert_allclose(harness.last_cmd(), [1.0, 0.0], atol=1e-9)
+    harness.spin(0.6)  # no poses any more: older than pose_timeout
+    assert not harness.last_cmd().any()
+    assert harness.wait_for(lambda: any("own pose is" in s.message for s in harness.diags))
+    assert agent.core.tube == STRAIGHT or np.allclose(agent.core.tube.left, STRAIGHT.left)
+
+
+def test_foreign_frame_and_outside_are_reported(harness):
+    harness.add(make_agent())
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+    assert harness.wait_for(lambda: any("frame 'map'" in s.message for s in harness.diags),
+                            timeout=4.0, pose=(1.0, 0.0, "map"))
+    assert not harness.last_cmd().any(), "only foreign-frame poses: still no usable pose"
+    harness.diags.clear()
+    assert harness.wait_for(lambda: any(s.level == b"\x02" and "outside the tube" in s.message
+                                        for s in harness.diags), timeout=4.0, pose=(5.0, 2.5))
+    assert not harness.last_cmd().any()
+
+
+def test_live_tube_update_and_tube_server_restart(harness, tmp_path):
+    straight_file, turned_file = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    straight_file.write_text("left: [[0, 2], [10, 2]]\nright: [[0, -2], [10, -2]]\n")
+    turned_file.write_text("left: [[0, 2], [2, 6]]\nright: [[0, -2], [6, 4]]\n")
+    harness.add(make_agent())
+    server = harness.add(TubeServer(parameter_overrides=[
+        Parameter("tube_file", value=str(straight_file))]))
+    assert harness.wait_for(lambda: harness.cmds and harness.last_cmd()[0] > 0.99,
+                            pose=(3.0, 2.0 - 1.5))
+    harness.remove(server)  # the server goes away: the agent keeps the last tube
+    harness.spin(1.0, pose=(3.0, 0.5))
+    np.testing.assert_allclose(harness.last_cmd(), [1.0, 0.0], atol=1e-6)
+    harness.add(TubeServer(parameter_overrides=[Parameter("tube_file", value=str(turned_file))]))
+    assert harness.wait_for(lambda: harness.last_cmd()[1] > 0.3, pose=(3.0, 0.5))
+
+
+def test_neighbours_from_the_pose_array_push_the_agent_away(harness):
+    harness.add(make_agent())
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+    ns = time.time_ns()
+    array = cdr.encode_pose_array(ns // 10**9, ns % 10**9, "world", [[5.0, 0.0], [5.0, 0.5]])
+    for _ in range(300):
+        harness.pose(5.0, 0.0)
+        harness.array_pub.publish(array)
+        harness.executor.spin_once(timeout_sec=0.01)
+        if harness.cmds and harness.last_cmd()[1] < -0.1:
+            break
+    assert harness.last_cmd()[1] < -0.1, "the neighbour at +0.5 m in y pushes it to -y"
+
+
+def test_neighbours_found_by_topic_discovery(harness):
+    harness.add(make_agent(neighbours="topics", neighbour_pattern="/*/pose",
+                           discovery_period=0.1))
+    other = harness.node.create_publisher(PoseStamped, "/other/pose", qos.POSE_QOS)
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+    found = False
+    for _ in range(400):
+        ns = time.time_ns()
+        harness.pose(5.0, 0.0)
+        other.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world", 5.0, 0.5))
+        harness.executor.spin_once(timeout_sec=0.01)
+        if harness.cmds and harness.last_cmd()[1] < -0.1:
+            found = True
+            break
+    assert found
+
+
+def test_body_mode_command(harness):
+    harness.add(make_agent(cmd_mode="body", body_scale=0.5))
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+    assert harness.wait_for(lambda: harness.cmds and abs(harness.last_cmd()[1] + 0.5) < 1e-6,
+                            pose=(1.0, 0.0, "world", np.pi / 2))
+    assert abs(harness.last_cmd()[0]) < 1e-6
+
+
+def test_tube_server_reload_refuses_a_bad_file_and_keeps_the_tube(harness, tmp_path):
+    tube_file = tmp_path / "t.yaml"
+    tube_file.write_text("left: [[0, 2], [10, 2]]\nright: [[0, -2], [10, -2]]\n")
+    harness.add(TubeServer(parameter_overrides=[Parameter("tube_file", value=str(tube_file))]))
+    client = harness.node.create_client(Trigger, "/vtube_tube_server/reload")
+    assert client.wait_for_service(timeout_sec=5.0)
+    tube_file.write_text("left: [[0, 2], [10, 2]]\nright: [[0, -2], [10, 2]]\n")
+    future = client.call_async(Trigger.Request())
+    assert harness.wait_for(future.done)
+    assert not future.result().success
+    assert "section 1: zero width" in future.result().message
+    got = []
+    late = harness.node.create_subscription(PolygonStamped, qos.TUBE_TOPIC,
+                                            lambda m: got.append(m), qos.TUBE_QOS)
+    assert harness.wait_for(lambda: got)
+    assert polygon_to_tube(got[-1]) == STRAIGHT, "a late joiner still gets the previous tube"
+    tube_file.write_text("left: [[0, 2], [2, 6]]\nright: [[0, -2], [6, 4]]\n")
+    future = client.call_async(Trigger.Request())
+    assert harness.wait_for(future.done) and future.result().success
+    assert harness.wait_for(lambda: polygon_to_tube(got[-1]) == TURNED)
+    harness.node.destroy_subscription(late)
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "cannot read"),
+    ("left: [[0, 2], [10, 2]]\nright: [[0, -2], [10, 2]]\n", "section 1: zero width"),
+    ("left: [[0, 2]]\nright: [[0, -2]]\n", "needs at least two cross-sections"),
+])
+def test_tube_server_rejects_bad_files_at_start(tmp_path, content, message):
+    path = tmp_path / "t.yaml"
+    if content is not None:
+        path.write_text(content)
+    res = subprocess.run([sys.executable, "-m", "vtube_tube_server.node", "--ros-args", "-p",
+                          f"tube_file:={path}"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in res.stderr
+
+
+def test_agent_rejects_bad_parameters_at_start():
+    res = subprocess.run([sys.executable, "-m", "vtube_agent.node", "--ros-args", "-p",
+                          "safety_radius:=0.9", "-p", "avoidance_radius:=0.5"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "must be greater than safety_radius" in res.stderr
+    res = subprocess.run([sys.executable, "-m", "vtube_agent.node", "--ros-args", "-p",
+                          "cmd_mode:=ned"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "cmd_mode: must be one of" in res.stderr
+    res = subprocess.run([sys.executable, "-m", "vtube_agent.node", "--ros-args", "-p",
+                          "control_rate:=-5.0"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "control_rate" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("executor", ["events", "single"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_node_timers_run_and_signals_stop_it_cleanly(tmp_path, executor, sig):
+    """The agent node's 50 Hz timer keeps its rate under our spin loop, and SIGINT or SIGTERM
+    ends the process with exit code 0 within a second."""
+    harness = Harness("agent_9")
+    proc = subprocess.Popen([sys.executable, "-m", "vtube_agent.node", "--executor", executor,
+                             "--ros-args", "-p", "name:=agent_9"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert harness.wait_for(lambda: len(harness.cmds) >= 5, timeout=30.0)
+        first, start = len(harness.cmds), time.monotonic()
+        harness.spin(1.0)
+        rate = (len(harness.cmds) - first) / (time.monotonic() - start)
+        assert 40.0 < rate < 60.0
+        proc.send_signal(sig)
+        begin = time.monotonic()
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+        assert time.monotonic() - begin < 2.0
+        assert "Traceback" not in err and "Exception" not in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        harness.close()
