@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from vtube_agent.agent_core import ERROR, OK, REJECT_MEMORY, WARN, AgentConfig, AgentCore
 from vtube_agent.controller import ControllerParams, velocity_command
 from vtube_msgs_py.tube import Tube

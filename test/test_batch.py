@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 import yaml
+from judge import judge_bag
 
 from vtube_msgs_py.scenario import load_scenario
-from vtube_sim.bag import read_trajectories
 from vtube_sim.batch import simulate
 
 PAPER = load_scenario("config/paper_sim.yaml")
@@ -23,43 +23,24 @@ def paper_run(tmp_path_factory):
     return out, summary
 
 
-def _segment_distance(p, a, b):
-    ab = b - a
-    lam = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
-    return np.linalg.norm(p - (a + lam[:, None] * ab), axis=1)
-
-
 def test_paper_scenario_passes_safely_judged_from_the_bag(paper_run):
     out, _ = paper_run
-    traj = read_trajectories(out / "bag")
+    traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
     assert traj.names == list(PAPER.names)
     times = traj.times[traj.names[0]]
     assert all(np.array_equal(traj.times[n], times) for n in traj.names)
     assert np.median(np.diff(times)) == pytest.approx(0.01)  # 100 Hz poses
-    pos = np.stack([traj.positions[n] for n in traj.names], axis=1)  # (T, M, 2)
-    np.testing.assert_allclose(pos[0], PAPER.positions)
-    tube = traj.tube
-    t_n = tube.forward_normals[-1]
-    crossed = pos @ t_n >= t_n @ tube.left[-1]
-    passed = np.logical_or.accumulate(crossed, axis=0)
-    assert passed[-1].all(), "every one of the 20 agents crosses the finishing line"
-    legs = [(tube.left[q], tube.left[q + 1]) for q in range(tube.n_quads)]
-    legs += [(tube.right[q], tube.right[q + 1]) for q in range(tube.n_quads)]
-    min_pair, min_boundary = np.inf, np.inf
-    for k in range(len(times)):
-        inside = pos[k, ~passed[k]]
-        if len(inside) >= 2:
-            d = np.linalg.norm(inside[:, None] - inside[None], axis=2)
-            min_pair = min(min_pair, d[np.triu_indices(len(inside), 1)].min())
-        if len(inside):
-            min_boundary = min(min_boundary, min(_segment_distance(inside, a, b).min()
-                                                 for a, b in legs))
+    np.testing.assert_allclose(np.stack([traj.positions[n][0] for n in traj.names]),
+                               PAPER.positions)
+    assert passed.all(), "every one of the 20 agents crosses the finishing line"
     assert min_pair > 2 * PAPER.safety_radius
     assert min_boundary > PAPER.safety_radius
     # The 3.0 m/s group starts last and overtakes: some fast agent finishes before a slow one.
-    first_pass = passed.argmax(axis=0)
+    t_n, line = traj.tube.forward_normals[-1], traj.tube.forward_normals[-1] @ traj.tube.left[-1]
+    first = np.array([traj.times[n][np.argmax(traj.positions[n] @ t_n >= line)]
+                      for n in traj.names])
     fast, slow = PAPER.max_speeds == 3.0, PAPER.max_speeds == 0.9
-    assert first_pass[fast].min() < first_pass[slow].max()
+    assert first[fast].min() < first[slow].max()
 
 
 def test_summary_and_figures(paper_run):

@@ -14,10 +14,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
+
 from vtube_agent.node import AgentNode
 from vtube_msgs_py import cdr, qos
 from vtube_msgs_py.conversions import polygon_to_tube, tube_to_polygon
-from vtube_msgs_py.node_support import make_executor
+from vtube_msgs_py.node_support import make_executor, step_nodes
 from vtube_msgs_py.tube import Tube
 from vtube_tube_server.node import TubeServer
 
@@ -71,17 +72,21 @@ class Harness:
         while time.monotonic() < end:
             if pose is not None:
                 self.pose(*pose)
-            self.executor.spin_once(timeout_sec=0.01)
+            self.step()
 
     def wait_for(self, predicate, timeout=5.0, pose=None):
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if pose is not None:
                 self.pose(*pose)
-            self.executor.spin_once(timeout_sec=0.01)
+            self.step()
             if predicate():
                 return True
         return False
+
+    def step(self):
+        """One turn of the nodes' spin loop (callbacks, then due periodic jobs)."""
+        step_nodes(self.executor, self.nodes, max_wait=0.005)
 
     def last_cmd(self):
         return np.array([self.cmds[-1].linear.x, self.cmds[-1].linear.y])
@@ -138,13 +143,15 @@ def test_live_tube_update_and_tube_server_restart(harness, tmp_path):
     harness.add(make_agent())
     server = harness.add(TubeServer(parameter_overrides=[
         Parameter("tube_file", value=str(straight_file))]))
+    # (2, 1) is inside both tubes: the commands differ only by the tube in use.
     assert harness.wait_for(lambda: harness.cmds and harness.last_cmd()[0] > 0.99,
-                            pose=(3.0, 2.0 - 1.5))
+                            pose=(2.0, 1.0))
     harness.remove(server)  # the server goes away: the agent keeps the last tube
-    harness.spin(1.0, pose=(3.0, 0.5))
+    harness.spin(1.0, pose=(2.0, 1.0))
     np.testing.assert_allclose(harness.last_cmd(), [1.0, 0.0], atol=1e-6)
     harness.add(TubeServer(parameter_overrides=[Parameter("tube_file", value=str(turned_file))]))
-    assert harness.wait_for(lambda: harness.last_cmd()[1] > 0.3, pose=(3.0, 0.5))
+    assert harness.wait_for(lambda: harness.last_cmd()[1] > 0.8, pose=(2.0, 1.0))
+    np.testing.assert_allclose(harness.last_cmd(), TURNED.forward_normals[1], atol=1e-6)
 
 
 def test_neighbours_from_the_pose_array_push_the_agent_away(harness):
@@ -155,7 +162,7 @@ def test_neighbours_from_the_pose_array_push_the_agent_away(harness):
     for _ in range(300):
         harness.pose(5.0, 0.0)
         harness.array_pub.publish(array)
-        harness.executor.spin_once(timeout_sec=0.01)
+        harness.step()
         if harness.cmds and harness.last_cmd()[1] < -0.1:
             break
     assert harness.last_cmd()[1] < -0.1, "the neighbour at +0.5 m in y pushes it to -y"
@@ -171,7 +178,7 @@ def test_neighbours_found_by_topic_discovery(harness):
         ns = time.time_ns()
         harness.pose(5.0, 0.0)
         other.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world", 5.0, 0.5))
-        harness.executor.spin_once(timeout_sec=0.01)
+        harness.step()
         if harness.cmds and harness.last_cmd()[1] < -0.1:
             found = True
             break

@@ -187,6 +187,13 @@ class AgentCore:
 
     def step(self, now: float) -> Step:
         """The command for this instant ``now`` [s, same clock as the receive times]."""
+        result = self._step(now)
+        if self.last_reject is not None and now - self.last_reject[1] <= REJECT_MEMORY:
+            result.level = max(result.level, WARN)
+            result.message = f"{result.message}; ignored input: {self.last_reject[0]}"
+        return result
+
+    def _step(self, now: float) -> Step:
         if self.tube is None:
             return self._hover(WARN, "hovering: no tube received yet")
         if self.own is None:
@@ -207,18 +214,15 @@ class AgentCore:
                 return self._hover(OK, f"arrived: hovering {past:.2f} m past the finishing "
                                        f"line", **info)
             velocity = self.config.max_speed * t_n
-            level, message = OK, "arrived: leaving the tube along t_c,N"
+            message = "arrived: leaving the tube along t_c,N"
         elif not tube.contains(p[None])[0]:
             clearance = float(tube.boundary_distance(p[None])[0])
             return self._hover(ERROR, f"hovering: outside the tube at ({p[0]:.3f}, {p[1]:.3f}),"
                                       f" {-clearance:.3f} m beyond its boundary", **info)
         else:
             velocity = velocity_command(tube, self.params, p, self.config.max_speed, others)
-            level, message = OK, f"flying in quadrangle {q}"
-        if self.last_reject is not None and now - self.last_reject[1] <= REJECT_MEMORY:
-            level = max(level, WARN)
-            message = f"{message}; ignored input: {self.last_reject[0]}"
-        return Step(velocity, self.output(velocity), level, message, **info)
+            message = f"flying in quadrangle {q}"
+        return Step(velocity, self.output(velocity), OK, message, **info)
 
     def output(self, velocity: np.ndarray) -> np.ndarray:
         """The command to publish for a tube-frame velocity, per ``cmd_mode``."""

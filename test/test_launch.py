@@ -1,0 +1,186 @@
+"""End to end through real DDS with the launcher (the lab scenario, 4 agent processes),
+judged from the recorded bag; a killed agent; the recorder's bag after SIGTERM; Ctrl-C;
+and the colcon build of src/ into a ROS 2 workspace layout."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from judge import judge_bag
+from vtube_msgs_py.scenario import load_scenario
+from vtube_sim.bag import read_trajectories
+from vtube_sim.launch import pick_domain_id, ros_environment
+
+LAB = load_scenario("config/paper_lab.yaml")
+LAUNCH = [sys.executable, "-m", "vtube_sim.launch"]
+
+
+def _children(pid):
+    """Direct children of a process: (pid, command line)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid:
+            found.append((int(entry.name), cmd))
+    return found
+
+
+@pytest.fixture(scope="module")
+def lab_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lab") / "run"
+    res = subprocess.run([*LAUNCH, str(Path("config/paper_lab.yaml")), "--out", str(out),
+                          "--quiet"], capture_output=True, text=True, timeout=300)
+    return out, res
+
+
+def test_lab_scenario_through_dds_is_complete_and_safe(lab_run):
+    out, res = lab_run
+    assert res.returncode == 0, res.stderr
+    traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
+    assert traj.names == list(LAB.names)
+    assert passed.all()
+    assert min_pair > 2 * LAB.safety_radius
+    assert min_boundary > LAB.safety_radius
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["all_passed"] and summary["crashed"] == []
+    for name in ("snapshots.png", "distances.png"):
+        assert (out / name).stat().st_size > 10_000
+    logs = sorted(p.name for p in (out / "logs").iterdir())
+    assert logs == sorted([f"{n}.log" for n in LAB.names]
+                          + ["recorder.log", "sim.log", "tube_server.log"])
+    # Every agent reported on /diagnostics and held its 50 Hz rate.
+    diags = summary["agent_diagnostics"]
+    assert sorted(diags) == sorted(LAB.names)
+    for values in diags.values():
+        assert 19.0 < float(values["control_period_median_ms"]) < 21.0
+
+
+def test_bag_holds_every_vtube_topic(lab_run):
+    out, _ = lab_run
+    import yaml
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())
+    topics = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
+    assert topics["/vtube/tube"] >= 1 and topics["/vtube/tube_markers"] >= 1
+    assert topics["/vtube/poses"] > 500 and topics["/diagnostics"] > 10
+    for name in LAB.names:
+        assert topics[f"/{name}/pose"] > 500 and topics[f"/{name}/cmd_vel"] > 200
+
+
+def test_killed_agent_the_others_go_on_and_the_sim_holds_it(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
+                             "--duration", "30"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        victim = None
+        deadline = time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline:
+            victim = next((pid for pid, cmd in _children(proc.pid)
+                           if "vtube_agent.node" in cmd and "__node:=agent_2" in cmd), None)
+            time.sleep(0.2)
+        assert victim is not None
+        time.sleep(8.0)  # let it fly a while first
+        os.kill(victim, signal.SIGKILL)
+        killed_at = time.time()
+        out_text, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, err
+    assert "agent_2 crashed" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["crashed"] == ["agent_2"]
+    assert summary["pass_times"]["agent_2"] is None
+    assert all(summary["pass_times"][n] is not None for n in ("agent_0", "agent_1", "agent_3"))
+    traj = read_trajectories(out / "bag")
+    times = traj.times["agent_2"] + traj.t0
+    after = traj.positions["agent_2"][times > killed_at + 0.5]
+    before = traj.positions["agent_2"][times < killed_at - 1.0]
+    assert len(after) > 100
+    assert np.ptp(after, axis=0).max() < 1e-9, "the sim holds a silent agent still"
+    assert np.linalg.norm(before[-1] - before[0]) > 0.5, "it had been flying"
+    assert _children(proc.pid) == []
+
+
+def test_ctrl_c_stops_everything_and_keeps_a_complete_bag(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(10.0)
+    kids = [pid for pid, _ in _children(proc.pid)]
+    assert len(kids) == 3 + LAB.n_agents
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    for pid in kids:
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(
+            f"/proc/{pid}/status").read_text().lower()
+    traj = read_trajectories(out / "bag")
+    assert sorted(traj.names) == sorted(LAB.names)
+    assert (out / "summary.json").exists()
+
+
+def test_recorder_bag_is_readable_after_sigterm(tmp_path):
+    env = ros_environment(pick_domain_id())
+    bag = tmp_path / "bag"
+    rec = subprocess.Popen([sys.executable, "-m", "vtube_sim.recorder", "--ros-args", "-p",
+                            f"out:={bag}", "-p", "agents:=[agent_0,agent_1,agent_2,agent_3]"],
+                           env=env, stderr=subprocess.PIPE, text=True)
+    sim = subprocess.Popen([sys.executable, "-m", "vtube_sim.sim_node", "--ros-args", "-p",
+                            "scenario_file:=config/paper_lab.yaml"], env=env)
+    server = subprocess.Popen([sys.executable, "-m", "vtube_tube_server.node", "--ros-args",
+                               "-p", "tube_file:=config/paper_lab.yaml"], env=env)
+    try:
+        time.sleep(6.0)
+        rec.send_signal(signal.SIGTERM)
+        _, err = rec.communicate(timeout=30)
+        assert rec.returncode == 0, err
+    finally:
+        for p in (sim, server, rec):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(timeout=30)
+    traj = read_trajectories(bag)
+    assert traj.names == list(LAB.names)
+    assert all(len(traj.times[n]) > 100 for n in traj.names)
+    np.testing.assert_allclose(traj.positions["agent_0"][0], LAB.positions[0])
+
+
+def test_colcon_builds_a_ros2_workspace(tmp_path):
+    colcon = shutil.which("colcon", path=os.path.dirname(sys.executable))
+    assert colcon, "colcon-common-extensions is part of the README's set-up"
+    res = subprocess.run([colcon, "--log-base", str(tmp_path / "log"), "build",
+                          "--base-paths", "src", "--build-base", str(tmp_path / "build"),
+                          "--install-base", str(tmp_path / "install")],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    install = tmp_path / "install"
+    expected = {
+        "vtube_msgs_py": [],
+        "vtube_agent": ["vtube-agent", "vtube-agent-container"],
+        "vtube_tube_server": ["vtube-tube-server"],
+        "vtube_sim": ["vtube-sim", "vtube-record", "vtube-launch", "vtube-batch",
+                      "vtube-report"],
+    }
+    for package, executables in expected.items():
+        prefix = install / package
+        assert (prefix / "share/ament_index/resource_index/packages" / package).exists()
+        assert (prefix / "share" / package / "package.xml").exists()
+        for exe in executables:
+            path = prefix / "lib" / package / exe
+            assert path.exists() and os.access(path, os.X_OK), path
