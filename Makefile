@@ -4,9 +4,12 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.vtube-installed
 PACKAGES := src/vtube_msgs_py src/vtube_agent src/vtube_tube_server src/vtube_sim
 DEMO_OUT ?= runs/demo
+# Five agent nodes per process: on 2 cores, 20 agent processes saturate the CPU and the run
+# is no longer safe (README, Speed). Use DEMO_FLAGS= for one process per agent.
+DEMO_FLAGS ?= --agents-per-process 5
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: setup demo batch-demo test lint bench clean
+.PHONY: setup demo test lint bench bench-graph clean
 
 setup: $(STAMP)
 
@@ -20,7 +23,7 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xm
 # A previous demo run is kept, renamed with its time, never overwritten.
 demo: setup
 	@if [ -e $(DEMO_OUT) ]; then mv $(DEMO_OUT) $(DEMO_OUT).$$(date -r $(DEMO_OUT) +%Y%m%d-%H%M%S); fi
-	$(VENV)/bin/vtube-batch config/paper_sim.yaml --out $(DEMO_OUT)
+	$(VENV)/bin/vtube-launch config/paper_sim.yaml --out $(DEMO_OUT) $(DEMO_FLAGS)
 	@echo "bag: $(DEMO_OUT)/bag  summary: $(DEMO_OUT)/summary.json  figures: $(DEMO_OUT)/snapshots.png $(DEMO_OUT)/distances.png"
 
 test: setup
@@ -31,6 +34,9 @@ lint: setup
 
 bench: setup
 	$(PY) test/bench/bench_core.py
+
+bench-graph: setup
+	$(PY) test/bench/bench_graph.py
 
 clean:
 	rm -rf build install log .pytest_cache

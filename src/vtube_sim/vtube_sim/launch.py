@@ -37,6 +37,8 @@ from vtube_msgs_py.tube import TubeError
 FINISH_MARGIN = 1.0
 #: How long a child may take to exit after SIGINT, and after SIGTERM [s].
 GRACE = 5.0
+#: CPU use is reported from this long after the start on (start-up excluded) [s].
+STEADY_AFTER = 10.0
 #: Time given to the recorder to discover the graph before the others start [s].
 RECORDER_HEAD_START = 1.5
 
@@ -146,6 +148,35 @@ class Supervisor:
     def crashed(self) -> list[Child]:
         return [c for c in self.children if c.crashed()]
 
+    def cpu_seconds(self) -> dict:
+        """CPU time used so far by each live child [s], from /proc."""
+        ticks = os.sysconf("SC_CLK_TCK")
+        out = {}
+        for c in self.children:
+            try:
+                fields = Path(f"/proc/{c.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            out[c.name] = (int(fields[11]) + int(fields[12])) / ticks
+        return out
+
+    def usage(self, since: dict, wall: float) -> dict:
+        """Per live child: CPU since the ``since`` snapshot as a share of one core over
+        ``wall`` seconds [%], and peak resident memory [MiB]."""
+        out = {}
+        for name, cpu in self.cpu_seconds().items():
+            child = next(c for c in self.children if c.name == name)
+            try:
+                status = Path(f"/proc/{child.process.pid}/status").read_text()
+            except OSError:
+                continue
+            hwm = next((int(line.split()[1]) for line in status.splitlines()
+                        if line.startswith("VmHWM:")), 0)
+            out[name] = {"cpu_percent": round(100.0 * (cpu - since.get(name, 0.0))
+                                              / max(wall, 1e-9), 2),
+                         "peak_rss_mib": round(hwm / 1024.0, 1)}
+        return out
+
 
 class Monitor(TickingNode):
     """Watches ``/vtube/poses`` from the launcher process for the progress line; the latest
@@ -247,7 +278,7 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
 
     signal.signal(signal.SIGINT, on_sigint)
     signal.signal(signal.SIGTERM, on_sigint)
-    monitor, crashed = None, []
+    monitor, crashed, usage = None, [], {}
     try:
         recorder = sup.start("recorder", ros_command(
             "vtube_sim.recorder", "vtube_recorder",
@@ -277,12 +308,15 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
         spinner = make_executor(executor)
         spinner.add_node(monitor)
         start, done_at, last_print = time.monotonic(), None, 0.0
+        snapshot, snapshot_at = {}, start
         tty = progress and sys.stderr.isatty()
         print(f"vtube-launch: ROS_DOMAIN_ID={domain}, {scenario.n_agents} agents, logs in "
               f"{out / 'logs'}", file=sys.stderr)
         while not interrupted:
             step_nodes(spinner, [monitor], max_wait=0.05)
             elapsed = time.monotonic() - start
+            if not snapshot and elapsed >= STEADY_AFTER:
+                snapshot, snapshot_at = sup.cpu_seconds(), time.monotonic()
             if done_at is None and monitor.all_passed:
                 done_at = elapsed
             if (done_at is not None and elapsed >= done_at + FINISH_MARGIN) \
@@ -297,6 +331,7 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
         if progress:
             print(monitor.line(time.monotonic() - start), file=sys.stderr)
         crashed = sup.crashed()
+        usage = sup.usage(snapshot, time.monotonic() - snapshot_at)
         sup.stop([c for c in sup.children if c is not recorder])
         sup.stop([recorder])
     finally:
@@ -315,7 +350,7 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
         summary = write_report(bag, out, scenario, extra={
             "crashed": [c.name for c in crashed], "ros_domain_id": domain,
             "executor": executor, "control_rate": control_rate,
-            "agents_per_process": agents_per_process,
+            "agents_per_process": agents_per_process, "process_usage": usage,
             "agent_diagnostics": agent_diagnostics(bag)})
     else:
         print(f"vtube-launch: the recorder left no complete bag in {bag}", file=sys.stderr)
