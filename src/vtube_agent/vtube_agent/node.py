@@ -114,10 +114,7 @@ class AgentNode(TickingNode):
         self.last_tick = None
         self.last_step = None
         self.tube_error = None
-        # The control job runs on the first own pose of each control period (or, without
-        # poses, half a period late, to publish the hover command).
-        self.pose_arrived = False
-        self.every(1.0 / p["control_rate"], self._on_control, trigger=lambda: self.pose_arrived)
+        self.every(1.0 / p["control_rate"], self._on_control)
         self.every(1.0, self._publish_diagnostics)
 
     # ------------------------------------------------------------------ callbacks
@@ -137,7 +134,6 @@ class AgentNode(TickingNode):
             self.core.reject(f"own pose: {exc}", now)
             return
         self.core.on_own_pose(position, yaw, frame, sec + 1e-9 * nanosec, now)
-        self.pose_arrived = True
 
     def _on_pose_array(self, data: bytes) -> None:
         now = time.monotonic()
@@ -168,7 +164,6 @@ class AgentNode(TickingNode):
                 qos.POSE_QOS, raw=True)
 
     def _on_control(self, now: float) -> None:
-        self.pose_arrived = False
         if self.last_tick is not None:
             self.periods.append(now - self.last_tick)
         self.last_tick = now

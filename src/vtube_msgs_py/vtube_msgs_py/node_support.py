@@ -63,10 +63,9 @@ class TickingNode(Node):
     On this 2-core machine every wake-up of a Python process costs 0.1 to 0.5 ms (measured:
     an idle node with one 50 Hz rclpy timer uses 1 to 1.5 % of a core more than without it),
     and with one wake-up per message an agent receiving two 120 Hz pose topics used 7 % of a
-    core, 20 agents saturating both cores. The loop (:func:`step_nodes`) instead waits
-    until the next periodic job may run, runs every pending callback in one go, then the
-    job: a few wake-ups per period, whatever the message rates. A job may wait for input
-    (``trigger``) so that it acts within a millisecond of a pose arriving. Callbacks still
+    core, 20 agents saturating both cores. The loop (:func:`step_nodes`) instead sleeps
+    until the next periodic job is due, runs every pending callback in one go, then the job:
+    a handful of wake-ups per control period, whatever the message rates. Callbacks still
     only cache; jobs compute.
     """
 
@@ -75,15 +74,9 @@ class TickingNode(Node):
         self.activity = 0
         self._jobs = []
 
-    def every(self, period: float, job, trigger=None) -> None:
-        """Run ``job(now)`` every ``period`` seconds [s], monotonic clock, on average.
-
-        With ``trigger`` (a callable returning True once fresh input has arrived, e.g. a
-        pose), the job runs as soon as the trigger is set within half a period of its due
-        time, so that it acts on input the moment it arrives, and at the latest half a period
-        late without input (a watchdog). Its due time still advances by whole periods.
-        """
-        self._jobs.append([period, job, time.monotonic() + period, trigger])
+    def every(self, period: float, job) -> None:
+        """Run ``job(now)`` every ``period`` seconds [s], monotonic clock."""
+        self._jobs.append([period, job, time.monotonic() + period])
 
     def subscribe(self, msg_type, topic: str, callback, qos_profile, **kwargs):
         """``create_subscription`` whose callback also counts as activity (see drain)."""
@@ -92,40 +85,25 @@ class TickingNode(Node):
             callback(msg)
         return self.create_subscription(msg_type, topic, counted, qos_profile, **kwargs)
 
-    @property
-    def wakes_on_input(self) -> bool:
-        """Whether a job waits for input, so the loop must wake on messages."""
-        return any(j[3] is not None for j in self._jobs)
-
     def next_due(self) -> float:
-        """Earliest time a job may run [s, monotonic]."""
-        return min((j[2] - 0.5 * j[0] if j[3] is not None else j[2] for j in self._jobs),
-                   default=math.inf)
+        return min((j[2] for j in self._jobs), default=math.inf)
 
     def run_due(self, now: float) -> None:
         for job in self._jobs:
-            period, fn, due, trigger = job
-            if trigger is not None:
-                ready = (now >= due - 0.5 * period and trigger()) or now >= due + 0.5 * period
-            else:
-                ready = now >= due
-            if ready:
-                fn(now)
+            if now >= job[2]:
+                job[1](now)
                 # Fell more than a period behind: skip ahead rather than burst.
-                job[2] = due + period if now - due < period else now + period
+                job[2] = job[2] + job[0] if now - job[2] < job[0] else now + job[0]
 
 
 def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT) -> None:
-    """One turn of the spin loop: wait until the earliest job may run (at most max_wait;
-    woken early by a message only if a job waits for input), run every pending callback,
-    then every job that is ready."""
+    """One turn of the spin loop: sleep until the earliest job is due (at most max_wait),
+    run every pending callback, then every due job."""
     ticking = [n for n in nodes if isinstance(n, TickingNode)]
     now = time.monotonic()
     due = min((n.next_due() for n in ticking), default=math.inf)
     wait = min(max(due - now, 0.0), max_wait)
-    if any(n.wakes_on_input for n in ticking):
-        executor.spin_once(timeout_sec=wait)
-    elif wait > 0:
+    if wait > 0:
         time.sleep(wait)
     idle = 0
     for _ in range(MAX_DRAIN):

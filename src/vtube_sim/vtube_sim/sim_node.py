@@ -1,12 +1,12 @@
 """``vtube-sim``: stands in for the drones and the motion capture system.
 
-Room: node. Subscribes every ``/<name>/cmd_vel``. A job at ``physics_rate`` advances the
-physics to now, integrating single integrators with the latest commands (an agent whose
-command is older than ``cmd_timeout`` gets zero velocity, like a drone's offboard
-failsafe); a job at ``mocap_rate`` advances it too and publishes every ``/<name>/pose``
-(``PoseStamped``, sensor-data QoS, stamped with the capture time) and the aggregated
-``/vtube/poses`` (``PoseArray``), with optional noise, latency and dropout. The physics step
-never publishes. Names and initial positions come from the scenario file.
+Room: node. Subscribes every ``/<name>/cmd_vel``. A job at ``mocap_rate`` first advances
+the physics to now, in steps of at most ``1 / physics_rate``, integrating single
+integrators with the latest commands (an agent whose command is older than ``cmd_timeout``
+gets zero velocity, like a drone's offboard failsafe), then publishes every
+``/<name>/pose`` (``PoseStamped``, sensor-data QoS, stamped with the capture time) and the
+aggregated ``/vtube/poses`` (``PoseArray``), with optional noise, latency and dropout. The
+physics step never publishes. Names and initial positions come from the scenario file.
 """
 
 from __future__ import annotations
@@ -68,8 +68,6 @@ class SimNode(TickingNode):
             self.subscribe(Twist, qos.cmd_topic(name), lambda msg, i=i: self._on_cmd(i, msg),
                            qos.CMD_QOS)
         self.last_physics = time.monotonic()
-        # Commands are drained and integrated at physics_rate, poses published at mocap_rate.
-        self.every(self.physics_step, self.advance)
         self.every(1.0 / p["mocap_rate"], self._on_mocap)
         self.every(1.0, self._publish_diagnostics)
 
