@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from judge import judge_bag
+
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.bag import read_trajectories
 from vtube_sim.launch import pick_domain_id, ros_environment

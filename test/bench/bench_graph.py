@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
 from vtube_sim.launch import run
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -19,16 +19,14 @@ import time
 from collections import deque
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
-from rclpy.node import Node
-from std_msgs.msg import Header
 
-from vtube_agent.agent_core import CMD_MODES, AgentConfig, AgentCore
+from vtube_agent.agent_core import CMD_MODES, WARN, AgentConfig, AgentCore
 from vtube_agent.controller import LAWS, ControllerParams
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_pose_array, decode_pose_stamped
-from vtube_msgs_py.conversions import polygon_to_tube, velocity_to_twist
+from vtube_msgs_py.conversions import diagnostics, polygon_to_tube, velocity_to_twist
 from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
 from vtube_msgs_py.tube import TubeError
 
@@ -126,14 +124,18 @@ class AgentNode(TickingNode):
             self.tube_error = str(exc)
 
     # Poses arrive raw (CDR bytes) and are decoded with numpy: see vtube_msgs_py.cdr.
+    def _decode_pose(self, data: bytes, what: str, now: float):
+        try:
+            return decode_pose_stamped(data)
+        except ValueError as exc:
+            self.core.reject(f"{what}: {exc}", now)
+            return None
+
     def _on_own_pose(self, data: bytes) -> None:
         now = time.monotonic()
-        try:
-            sec, nanosec, frame, position, yaw = decode_pose_stamped(data)
-        except ValueError as exc:
-            self.core.reject(f"own pose: {exc}", now)
-            return
-        self.core.on_own_pose(position, yaw, frame, sec + 1e-9 * nanosec, now)
+        if (pose := self._decode_pose(data, "own pose", now)) is not None:
+            sec, nanosec, frame, position, yaw = pose
+            self.core.on_own_pose(position, yaw, frame, sec + 1e-9 * nanosec, now)
 
     def _on_pose_array(self, data: bytes) -> None:
         now = time.monotonic()
@@ -146,12 +148,8 @@ class AgentNode(TickingNode):
 
     def _on_neighbour_pose(self, key: str, data: bytes) -> None:
         now = time.monotonic()
-        try:
-            _, _, frame, position, _ = decode_pose_stamped(data)
-        except ValueError as exc:
-            self.core.reject(f"{key}: {exc}", now)
-            return
-        self.core.on_neighbour_pose(key, position, frame, now)
+        if (pose := self._decode_pose(data, key, now)) is not None:
+            self.core.on_neighbour_pose(key, pose[3], pose[2], now)
 
     def _discover(self, now: float) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -176,15 +174,9 @@ class AgentNode(TickingNode):
 
     def _publish_diagnostics(self, now: float) -> None:
         step = self.last_step
-        status = DiagnosticStatus(name=f"vtube_agent: {self.agent_name}",
-                                  hardware_id=self.agent_name)
-        if step is None:
-            status.level, status.message = DiagnosticStatus.WARN, "starting"
-        else:
-            status.level, status.message = bytes([step.level]), step.message
+        level, message = (WARN, "starting") if step is None else (step.level, step.message)
         if self.tube_error:
-            status.level = DiagnosticStatus.WARN
-            status.message += f"; rejected tube: {self.tube_error}"
+            level, message = max(level, WARN), f"{message}; rejected tube: {self.tube_error}"
         values = {
             "quadrangle": step.quadrangle if step else 0,
             "neighbours": step.neighbours if step else 0,
@@ -195,16 +187,13 @@ class AgentNode(TickingNode):
             "stamp_to_command_p99_ms": _ms(self.latencies, 99),
             "compute_median_ms": _ms(self.compute, 50),
         }
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        self.diag_pub.publish(DiagnosticArray(header=_header(self), status=[status]))
+        self.diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
+                                          f"vtube_agent: {self.agent_name}", self.agent_name,
+                                          level, message, values))
 
 
 def _ms(values, percentile: float) -> str:
     return f"{np.percentile(values, percentile) * 1e3:.3f}" if values else "nan"
-
-
-def _header(node: Node) -> Header:
-    return Header(stamp=node.get_clock().now().to_msg())
 
 
 def main(args=None) -> int:

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import (
     Point,
     Point32,
@@ -175,3 +176,15 @@ def velocity_to_twist(velocity) -> Twist:
 def twist_to_velocity(msg) -> np.ndarray:
     """``(vx, vy)`` of a ``Twist`` [m/s]."""
     return np.array([msg.linear.x, msg.linear.y], dtype=float)
+
+
+# -------------------------------------------------------------------------- diagnostics
+
+
+def diagnostics(stamp: Time, name: str, hardware_id: str, level: int, message: str,
+                values: dict) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` (level 0 OK, 1 WARN, 2 ERROR) in a ``DiagnosticArray``."""
+    status = DiagnosticStatus(name=name, hardware_id=hardware_id, level=bytes([level]),
+                              message=message,
+                              values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+    return DiagnosticArray(header=Header(stamp=stamp), status=[status])

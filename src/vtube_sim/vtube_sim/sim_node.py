@@ -15,13 +15,12 @@ import sys
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist
-from std_msgs.msg import Header
 
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import encode_pose_array, encode_pose_stamped
-from vtube_msgs_py.conversions import twist_to_velocity
+from vtube_msgs_py.conversions import diagnostics, twist_to_velocity
 from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.kinematics import MocapModel, single_integrator_step
@@ -109,17 +108,14 @@ class SimNode(TickingNode):
 
     def _publish_diagnostics(self, now: float) -> None:
         stale = time.monotonic() - self.command_time > self.cmd_timeout
-        status = DiagnosticStatus(name="vtube_sim", hardware_id="sim")
         if stale.any():
-            status.level = DiagnosticStatus.WARN
-            status.message = "holding still (no fresh cmd_vel): " + ", ".join(
+            level, message = 1, "holding still (no fresh cmd_vel): " + ", ".join(
                 n for n, s in zip(self.names, stale, strict=True) if s)
         else:
-            status.level, status.message = DiagnosticStatus.OK, "all agents commanded"
-        status.values = [KeyValue(key="agents", value=str(len(self.names))),
-                         KeyValue(key="rejected_commands", value=str(self.rejected))]
-        self.diag_pub.publish(DiagnosticArray(
-            header=Header(stamp=self.get_clock().now().to_msg()), status=[status]))
+            level, message = 0, "all agents commanded"
+        self.diag_pub.publish(diagnostics(
+            self.get_clock().now().to_msg(), "vtube_sim", "sim", level, message,
+            {"agents": len(self.names), "rejected_commands": self.rejected}))
 
 
 def main(args=None) -> int:

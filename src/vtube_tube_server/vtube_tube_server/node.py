@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import sys
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
-from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from vtube_msgs_py import qos
-from vtube_msgs_py.conversions import tube_to_markers, tube_to_polygon
+from vtube_msgs_py.conversions import diagnostics, tube_to_markers, tube_to_polygon
 from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
 from vtube_msgs_py.scenario import ScenarioError, load_tube
 
@@ -81,17 +80,14 @@ class TubeServer(TickingNode):
         return response
 
     def _publish_diagnostics(self, now: float) -> None:
-        status = DiagnosticStatus(name="vtube_tube_server", hardware_id="tube")
         if self.last_refusal:
-            status.level = DiagnosticStatus.WARN
-            status.message = f"last reload refused: {self.last_refusal}"
+            level, message = 1, f"last reload refused: {self.last_refusal}"
         else:
-            status.level, status.message = DiagnosticStatus.OK, "publishing the tube"
-        status.values = [KeyValue(key="quadrangles", value=str(self.tube.n_quads)),
-                         KeyValue(key="frame_id", value=self.tube.frame_id),
-                         KeyValue(key="reloads", value=str(self.reloads))]
-        self.diag_pub.publish(DiagnosticArray(
-            header=Header(stamp=self.get_clock().now().to_msg()), status=[status]))
+            level, message = 0, "publishing the tube"
+        self.diag_pub.publish(diagnostics(
+            self.get_clock().now().to_msg(), "vtube_tube_server", "tube", level, message,
+            {"quadrangles": self.tube.n_quads, "frame_id": self.tube.frame_id,
+             "reloads": self.reloads}))
 
 
 def main(args=None) -> int:
