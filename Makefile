@@ -17,6 +17,7 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xm
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps "pyrvo>=0.4.3"
 	$(PY) -m pip install --quiet $(foreach p,$(PACKAGES),-e $(p))
 	touch $(STAMP)
 

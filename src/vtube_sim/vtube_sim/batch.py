@@ -1,6 +1,6 @@
 """Offline batch simulator (``vtube-batch``): forward-Euler single integrators driven by
-``swarm_velocities``, recorded to a rosbag2 and reported with the same code as
-``vtube-report``.
+the paper's ``swarm_velocities`` (laws ``modified``, ``panel``) or a baseline (``cbf``,
+``orca``), recorded to a rosbag2 and reported with the same code as ``vtube-report``.
 
 Room: simulation and I/O; the maths is in ``vtube_agent.controller``.
 """
@@ -32,6 +32,46 @@ from vtube_sim.report import _summary_line, write_report
 RECORD_RATE = 100.0
 #: Time the simulation goes on after every agent has passed [s].
 FINISH_MARGIN = 1.0
+#: Every control law the batch simulator runs.
+CONTROLLERS = (*LAWS, "cbf", "orca")
+
+
+def make_policy(scenario: Scenario, law: str, dt: float):
+    """``(policy, stats)``: ``policy(positions, arrived, velocities) -> commands (M, 2)`` for
+    a control law, and a dict of counters it updates (e.g. infeasible CBF-QPs)."""
+    settings = dict(scenario.controller)
+    tube, speeds = scenario.tube, scenario.max_speeds
+    if law in LAWS:
+        settings["law"] = law
+    elif law not in CONTROLLERS:
+        raise ValueError(f"--controller: must be one of {CONTROLLERS}, got {law!r}")
+    params = ControllerParams.from_settings(scenario.safety_radius, scenario.avoidance_radius,
+                                            {k: v for k, v in settings.items()
+                                             if law in LAWS or k != "law"})
+    check_tube(tube, params)
+    stats = {}
+    reach = scenario.avoidance_radius + scenario.safety_radius
+    if law in LAWS:
+        def policy(p, arrived, velocities):
+            return swarm_velocities(tube, params, p, speeds, arrived)
+    elif law == "cbf":
+        from vtube_sim.baselines import CbfQp, nominal_velocities
+        cbf = CbfQp(tube, scenario.safety_radius, reach)
+        stats["infeasible_qp_steps"] = 0
+
+        def policy(p, arrived, velocities):
+            v, failed = cbf.filter(p, nominal_velocities(tube, p, speeds, arrived), speeds,
+                                   ~arrived)
+            stats["infeasible_qp_steps"] += int(failed.sum())
+            return v
+    else:
+        from vtube_sim.baselines import Orca, nominal_velocities
+        orca = Orca(tube, scenario.safety_radius, speeds, dt, reach)
+
+        def policy(p, arrived, velocities):
+            return orca.filter(p, velocities, nominal_velocities(tube, p, speeds, arrived),
+                               ~arrived)
+    return policy, stats
 
 
 def simulate(scenario: Scenario, out: Path, duration: float | None = None,
@@ -49,13 +89,9 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
     for name, value in (("duration", duration), ("dt", dt)):
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"--{name}: must be finite and > 0, got {value}")
-    settings = dict(scenario.controller)
-    if law is not None:
-        settings["law"] = law
-    params = ControllerParams.from_settings(scenario.safety_radius, scenario.avoidance_radius,
-                                            settings)
+    law = law or scenario.controller.get("law", "modified")
+    policy, stats = make_policy(scenario, law, dt)
     tube = scenario.tube
-    check_tube(tube, params)
     out.mkdir(parents=True, exist_ok=True)
     bag_path = out / "bag"
     record_every = max(1, int(round(1.0 / (RECORD_RATE * dt))))
@@ -63,7 +99,9 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
     p = np.array(scenario.positions, dtype=float)
     arrived = np.zeros(len(p), bool)
     compute, calls, done_at = 0.0, 0, None
-    swarm_velocities(tube, params, p, scenario.max_speeds)  # compile or load the kernel first
+    step_times = []
+    v = np.zeros_like(p)
+    policy(p, arrived, v)  # compile or load the kernel first
     with BagWriter(bag_path) as bag:
         bag.add_topic(TUBE_TOPIC, "geometry_msgs/msg/PolygonStamped", qos_metadata(latched=True))
         for name in scenario.names:
@@ -76,8 +114,10 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
         for step in range(steps + 1):
             t = step * dt
             begin = time.perf_counter()
-            v = swarm_velocities(tube, params, p, scenario.max_speeds, arrived)
-            compute += time.perf_counter() - begin
+            v = policy(p, arrived, v)
+            elapsed = time.perf_counter() - begin
+            compute += elapsed
+            step_times.append(elapsed)
             calls += 1
             if step % record_every == 0 or step == steps:
                 stamp_ns = int(round(t * 1e9))
@@ -96,8 +136,12 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
                 break
             p = single_integrator_step(p, v, dt)
         bar.close()
+    per_agent = np.array(step_times) / max(len(p), 1)
     return write_report(bag_path, out, scenario, compute_time_per_step=compute / max(calls, 1),
-                        extra={"controller": params.law, "dt": dt, "steps": calls})
+                        extra={"controller": law, "dt": dt, "steps": calls,
+                               "compute_time_per_agent_step_median": float(np.median(per_agent)),
+                               "compute_time_per_agent_step_p95": float(
+                                   np.percentile(per_agent, 95)), **stats})
 
 
 def main(argv=None) -> int:
@@ -110,8 +154,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--duration", type=float, help="simulated time [s] (default: scenario)")
     parser.add_argument("--dt", type=float, help="integration step [s] (default: scenario)")
-    parser.add_argument("--controller", choices=LAWS, help="control law (default: scenario, "
-                        "else modified)")
+    parser.add_argument("--controller", choices=CONTROLLERS,
+                        help="control law: the paper's modified or panel, or the cbf / orca "
+                             "baselines (default: scenario, else modified)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
