@@ -25,6 +25,7 @@ setup(
             "vtube-sim = vtube_sim.sim_node:main",
             "vtube-record = vtube_sim.recorder:main",
             "vtube-launch = vtube_sim.launch:main",
+            "vtube-bench = vtube_sim.bench:main",
         ],
     },
 )

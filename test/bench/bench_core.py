@@ -16,8 +16,8 @@ import numpy as np
 
 from vtube_agent.controller import ControllerParams, swarm_velocities, velocity_command
 from vtube_msgs_py.scenario import load_scenario
-from vtube_msgs_py.tube import Tube
 from vtube_sim.batch import simulate
+from vtube_sim.bench import wide_swarm
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -29,19 +29,6 @@ def _per_call(fn, min_time=1.0):
         fn()
         calls += 1
     return (time.perf_counter() - begin) / calls
-
-
-def wide_swarm(m: int, spacing: float = 1.1, seed: int = 0):
-    """A tube 40 m wide and long enough for m agents on a jittered grid."""
-    rows = 30
-    cols = int(np.ceil(m / rows))
-    length = cols * spacing + 20.0
-    tube = Tube([[0, 20], [length / 2, 21], [length, 20]], [[0, -20], [length / 2, -21],
-                                                            [length, -20]])
-    gx, gy = np.meshgrid(5.0 + spacing * np.arange(cols), spacing * (np.arange(rows) - rows / 2))
-    rng = np.random.default_rng(seed)
-    pos = np.column_stack([gx.ravel(), gy.ravel()])[:m] + rng.uniform(-0.02, 0.02, (m, 2))
-    return tube, pos, rng.uniform(0.5, 3.0, m)
 
 
 def main() -> None:
