@@ -271,3 +271,34 @@ def test_node_timers_run_and_signals_stop_it_cleanly(tmp_path, executor, sig):
         if proc.poll() is None:
             proc.kill()
         harness.close()
+
+
+def test_container_hosts_agents_with_their_own_parameters(tmp_path):
+    params = tmp_path / "p.yaml"
+    params.write_text("agent_7:\n  ros__parameters: {name: agent_7, max_speed: 0.5}\n"
+                      "agent_8:\n  ros__parameters: {name: agent_8, max_speed: 1.5}\n")
+    harness = Harness("agent_7")
+    other = []
+    harness.node.create_subscription(Twist, qos.cmd_topic("agent_8"), other.append, qos.CMD_QOS)
+    pose8 = harness.node.create_publisher(PoseStamped, qos.pose_topic("agent_8"), qos.POSE_QOS)
+    proc = subprocess.Popen([sys.executable, "-m", "vtube_agent.container", "--names",
+                             "agent_7", "agent_8", "--ros-args", "--params-file", str(params)],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+
+        def flying():
+            ns = time.time_ns()
+            pose8.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world", 5.0, 0.0))
+            return (harness.cmds and other and harness.last_cmd()[0] > 0.49
+                    and other[-1].linear.x > 1.49)
+        assert harness.wait_for(flying, timeout=30.0, pose=(1.0, 0.0))
+        assert harness.last_cmd()[0] == pytest.approx(0.5)
+        assert other[-1].linear.x == pytest.approx(1.5)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        harness.close()

@@ -197,7 +197,7 @@ def _ms(values, percentile: float) -> str:
 
 
 def main(args=None) -> int:
-    return spin_node(AgentNode, "vtube-agent", args,
+    return spin_node(lambda opts: AgentNode(), "vtube-agent", args,
                      "One agent of the vtube swarm: the paper's distributed controller.",
                      errors=(ValueError, TubeError))
 

@@ -127,13 +127,21 @@ def make_executor(kind: str):
 
 
 def spin_node(factory, prog: str, args=None, description: str = "",
-              errors: tuple = (ValueError, OSError)) -> int:
-    """Init, build the node, run the spin loop until Ctrl-C, SIGTERM or shutdown, clean up.
+              errors: tuple = (ValueError, OSError), parser=None) -> int:
+    """Init, build the node(s), run the spin loop until Ctrl-C, SIGTERM or shutdown, clean up.
 
-    A node whose construction raises one of ``errors`` or a parameter error (a bad value on
-    the command line) prints one line naming it and returns 2.
+    Args:
+        factory: Called with the parsed command-line options; returns a node or a list of
+            nodes to spin together.
+        prog: Program name for messages.
+        args: Command line (default ``sys.argv``).
+        description: For ``--help``.
+        errors: Exceptions of construction that are the user's input: one line, exit 2
+            (parameter errors from the command line always are).
+        parser: An ``argparse`` parser with the program's own options; ``--executor`` is
+            added to it.
     """
-    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser = parser or argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="rclpy executor (default: events)")
     argv = sys.argv if args is None else list(args)
@@ -144,23 +152,25 @@ def spin_node(factory, prog: str, args=None, description: str = "",
     stop = []
     previous = {s: signal.signal(s, lambda *_: stop.append(True))
                 for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
+    nodes = []
     try:
         try:
-            node = factory()
+            built = factory(opts)
+            nodes = built if isinstance(built, list) else [built]
         except (*errors, ParameterException) as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
         executor = make_executor(opts.executor)
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         # Not executor.spin(): EventsExecutor.spin() of these Jazzy wheels (rclpy 7.1.6)
         # never runs timers and ignores signals (test_nodes.py checks our loop instead).
         while not stop and rclpy.ok():
-            step_nodes(executor, [node])
+            step_nodes(executor, nodes)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
         for s, handler in previous.items():

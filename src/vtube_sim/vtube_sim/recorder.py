@@ -108,7 +108,7 @@ class Recorder(TickingNode):
 
 
 def main(args=None) -> int:
-    return spin_node(Recorder, "vtube-record", args,
+    return spin_node(lambda opts: Recorder(), "vtube-record", args,
                      "Record vtube's topics into a rosbag2 (MCAP) that ros2 bag reads.",
                      errors=(ValueError, OSError, BagError))
 

@@ -119,7 +119,7 @@ class SimNode(TickingNode):
 
 
 def main(args=None) -> int:
-    return spin_node(SimNode, "vtube-sim", args,
+    return spin_node(lambda opts: SimNode(), "vtube-sim", args,
                      "Single-integrator agents published like a motion capture system.")
 
 

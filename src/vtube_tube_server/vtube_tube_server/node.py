@@ -91,7 +91,7 @@ class TubeServer(TickingNode):
 
 
 def main(args=None) -> int:
-    return spin_node(TubeServer, "vtube-tube-server", args,
+    return spin_node(lambda opts: TubeServer(), "vtube-tube-server", args,
                      "Publish a validated virtual tube, latched, with its markers.")
 
 
