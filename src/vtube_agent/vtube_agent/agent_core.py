@@ -159,9 +159,6 @@ class AgentCore:
         if p is not None:
             self.topics[key] = (p, now)
 
-    def forget_neighbour(self, key: str) -> None:
-        self.topics.pop(key, None)
-
     # ------------------------------------------------------------------------ step
     def neighbours(self, now: float) -> np.ndarray:
         """Fresh neighbour positions ``(K, 2)``; the array entry within ``r_s`` of the own

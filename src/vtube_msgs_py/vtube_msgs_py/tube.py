@@ -69,11 +69,6 @@ class Trapezoid:
     sr: np.ndarray
     t_c: np.ndarray
 
-    @property
-    def height(self) -> float:
-        """Distance between the two bases [m]."""
-        return float(self.t_c @ (self.fl - self.sl))
-
     def revised_safety_radius(self, safety_radius: float) -> float:
         """``r'_s`` of Proposition 1, eq. (rs'): ``r_s / min(cos theta_l, cos theta_r)`` [m]."""
         cos_l = float(-self.t_c @ _unit(self.sl - self.fl))
@@ -199,11 +194,6 @@ class Tube:
     def outline(self) -> np.ndarray:
         """Closed outline order: left 0..N, then right N..0, shape ``(2N+2, 2)``."""
         return np.vstack([self.left, self.right[::-1]])
-
-    def centreline_length(self) -> float:
-        """Length of the polyline through the section midpoints [m]."""
-        mid = 0.5 * (self.left + self.right)
-        return float(np.linalg.norm(np.diff(mid, axis=0), axis=1).sum())
 
     # ------------------------------------------------------------------- trapezoids (IV.A)
     def _start_offsets(self, q: int) -> tuple[float, float]:

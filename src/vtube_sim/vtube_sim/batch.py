@@ -26,7 +26,7 @@ from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.tube import TubeError
 from vtube_sim.bag import TUBE_TOPIC, BagError, BagWriter, qos_metadata
 from vtube_sim.kinematics import single_integrator_step
-from vtube_sim.report import _summary_line, write_report
+from vtube_sim.report import summary_line, write_report
 
 #: Rate at which poses and commands are recorded [Hz].
 RECORD_RATE = 100.0
@@ -41,13 +41,14 @@ def make_policy(scenario: Scenario, law: str, dt: float):
     a control law, and a dict of counters it updates (e.g. infeasible CBF-QPs)."""
     settings = dict(scenario.controller)
     tube, speeds = scenario.tube, scenario.max_speeds
+    if law not in CONTROLLERS:
+        raise ValueError(f"--controller: must be one of {CONTROLLERS}, got {law!r}")
     if law in LAWS:
         settings["law"] = law
-    elif law not in CONTROLLERS:
-        raise ValueError(f"--controller: must be one of {CONTROLLERS}, got {law!r}")
+    else:
+        settings.pop("law", None)  # a baseline: the gains only serve the tube check
     params = ControllerParams.from_settings(scenario.safety_radius, scenario.avoidance_radius,
-                                            {k: v for k, v in settings.items()
-                                             if law in LAWS or k != "law"})
+                                            settings)
     check_tube(tube, params)
     stats = {}
     reach = scenario.avoidance_radius + scenario.safety_radius
@@ -166,7 +167,7 @@ def main(argv=None) -> int:
     except (ScenarioError, TubeError, BagError, ValueError) as exc:
         print(f"vtube-batch: error: {exc}", file=sys.stderr)
         return 2
-    print(_summary_line(summary, args.out))
+    print(summary_line(summary, args.out))
     return 0
 
 

@@ -246,15 +246,14 @@ def run(scenario_path: Path, out: Path, duration: float | None = None,
         control_rate: float = 50.0, executor: str = "events", progress: bool = True,
         sim_params: dict | None = None, agents_per_process: int = 1) -> tuple[int, dict | None]:
     """Launch, supervise and report one run; returns ``(exit code, summary)``."""
-    from vtube_agent.controller import ControllerParams, check_tube, swarm_velocities
+    from vtube_sim.batch import make_policy
     from vtube_sim.report import write_report
 
     scenario = load_scenario(scenario_path)
-    params = ControllerParams.from_settings(scenario.safety_radius, scenario.avoidance_radius,
-                                            scenario.controller)
-    check_tube(scenario.tube, params)
-    # Compile (or load) the controller kernel once here, so the agents find it cached.
-    swarm_velocities(scenario.tube, params, scenario.positions, scenario.max_speeds)
+    # Validates the parameters and the tube as the batch simulator does, and compiles (or
+    # loads) the controller kernel once here, so that the agents find it cached.
+    policy, _ = make_policy(scenario, scenario.controller.get("law", "modified"), scenario.dt)
+    policy(scenario.positions, np.zeros(scenario.n_agents, bool), None)
     duration = scenario.duration if duration is None else duration
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"--duration: must be finite and > 0, got {duration}")
@@ -397,8 +396,8 @@ def main(argv=None) -> int:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2
     if summary is not None:
-        from vtube_sim.report import _summary_line
-        print(_summary_line(summary, args.out))
+        from vtube_sim.report import summary_line
+        print(summary_line(summary, args.out))
     return code
 
 

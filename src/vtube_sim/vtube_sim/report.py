@@ -231,11 +231,11 @@ def main(argv=None) -> int:
     except (BagError, ScenarioError, ValueError) as exc:
         print(f"vtube-report: error: {exc}", file=sys.stderr)
         return 2
-    print(_summary_line(summary, args.out))
+    print(summary_line(summary, args.out))
     return 0
 
 
-def _summary_line(summary: dict, out: Path) -> str:
+def summary_line(summary: dict, out: Path) -> str:
     def fmt(x):
         return "n/a" if x is None else f"{x:.3f}"
     return (f"{summary['passed']}/{summary['agents']} passed, completion "
