@@ -1,20 +1,28 @@
-"""CDR pose codecs against rclpy's own serialiser: what one writes the other reads, field
-for field, and the byte counts agree (rclpy leaves padding bytes uninitialised, so the
-bytes themselves are compared only through the messages they decode to)."""
+"""CDR codecs (poses, twists, strings, polygons) against rclpy's own serialiser: what one
+writes the other reads, field for field, and the byte counts agree (rclpy leaves padding
+bytes uninitialised, so the bytes themselves are compared only through the messages they
+decode to)."""
 
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseArray, PoseStamped
+from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
 from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import String
 
 from vtube_msgs_py import cdr
 from vtube_msgs_py.conversions import (
+    polygon_to_tube,
     pose_array_to_positions,
     position_to_pose_stamped,
     positions_to_pose_array,
     quaternion_to_yaw,
+    seconds_to_time,
+    tube_to_polygon,
+    velocity_to_twist,
 )
+from vtube_msgs_py.scenario import load_scenario
+from vtube_msgs_py.tube import Tube
 
 
 @pytest.mark.parametrize("frame", ["world", "w", "map_frame", ""])
@@ -55,3 +63,38 @@ def test_garbage_is_rejected():
         cdr.decode_pose_array(good[:-10])
     with pytest.raises(ValueError, match="too short"):
         cdr.decode_pose_stamped(cdr.encode_pose_stamped(0, 0, "world", 1, 2)[:-8])
+
+
+@pytest.mark.parametrize("v", [(0.3, -0.4), (0.0, 0.0), (-2.5, 1e-9)])
+def test_twist_bytes_match_rclpy(v):
+    msg = velocity_to_twist(v)
+    ours = cdr.encode_twist(*v)
+    assert deserialize_message(ours, Twist) == msg
+    np.testing.assert_array_equal(cdr.decode_twist(serialize_message(msg)), v)
+
+
+@pytest.mark.parametrize("text", ["go", "hold", "agent_0,agent_1,agent_2", ""])
+def test_string_bytes_match_rclpy(text):
+    ours = cdr.encode_string(text)
+    assert deserialize_message(ours, String) == String(data=text)
+    assert cdr.decode_string(serialize_message(String(data=text))) == text
+
+
+@pytest.mark.parametrize("frame", ["world", "map", "abc"])
+def test_polygon_bytes_match_rclpy(frame):
+    tube = load_scenario("config/paper_sim.yaml").tube
+    tube = Tube(tube.left, tube.right, frame)
+    msg = tube_to_polygon(tube, seconds_to_time(12.5))
+    ours = cdr.encode_polygon_stamped(12, 500_000_000, frame, tube.outline())
+    # Point32 is float32 on the wire: compare what both decode to.
+    assert deserialize_message(ours, PolygonStamped) == deserialize_message(
+        serialize_message(msg), PolygonStamped)
+    assert len(ours) == len(serialize_message(msg))
+    assert polygon_to_tube(deserialize_message(ours, PolygonStamped)).frame_id == frame
+
+
+def test_garbage_twists_and_strings_are_rejected():
+    with pytest.raises(ValueError, match="not a CDR Twist"):
+        cdr.decode_twist(b"\x00\x01\x00\x00" + b"\x00" * 10)
+    with pytest.raises(ValueError, match="bad length"):
+        cdr.decode_string(b"\x00\x01\x00\x00\xff\x00\x00\x00go\x00")

@@ -41,6 +41,67 @@ def test_defaults(tmp_path):
     s = load_scenario(_write(tmp_path, GOOD))
     assert s.dt == 0.001 and s.duration == 60.0 and s.controller == {}
     assert s.names == ("agent_0", "agent_1") and s.tube.frame_id == "world"
+    assert s.law == "modified" and s.sim.ideal
+    assert s.agent.latency_bound == 0.0 and s.agent.response_time == 0.0
+
+
+def test_loop_and_what_agents_are_told(tmp_path):
+    text = GOOD.replace("max_speed: 1.0", "max_speed: 1.0\n  latency_bound: 0.03\n"
+                        "  response_time: 0.25")
+    text += ("sim: {control_rate: 50, mocap_rate: 120, latency: 0.03, noise_std: 0.005,\n"
+             "      dropout: 0.1, response_time: 0.25, start_spread: 1.0, seed: 7}\n")
+    s = load_scenario(_write(tmp_path, text))
+    assert (s.agent.latency_bound, s.agent.response_time) == (0.03, 0.25)
+    assert (s.sim.control_rate, s.sim.mocap_rate, s.sim.latency, s.sim.noise_std) == \
+        (50.0, 120.0, 0.03, 0.005)
+    assert (s.sim.dropout, s.sim.response_time, s.sim.start_spread, s.sim.seed) == \
+        (0.1, 0.25, 1.0, 7)
+    assert not s.sim.ideal
+    bad = text.replace("latency_bound: 0.03", "latency_bound: -1")
+    with pytest.raises(ScenarioError, match="agents.latency_bound: must be finite and >= 0"):
+        load_scenario(_write(tmp_path, bad))
+
+
+SECTIONS = """
+tube:
+  sections:
+    - {centre: [0, 0], heading: 0.0, half_width: 2}
+    - {centre: [6, 1], heading: 0.3, half_width: 2.5}
+agents:
+  safety_radius: 0.3
+  avoidance_radius: 0.6
+  positions: [[1, 0]]
+  max_speed: 1.0
+"""
+
+
+def test_sections_form_is_the_vertex_form(tmp_path):
+    s = load_scenario(_write(tmp_path, SECTIONS))
+    c, h = np.cos(0.3), np.sin(0.3)
+    # left = centre + w (cos(h + pi/2), sin(h + pi/2)) = centre + w (-sin h, cos h).
+    np.testing.assert_allclose(s.tube.left, [[0, 2], [6 - 2.5 * h, 1 + 2.5 * c]])
+    np.testing.assert_allclose(s.tube.right, [[0, -2], [6 + 2.5 * h, 1 - 2.5 * c]])
+    # The authors' form of the paper's tube gives the vertices of config/paper_sim.yaml.
+    vertex = load_scenario("config/paper_sim.yaml").tube
+    sections = load_tube("config/paper_sim_sections.yaml")
+    np.testing.assert_allclose(sections.left, vertex.left, atol=1e-6)
+    np.testing.assert_allclose(sections.right, vertex.right, atol=1e-6)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("half_width: 2.5", "half_width: -1"), "tube.sections[1].half_width: must be finite and > 0"),
+    (("heading: 0.3", "heading: east"), "tube.sections[1].heading: must be a number"),
+    (("centre: [6, 1]", "centre: [6]"), "tube.sections[1].centre: expected"),
+    (("heading: 0.3, ", ""), "tube.sections[1]: missing key 'heading'"),
+    (("    - {centre: [6, 1], heading: 0.3, half_width: 2.5}\n", ""),
+     "tube.sections: needs a list of at least two sections"),
+])
+def test_bad_sections(tmp_path, edit, message):
+    text = SECTIONS.replace(*edit)
+    assert text != SECTIONS
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(_write(tmp_path, text))
+    assert message in str(err.value) and "\n" not in str(err.value)
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -67,8 +128,12 @@ def test_bad_scenarios(tmp_path, edit, message):
 
 
 @pytest.mark.parametrize("extra, message", [
-    ("controller: {k2: 1.0, gain: 3}", "controller: unknown key 'gain'"),
+    # Unknown law settings ('gain') are the law's to refuse: test_laws.py.
     ("controller: {k2: one}", "controller.k2: must be a number, got 'one'"),
+    ("controller: {law: 3}", "controller.law: must be the name of a control law, got 3"),
+    ("sim: {control_rate: -50}", "sim.control_rate: must be finite and > 0, got -50"),
+    ("sim: {dropout: 1.5}", "sim.dropout: must be <= 0.99, got 1.5"),
+    ("sim: {seed: 1.5}", "sim.seed: must be an integer, got 1.5"),
     ("sim: {dt: 0}", "sim.dt: must be finite and > 0, got 0"),
     ("sim: {steps: 10}", "sim: unknown key 'steps'"),
     ("extra: 1", "scenario: unknown key 'extra'"),

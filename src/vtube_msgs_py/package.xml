@@ -2,17 +2,21 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>vtube_msgs_py</name>
-  <version>0.1.0</version>
-  <description>vtube tube model, scenario files and conversions to common_interfaces messages</description>
+  <version>0.2.0</version>
+  <description>vtube interface: the tube model, scenario files and settings schemas, topics, QoS, node glue and conversions to common_interfaces messages</description>
   <maintainer email="dev@vtube.local">vtube developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- numba has no rosdep key on every platform; it is installed from PyPI. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -6,20 +6,17 @@ PACKAGE = "vtube_msgs_py"
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
+    version="0.2.0",
     packages=[PACKAGE],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
     ],
-    install_requires=['setuptools', 'numpy', 'pyyaml'],
+    install_requires=["setuptools", "numpy", "numba", "pyyaml"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",
-    description="vtube tube model, scenario files and conversions to common_interfaces messages",
+    description="vtube interface: the tube model, scenario files and settings schemas, "
+                "topics, QoS, node glue and conversions to common_interfaces messages",
     license="Apache-2.0",
-    entry_points={
-        "console_scripts": [
-        ],
-    },
 )

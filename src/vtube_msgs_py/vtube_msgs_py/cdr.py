@@ -99,3 +99,46 @@ def decode_pose_array(data) -> tuple[int, int, str, np.ndarray]:
         raise ValueError(f"PoseArray: {count} poses do not fit in {len(data)} bytes")
     poses = np.frombuffer(data, endian + "f8", count=7 * count, offset=offset).reshape(count, 7)
     return sec, nanosec, frame, poses[:, :2].astype(float)
+
+
+def encode_twist(vx: float, vy: float) -> bytes:
+    """``geometry_msgs/Twist`` bytes of a planar velocity [m/s] (z and angular zero)."""
+    return _LE_HEADER + struct.pack("<6d", vx, vy, 0.0, 0.0, 0.0, 0.0)
+
+
+def decode_twist(data) -> np.ndarray:
+    """``(vx, vy)`` [m/s] of Twist bytes."""
+    if len(data) < 52 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError(f"Twist: not a CDR Twist of {len(data)} bytes")
+    endian = "<" if data[1] == 1 else ">"
+    return np.array(struct.unpack_from(endian + "2d", data, 4))
+
+
+def encode_string(text: str) -> bytes:
+    """``std_msgs/String`` bytes."""
+    raw = text.encode() + b"\x00"
+    return _LE_HEADER + struct.pack("<I", len(raw)) + raw
+
+
+def decode_string(data) -> str:
+    """The text of ``std_msgs/String`` bytes."""
+    if len(data) < 9 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError(f"String: not a CDR String of {len(data)} bytes")
+    endian = "<" if data[1] == 1 else ">"
+    (length,) = struct.unpack_from(endian + "I", data, 4)
+    if length == 0 or 8 + length > len(data):
+        raise ValueError(f"String: bad length {length} in {len(data)} bytes")
+    return bytes(data[8:8 + length - 1]).decode("utf-8", "replace")
+
+
+def encode_polygon_stamped(sec: int, nanosec: int, frame_id: str, points) -> bytes:
+    """``geometry_msgs/PolygonStamped`` bytes of planar points ``(K, 2)`` [m] (z = 0,
+    float32 on the wire)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    out = _encode_header(sec, nanosec, frame_id)
+    _pad(out, 4)
+    out += struct.pack("<I", len(points))
+    xyz = np.zeros((len(points), 3), "<f4")
+    xyz[:, :2] = points
+    out += xyz.tobytes()
+    return bytes(out)

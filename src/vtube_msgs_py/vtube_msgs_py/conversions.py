@@ -30,7 +30,7 @@ from geometry_msgs.msg import (
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from vtube_msgs_py.tube import Tube, TubeError
+from vtube_msgs_py.tube import Tube
 
 # ------------------------------------------------------------------------------- time
 
@@ -63,19 +63,13 @@ def tube_to_polygon(tube: Tube, stamp: Time | None = None) -> PolygonStamped:
 
 
 def polygon_to_tube(msg) -> Tube:
-    """The tube from its outline polygon.
+    """The tube from its outline polygon (any object with ``polygon.points`` and
+    ``header.frame_id``).
 
     Raises:
         TubeError: the point count is odd or below four, or the geometry is invalid.
     """
-    points = np.array([[p.x, p.y] for p in msg.polygon.points], dtype=float).reshape(-1, 2)
-    n = points.shape[0]
-    if n < 4 or n % 2:
-        raise TubeError(
-            f"tube polygon: needs an even number of points >= 4 (left 0..N, right N..0), "
-            f"got {n}")
-    half = n // 2
-    return Tube(points[:half], points[half:][::-1], msg.header.frame_id or "world")
+    return Tube.from_outline([[p.x, p.y] for p in msg.polygon.points], msg.header.frame_id)
 
 
 def tube_to_markers(tube: Tube, stamp: Time | None = None, positions=None,

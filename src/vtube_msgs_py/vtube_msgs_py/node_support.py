@@ -1,9 +1,10 @@
-"""What vtube's nodes share: parameters declared from one table, a node base whose periodic
-work runs from the spin loop, the executor, and the Jazzy ``main()`` shape.
+"""What vtube's nodes share: parameters declared from settings dataclasses, a node base
+whose periodic work runs from the spin loop, the executor, and the Jazzy ``main()`` shape.
 
-Room: ROS node glue (no maths, no message conversions). Nodes list their parameters once
-as :class:`Param` rows; :func:`declare` declares each with a ``ParameterDescriptor``
-(description, range, read-only) and reads them back with ``.value``.
+Room: ROS node glue (no maths, no message conversions). A node's parameters are the fields
+of :mod:`vtube_msgs_py.settings` dataclasses (declared once, with unit and range);
+:func:`declare_settings` declares each with a ``ParameterDescriptor`` (description, range,
+read-only), reads it back with ``.value`` and builds the dataclass, which checks it.
 """
 
 from __future__ import annotations
@@ -13,42 +14,64 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-
-@dataclass(frozen=True)
-class Param:
-    """One parameter: name, default (its type is the parameter's type), description with
-    units, optional inclusive range, read-only flag."""
-
-    name: str
-    default: object
-    description: str
-    low: float | None = None
-    high: float | None = None
-    read_only: bool = True
+from vtube_msgs_py import settings
 
 
-def declare(node, params: list[Param]) -> dict:
-    """Declare every parameter on ``node`` and return ``{name: value}``."""
-    for p in params:
-        descriptor = ParameterDescriptor(description=p.description, read_only=p.read_only)
-        if p.low is not None and isinstance(p.default, float):
+def declare_settings(node, cls, defaults: dict | None = None, skip: tuple = ()):
+    """Declare every field of a settings class (``vtube_msgs_py.settings``) as a read-only
+    ROS parameter with a descriptor (description with unit, range) and build the class from
+    the values.
+
+    Args:
+        node: The node.
+        cls: A :class:`~vtube_msgs_py.settings.Settings` dataclass.
+        defaults: Defaults that replace the declared ones (e.g. from a scenario file).
+        skip: Fields not to declare (they keep their defaults).
+
+    Raises:
+        ValueError: ``parameter <name>: <reason>, got <value>``.
+    """
+    defaults = defaults or {}
+    values = {}
+    for f in settings.fields(cls):
+        if f.name in skip:
+            continue
+        default = defaults.get(f.name, f.default)
+        meta = f.metadata["vtube"]
+        descriptor = ParameterDescriptor(description=settings.describe(f), read_only=True)
+        kind = type(default)
+        if meta["low"] is not None and kind is float:
             descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(p.low), to_value=float(p.high), step=0.0)]
-        elif p.low is not None and isinstance(p.default, int):
+                from_value=float(meta["low"]), to_value=float(meta["high"]), step=0.0)]
+        elif meta["low"] is not None and kind is int:
             descriptor.integer_range = [IntegerRange(
-                from_value=int(p.low), to_value=int(p.high), step=1)]
-        node.declare_parameter(p.name, p.default, descriptor)
-    return {p.name: node.get_parameter(p.name).value for p in params}
+                from_value=int(meta["low"]), to_value=int(meta["high"]), step=1)]
+        if default is None:
+            node.declare_parameter(f.name, Parameter.Type.DOUBLE, descriptor)
+        elif isinstance(default, tuple):
+            node.declare_parameter(f.name, list(default) or Parameter.Type.STRING_ARRAY,
+                                   descriptor)
+        else:
+            node.declare_parameter(f.name, default, descriptor)
+        try:
+            value = node.get_parameter(f.name).value
+        except ParameterUninitializedException:
+            value = None
+        values[f.name] = tuple(value) if isinstance(default, tuple) else value
+    try:
+        return cls(**values)
+    except ValueError as exc:
+        raise ValueError(str(exc).replace(f"{cls.SECTION}.", "parameter ", 1)) from None
 
 
 #: Longest sleep of the spin loop; bounds how long a shutdown request goes unnoticed [s].

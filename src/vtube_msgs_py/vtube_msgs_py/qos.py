@@ -1,4 +1,5 @@
-"""Named QoS profiles and topic names of vtube's ROS interface (one place for all nodes).
+"""Named QoS profiles of vtube's ROS interface (one place for all nodes; topic names are in
+:mod:`vtube_msgs_py.topics`).
 
 Room: ROS interface constants. Importing this module touches no global rclpy state.
 """
@@ -44,17 +45,10 @@ DIAGNOSTICS_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-TUBE_TOPIC = "/vtube/tube"
-MARKERS_TOPIC = "/vtube/tube_markers"
-POSES_TOPIC = "/vtube/poses"
-DIAGNOSTICS_TOPIC = "/diagnostics"
-
-
-def pose_topic(name: str) -> str:
-    """``/<name>/pose``."""
-    return f"/{name}/pose"
-
-
-def cmd_topic(name: str) -> str:
-    """``/<name>/cmd_vel``."""
-    return f"/{name}/cmd_vel"
+#: Latched state (the agent names of the ground truth, the swarm command): reliable, kept
+#: for late joiners, and only the newest value matters.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

@@ -1,8 +1,10 @@
 """Scenario files: a tube, the agents and optional controller and sim settings (no ROS).
 
 Room: layer 1, plain data. The loader checks structure, types, the tube's geometry and
-Assumption 1; it does not know the controller, so the ``controller`` mapping is only
-checked for known keys and numbers here (the controller checks the ranges).
+Assumption 1, the agents' settings (:class:`~vtube_msgs_py.settings.AgentSettings`) and the
+loop (:class:`~vtube_msgs_py.settings.LoopSettings`). It does not know the control laws:
+the ``controller`` mapping is checked for its structure here and by the chosen law when it
+is built (``vtube_agent.laws.make_law``), which owns its settings.
 
 Schema (every key other than these is an error)::
 
@@ -10,14 +12,17 @@ Schema (every key other than these is an error)::
       frame_id: world          # optional
       left:  [[x, y], ...]     # p_fl,0 .. p_fl,N  [m]
       right: [[x, y], ...]     # p_fr,0 .. p_fr,N  [m]
+      # or, instead of left/right, the authors' form:
+      # sections: [{centre: [x, y], heading: h, half_width: w}, ...]   # [m, rad, m]
     agents:
       safety_radius: 0.5       # r_s [m]
       avoidance_radius: 0.8    # r_a [m], > r_s
       positions: [[x, y], ...] # initial positions [m]; names agent_0 .. agent_{M-1}
       max_speed: 3.0           # [m/s], a number or a list of M numbers
       names: [a, b, ...]       # optional, M distinct ROS names
-    controller: {k1, k2, k3, eps_m, eps_s, eps_t, eps_0, law, panel_extension}  # optional
-    sim: {dt: 0.001, duration: 60.0}                                            # optional
+      latency_bound: 0.0       # optional AgentSettings keys, the same for every agent
+    controller: {law: modified, k1, k2, k3, ...}  # optional; keys depend on the law
+    sim: {dt: 0.001, duration: 60.0, ...}         # optional LoopSettings keys
 """
 
 from __future__ import annotations
@@ -29,12 +34,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from vtube_msgs_py.settings import AgentSettings, LoopSettings
 from vtube_msgs_py.tube import Tube, TubeError
 
-CONTROLLER_KEYS = {"k1": float, "k2": float, "k3": float, "eps_m": float, "eps_s": float,
-                   "eps_t": float, "eps_0": float, "law": str, "panel_extension": float}
-SIM_DEFAULTS = {"dt": 0.001, "duration": 60.0}
+#: The control law when a scenario names none.
+DEFAULT_LAW = "modified"
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+_AGENT_KEYS = {"safety_radius", "avoidance_radius", "positions", "max_speed", "names"}
 
 
 class ScenarioError(ValueError):
@@ -52,9 +58,10 @@ class Scenario:
         max_speeds: ``v_m,i`` ``(M,)`` [m/s].
         safety_radius: ``r_s`` [m].
         avoidance_radius: ``r_a`` [m].
-        controller: Controller settings from the file (may be empty).
-        dt: Simulation step [s].
-        duration: Simulated duration [s].
+        agent: What every agent is told besides its law (latency bound, response time, ...).
+        law: Name of the control law.
+        controller: The law's settings from the file (checked by the law).
+        sim: The loop both simulators reproduce, and the duration and step.
         source: Where it was loaded from.
     """
 
@@ -64,14 +71,38 @@ class Scenario:
     max_speeds: np.ndarray
     safety_radius: float
     avoidance_radius: float
+    agent: AgentSettings = field(default_factory=AgentSettings)
+    law: str = DEFAULT_LAW
     controller: dict = field(default_factory=dict)
-    dt: float = SIM_DEFAULTS["dt"]
-    duration: float = SIM_DEFAULTS["duration"]
+    sim: LoopSettings = field(default_factory=LoopSettings)
     source: str = "<memory>"
 
     @property
     def n_agents(self) -> int:
         return len(self.names)
+
+    @property
+    def dt(self) -> float:
+        """Integration step of the batch simulator [s]."""
+        return self.sim.dt
+
+    @property
+    def duration(self) -> float:
+        """Longest run [s]."""
+        return self.sim.duration
+
+
+def _read_yaml(path: Path):
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise ScenarioError(f"{path}: not valid YAML{where}") from None
 
 
 def load_scenario(path) -> Scenario:
@@ -82,29 +113,14 @@ def load_scenario(path) -> Scenario:
             invalid tube, or initial positions that violate Assumption 1.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise ScenarioError(f"{path}: not valid YAML{where}") from None
-    return scenario_from_dict(data, source=str(path))
+    return scenario_from_dict(_read_yaml(path), source=str(path))
 
 
 def load_tube(path) -> Tube:
     """Load a tube from a scenario file or a file holding only the ``tube`` mapping
     (with or without the ``tube:`` key)."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
-    except yaml.YAMLError:
-        raise ScenarioError(f"{path}: not valid YAML") from None
+    data = _read_yaml(path)
     if isinstance(data, dict) and "tube" in data:
         data = data["tube"]
     return _with_source(str(path), tube_from_dict, data)
@@ -113,16 +129,37 @@ def load_tube(path) -> Tube:
 def _with_source(source, fn, *args):
     try:
         return fn(*args)
-    except TubeError as exc:
+    except (TubeError, ScenarioError) as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    except ScenarioError as exc:
+    except ValueError as exc:  # settings schemas raise ValueError naming the key
         raise ScenarioError(f"{source}: {exc}") from None
 
 
 def tube_from_dict(data) -> Tube:
-    """Build a tube from ``{frame_id?, left, right}``."""
+    """Build a tube from ``{frame_id?, left, right}`` or ``{frame_id?, sections}``."""
+    if isinstance(data, dict) and "sections" in data:
+        _check_keys("tube", data, required={"sections"}, optional={"frame_id"})
+        return _tube_from_sections(data["sections"], data.get("frame_id", "world"))
     _check_keys("tube", data, required={"left", "right"}, optional={"frame_id"})
     return Tube(data["left"], data["right"], data.get("frame_id", "world"))
+
+
+def _tube_from_sections(sections, frame_id) -> Tube:
+    if not isinstance(sections, list) or len(sections) < 2:
+        raise ScenarioError(f"tube.sections: needs a list of at least two sections, got "
+                            f"{sections!r}"[:200])
+    centres, headings, widths = [], [], []
+    for q, section in enumerate(sections):
+        where = f"tube.sections[{q}]"
+        _check_keys(where, section, required={"centre", "heading", "half_width"},
+                    optional=set())
+        centre = _points(f"{where}.centre", [section["centre"]])[0]
+        heading = _number(f"{where}.heading", section["heading"])
+        width = _positive(f"{where}.half_width", section["half_width"])
+        centres.append(centre)
+        headings.append(heading)
+        widths.append(width)
+    return Tube.from_sections(centres, headings, widths, frame_id)
 
 
 def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
@@ -136,7 +173,7 @@ def _scenario_from_dict(data, source: str) -> Scenario:
     agents = data["agents"]
     _check_keys("agents", agents,
                 required={"safety_radius", "avoidance_radius", "positions", "max_speed"},
-                optional={"names"})
+                optional=(_AGENT_KEYS | {f for f in AgentSettings.__dataclass_fields__}))
     r_s = _positive("agents.safety_radius", agents["safety_radius"])
     r_a = _positive("agents.avoidance_radius", agents["avoidance_radius"])
     if r_a <= r_s:
@@ -161,25 +198,24 @@ def _scenario_from_dict(data, source: str) -> Scenario:
             raise ScenarioError(f"agents.names[{i}]: not a valid ROS name: {name!r}")
     if len(set(names)) != m:
         raise ScenarioError(f"agents.names: names are not distinct: {list(names)}")
-    controller = data.get("controller") or {}
-    _check_keys("controller", controller, required=set(), optional=set(CONTROLLER_KEYS))
+    agent = AgentSettings.from_mapping({k: v for k, v in agents.items()
+                                        if k not in _AGENT_KEYS})
+    controller = dict(data.get("controller") or {})
+    if not isinstance(data.get("controller") or {}, dict):
+        raise ScenarioError(f"controller: expected a mapping, got {data['controller']!r}")
+    law = controller.pop("law", DEFAULT_LAW)
+    if not isinstance(law, str) or not law:
+        raise ScenarioError(f"controller.law: must be the name of a control law, got {law!r}")
     for key, value in controller.items():
-        kind = CONTROLLER_KEYS[key]
-        if kind is float and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(f"controller.{key}: must be a number, got {value!r}")
-        if kind is str and not isinstance(value, str):
-            raise ScenarioError(f"controller.{key}: must be a string, got {value!r}")
-    sim = dict(SIM_DEFAULTS)
-    sim_in = data.get("sim") or {}
-    _check_keys("sim", sim_in, required=set(), optional=set(SIM_DEFAULTS))
-    for key, value in sim_in.items():
-        sim[key] = _positive(f"sim.{key}", value)
+    sim = LoopSettings.from_mapping(data.get("sim"))
     check_initial_positions(tube, positions, r_s, names)
     positions.setflags(write=False)
     max_speeds.setflags(write=False)
     return Scenario(tube=tube, names=names, positions=positions, max_speeds=max_speeds,
-                    safety_radius=r_s, avoidance_radius=r_a, controller=dict(controller),
-                    dt=sim["dt"], duration=sim["duration"], source=source)
+                    safety_radius=r_s, avoidance_radius=r_a, agent=agent, law=law,
+                    controller=controller, sim=sim, source=source)
 
 
 def check_initial_positions(tube: Tube, positions: np.ndarray, safety_radius: float,
@@ -201,6 +237,8 @@ def check_initial_positions(tube: Tube, positions: np.ndarray, safety_radius: fl
         raise ScenarioError(
             f"agents.positions[{i}] ({names[i]}) at ({positions[i, 0]:g}, {positions[i, 1]:g}) "
             f"is already past the finishing line")
+    if len(positions) < 2:
+        return
     d = np.linalg.norm(positions[:, None] - positions[None], axis=2)
     np.fill_diagonal(d, np.inf)
     i, j = np.unravel_index(np.argmin(d), d.shape)
@@ -222,6 +260,14 @@ def _check_keys(where: str, data, required: set, optional: set) -> None:
     missing = sorted(required - set(data))
     if missing:
         raise ScenarioError(f"{where}: missing key {missing[0]!r}")
+
+
+def _number(where: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where}: must be a number, got {value!r}")
+    if not np.isfinite(value):
+        raise ScenarioError(f"{where}: must be finite, got {value!r}")
+    return float(value)
 
 
 def _positive(where: str, value) -> float:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from numba import njit
 
 #: Sections shorter than this are degenerate [m].
 MIN_SECTION_WIDTH = 1e-6
@@ -133,6 +134,35 @@ class Tube:
         self.frame_id = frame_id
         self._validate()
 
+    @classmethod
+    def from_outline(cls, points, frame_id: str = "world") -> Tube:
+        """The tube from its closed outline, left vertices 0..N then right N..0 (the
+        ``/vtube/tube`` wire order), ``(2N+2, 2)`` [m].
+
+        Raises:
+            TubeError: the point count is odd or below four, or the geometry is invalid.
+        """
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        n = points.shape[0]
+        if n < 4 or n % 2:
+            raise TubeError(
+                f"tube polygon: needs an even number of points >= 4 (left 0..N, right N..0), "
+                f"got {n}")
+        half = n // 2
+        return cls(points[:half], points[half:][::-1], frame_id or "world")
+
+    @classmethod
+    def from_sections(cls, centres, headings, half_widths, frame_id: str = "world") -> Tube:
+        """The tube from cross-sections given by centre ``(N+1, 2)`` [m], heading
+        ``(N+1,)`` [rad] and half-width ``(N+1,)`` [m], as in the authors' code:
+        ``left = c + w (cos(h + pi/2), sin(h + pi/2))``,
+        ``right = c + w (cos(h - pi/2), sin(h - pi/2))``."""
+        c = np.asarray(centres, dtype=float).reshape(-1, 2)
+        h = np.asarray(headings, dtype=float).reshape(-1)
+        w = np.asarray(half_widths, dtype=float).reshape(-1)
+        lateral = np.column_stack([-np.sin(h), np.cos(h)])  # (cos(h + pi/2), sin(h + pi/2))
+        return cls(c + w[:, None] * lateral, c - w[:, None] * lateral, frame_id)
+
     # ----------------------------------------------------------------------------- basics
     @property
     def n_quads(self) -> int:
@@ -185,6 +215,24 @@ class Tube:
     def right_normals(self) -> np.ndarray:
         """Inward unit normals ``n_r,q`` of the right legs, shape ``(N, 2)``."""
         return rot90_ccw(self.right_legs)
+
+    @cached_property
+    def leg_segments(self) -> np.ndarray:
+        """Every leg as ``[start, end]``, left legs 1..N then right legs 1..N,
+        shape ``(2N, 2, 2)`` [m]: the tube's boundary (the start and finishing lines are
+        open)."""
+        a = np.concatenate([self.left[:-1], self.right[:-1]])
+        b = np.concatenate([self.left[1:], self.right[1:]])
+        return np.stack([a, b], axis=1)
+
+    def in_start_extension(self, points: np.ndarray) -> np.ndarray:
+        """Whether each point ``(M, 2)`` is behind the start line but between the legs of
+        ``Q_1`` extended backwards: where an agent pushed back at the start still knows
+        its way in."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        h = self.halfplane_table[0]
+        side = pts @ h[:, :2].T - h[:, 2]
+        return (side[:, 0] >= 0) & (side[:, 1] >= 0) & (side[:, 2] < 0)
 
     def quadrangle(self, q: int) -> np.ndarray:
         """Vertices of ``Q_q`` (q = 1..N), counter-clockwise, shape ``(4, 2)``."""
@@ -313,23 +361,13 @@ class Tube:
         offsets = np.einsum("nkd,nkd->nk", normals, points)
         return normals, offsets
 
-    def quadrangle_violation(self, points: np.ndarray) -> np.ndarray:
-        """Largest half-plane violation of each point for each quadrangle, ``(M, N)`` [m].
-
-        Non-positive iff the point is in that (closed) quadrangle; for a point outside, a
-        lower bound on its distance to the quadrangle.
-        """
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
-        normals, offsets = self.halfplanes
-        val = pts @ normals.reshape(-1, 2).T - offsets.reshape(-1)
-        return (-val).reshape(pts.shape[0], self.n_quads, 4).max(axis=2)
-
     def locate(self, points: np.ndarray, eps_0: float = 0.0) -> np.ndarray:
         """Which quadrangle each point is in (1..N), or N+1 once it has arrived.
 
         Arrival is Assumption 2, eq. (arrivialairway): ``-t_c,N . (p - p_f) <= eps_0`` for
         a point whose nearest quadrangle is ``Q_N``. A point outside the tube is assigned
-        to the quadrangle it violates least.
+        to the quadrangle it violates least. See :func:`locate_points`, the one
+        implementation of this rule (the controller kernel calls it too).
 
         Args:
             points: ``(M, 2)`` [m].
@@ -338,15 +376,31 @@ class Tube:
         Returns:
             ``(M,)`` int array.
         """
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
-        q = self.quadrangle_violation(pts).argmin(axis=1) + 1
-        ahead = pts @ self.forward_normals[-1] - self.forward_normals[-1] @ self.left[-1]
-        q[(q == self.n_quads) & (ahead >= -eps_0)] = self.n_quads + 1
-        return q
+        return self.locate_with_violation(points, eps_0)[0]
+
+    def locate_with_violation(self, points: np.ndarray, eps_0: float = 0.0):
+        """``(quadrangle (M,), violation (M,))``: :meth:`locate` and the largest half-plane
+        violation of that quadrangle [m] (non-positive iff the point is in the closed
+        tube), in one pass."""
+        pts = np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=float)))
+        return locate_points(pts, self.halfplane_table, self.finish_line, float(eps_0))
+
+    @cached_property
+    def halfplane_table(self) -> np.ndarray:
+        """``(N, 4, 3)``: ``n_x, n_y, c`` with ``n . p - c >= 0`` inside ``Q_q``."""
+        normals, offsets = self.halfplanes
+        return np.ascontiguousarray(np.concatenate([normals, offsets[..., None]], axis=2))
+
+    @cached_property
+    def finish_line(self) -> np.ndarray:
+        """``(3,)``: ``t_c,N`` and ``t_c,N . p_fl,N``; a point is past the finishing line
+        iff ``t_c,N . p - c >= 0``."""
+        t = self.forward_normals[-1]
+        return np.array([t[0], t[1], float(t @ self.left[-1])])
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Whether each point ``(M, 2)`` lies in the closed tube."""
-        return (self.quadrangle_violation(points) <= 0.0).any(axis=1)
+        return self.locate_with_violation(points)[1] <= 0.0
 
     def boundary_distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of each point to the tube's legs, ``(M,)`` [m].
@@ -355,8 +409,7 @@ class Tube:
         start and finishing lines are open), as in the paper's ``dist(p_i, dQ)``.
         """
         pts = np.atleast_2d(np.asarray(points, dtype=float))
-        a = np.concatenate([self.left[:-1], self.right[:-1]])
-        b = np.concatenate([self.left[1:], self.right[1:]])
+        a, b = self.leg_segments[:, 0], self.leg_segments[:, 1]
         ab = b - a
         ap = pts[:, None, :] - a[None, :, :]
         lam = np.clip(np.einsum("mkd,kd->mk", ap, ab) / np.einsum("kd,kd->k", ab, ab), 0, 1)
@@ -415,6 +468,40 @@ class Tube:
                         f"quadrangles {a + 1} and {b + 1} overlap or touch; only neighbours "
                         f"may share a section"
                     )
+
+
+@njit(cache=True)
+def locate_points(pos, halfplanes, finish, eps_0):
+    """The quadrangle rule, compiled: for each point ``(M, 2)`` the quadrangle (1..N) whose
+    half-planes it violates least, N+1 once it has arrived (nearest quadrangle ``Q_N`` and
+    ``t_c,N . p - c >= -eps_0``), and that least violation [m].
+
+    Args:
+        pos: ``(M, 2)`` [m].
+        halfplanes: :attr:`Tube.halfplane_table`, ``(N, 4, 3)``.
+        finish: :attr:`Tube.finish_line`, ``(3,)``.
+        eps_0: Arrival tolerance [m].
+
+    Returns:
+        ``(q (M,) int64, violation (M,) float64)``.
+    """
+    m, n = pos.shape[0], halfplanes.shape[0]
+    q = np.empty(m, np.int64)
+    violation = np.empty(m)
+    for a in range(m):
+        px, py = pos[a, 0], pos[a, 1]
+        best, qi = np.inf, 0
+        for k in range(n):
+            worst = -np.inf
+            for e in range(4):
+                v = halfplanes[k, e, 2] - (halfplanes[k, e, 0] * px + halfplanes[k, e, 1] * py)
+                worst = max(worst, v)
+            if worst < best:
+                best, qi = worst, k
+        ahead = finish[0] * px + finish[1] * py - finish[2]
+        q[a] = n + 1 if (qi == n - 1 and ahead >= -eps_0) else qi + 1
+        violation[a] = best
+    return q, violation
 
 
 def _as_vertices(value, name: str) -> np.ndarray:

@@ -1,0 +1,34 @@
+"""Topic names of vtube's ROS interface, in one place (no ROS imports, so the bag tools can
+use them on a machine without ROS).
+
+Room: ROS interface constants. QoS profiles are in :mod:`vtube_msgs_py.qos`.
+"""
+
+#: The tube, ``geometry_msgs/PolygonStamped``, latched.
+TUBE_TOPIC = "/vtube/tube"
+#: The tube for RViz and Foxglove, ``visualization_msgs/MarkerArray``, latched.
+MARKERS_TOPIC = "/vtube/tube_markers"
+#: Every agent's pose as the agents see them, ``geometry_msgs/PoseArray`` (no IDs).
+POSES_TOPIC = "/vtube/poses"
+#: The simulator's true positions, ``geometry_msgs/PoseArray``, every agent, in the order
+#: of :data:`AGENT_NAMES_TOPIC` (what a run is judged on).
+GROUND_TRUTH_TOPIC = "/vtube/ground_truth"
+#: ``std_msgs/String``, latched: the agent names of :data:`GROUND_TRUTH_TOPIC`,
+#: comma-separated, in its order.
+AGENT_NAMES_TOPIC = "/vtube/agent_names"
+#: Swarm commands, ``std_msgs/String`` (``go`` | ``hold``), latched.
+COMMAND_TOPIC = "/vtube/command"
+#: The operator's heartbeat, ``std_msgs/String``.
+HEARTBEAT_TOPIC = "/vtube/heartbeat"
+#: ``diagnostic_msgs/DiagnosticArray``.
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+
+def pose_topic(name: str) -> str:
+    """``/<name>/pose``."""
+    return f"/{name}/pose"
+
+
+def cmd_topic(name: str) -> str:
+    """``/<name>/cmd_vel``."""
+    return f"/{name}/cmd_vel"
