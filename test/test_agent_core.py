@@ -1,40 +1,42 @@
-"""The agent's failsafes and output conversion, without ROS."""
+"""The agent's failsafes, estimates and output, without ROS."""
 
 import math
 
 import numpy as np
 import pytest
 
-from vtube_agent.agent_core import ERROR, OK, REJECT_MEMORY, WARN, AgentConfig, AgentCore
-from vtube_agent.controller import ControllerParams, velocity_command
+from vtube_agent.agent_core import ERROR, OK, REJECT_MEMORY, WARN, AgentCore
+from vtube_agent.laws import make_law, velocity_command
+from vtube_msgs_py.scenario import load_scenario
+from vtube_msgs_py.settings import AgentSettings
 from vtube_msgs_py.tube import Tube
 
 TUBE = Tube([[0, 2], [10, 2]], [[0, -2], [10, -2]])
-PARAMS = ControllerParams(0.3, 0.6)
+LAW = make_law("modified", TUBE, 0.3, 0.6)
 
 
-def core(**kw):
-    c = AgentCore(AgentConfig("agent_0", 1.0, **kw), PARAMS)
+def core(max_speed=1.0, **told):
+    c = AgentCore("agent_0", max_speed, 0.3, 0.6, AgentSettings(**told))
+    c.set_tube(TUBE)
     return c
 
 
 def test_hovers_until_it_has_a_tube_and_a_pose():
-    c = core()
+    c = AgentCore("agent_0", 1.0, 0.3, 0.6)
     s = c.step(0.0)
     assert s.level == WARN and "no tube" in s.message and not s.velocity.any()
     c.set_tube(TUBE)
     s = c.step(0.0)
     assert s.level == WARN and "no own pose" in s.message and not s.velocity.any()
-    c.on_own_pose([1.0, 0.0], 0.0, "world", 5.0, now=1.0)
+    c.on_own_pose([1.0, 0.0], 0.0, "world", age=0.02, received=1.0)
     s = c.step(1.1)
-    assert s.level == OK and s.pose_stamp == 5.0
+    assert s.level == OK and s.pose_age == pytest.approx(0.12) and s.state == "flying"
     np.testing.assert_allclose(s.velocity, [1.0, 0.0], atol=1e-12)
 
 
 def test_stale_own_pose_means_hover():
     c = core(pose_timeout=0.5)
-    c.set_tube(TUBE)
-    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, now=10.0)
+    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=10.0)
     assert c.step(10.4).velocity.any()
     s = c.step(10.6)
     assert not s.velocity.any() and s.level == WARN and "0.600 s old" in s.message
@@ -42,71 +44,147 @@ def test_stale_own_pose_means_hover():
 
 def test_stale_neighbours_are_dropped_and_self_is_excluded():
     c = core(neighbour_timeout=0.5)
-    c.set_tube(TUBE)
-    c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, now=0.0)
+    c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.0)
     # The array holds the agent itself (within r_s of its own pose) and one neighbour.
-    c.on_pose_array([[5.01, 0.0], [5.0 + 0.7, 0.1]], "world", now=0.0)
-    c.on_neighbour_pose("/other/pose", [4.4, 0.0], "world", now=0.3)
-    near = c.neighbours(0.4)
-    np.testing.assert_allclose(near, [[5.7, 0.1], [4.4, 0.0]])
-    np.testing.assert_allclose(c.neighbours(0.6), [[4.4, 0.0]])
-    assert c.neighbours(0.9).shape == (0, 2)
-    c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, now=0.0)
+    c.on_pose_frame([[5.01, 0.0], [5.0 + 0.7, 0.1]], "world", 0.0, received=0.0)
+    c.on_neighbour_pose("/other/pose", [4.4, 0.0], "world", 0.0, received=0.3)
+    np.testing.assert_allclose(c.tracker.estimates(0.4).position, [[5.7, 0.1], [4.4, 0.0]])
+    np.testing.assert_allclose(c.tracker.estimates(0.6).position, [[4.4, 0.0]])
+    assert len(c.tracker.estimates(0.9)) == 0
+    c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.0)
     s = c.step(0.4)
-    expected = velocity_command(TUBE, PARAMS, [5.0, 0.0], 1.0, [[5.7, 0.1], [4.4, 0.0]])
+    expected = velocity_command(LAW, [5.0, 0.0], 1.0, [[5.7, 0.1], [4.4, 0.0]])
     np.testing.assert_array_equal(s.velocity, expected)
     assert s.neighbours == 2
 
 
 def test_non_finite_and_foreign_frame_poses_are_ignored_and_reported():
     c = core()
-    c.set_tube(TUBE)
-    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, now=0.0)
-    c.on_own_pose([np.nan, 0.0], 0.0, "world", 0.0, now=0.1)
-    c.on_own_pose([3.0, 0.0], 0.0, "map", 0.0, now=0.2)
-    c.on_neighbour_pose("/x/pose", [np.inf, 0.0], "world", now=0.2)
+    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    c.on_own_pose([np.nan, 0.0], 0.0, "world", 0.0, received=0.1)
+    c.on_own_pose([3.0, 0.0], 0.0, "map", 0.0, received=0.2)
+    c.on_neighbour_pose("/x/pose", [np.inf, 0.0], "world", 0.0, received=0.2)
     assert c.rejected == 3
-    np.testing.assert_array_equal(c.own.position, [1.0, 0.0])
+    np.testing.assert_allclose(c.own.estimate(0.2).position, [1.0, 0.0])
     s = c.step(0.3)
     assert s.level == WARN and s.velocity.any()
-    assert "frame 'map' is not the tube frame 'world'" in s.message or "non-finite" in s.message
-    c.on_pose_array([[2.0, 0.0], [np.nan, 1.0]], "world", now=0.3)
-    assert len(c.array[0]) == 1 and c.rejected == 4
-    # The warning fades REJECT_MEMORY after the last rejected input.
-    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, now=0.2 + REJECT_MEMORY)
+    assert "non-finite" in s.message
+    c.on_pose_frame([[2.0, 0.0], [np.nan, 1.0]], "world", 0.0, received=0.3)
+    assert len(c.tracker) == 1 and c.rejected == 4
+    # The warning fades REJECT_MEMORY after the last rejected input (the agent hovers once
+    # its pose is stale, so a pose where it stopped is believed).
+    c.step(0.6)
+    c.on_own_pose([1.2, 0.0], 0.0, "world", 0.0, received=0.2 + REJECT_MEMORY)
     assert c.step(0.2 + REJECT_MEMORY).level == WARN
     assert c.step(0.4 + REJECT_MEMORY).level == OK
 
 
-def test_outside_the_tube_hovers_with_an_error():
+def test_far_outside_the_tube_hovers_with_an_error():
     c = core()
-    c.set_tube(TUBE)
-    c.on_own_pose([5.0, 2.5], 0.0, "world", 0.0, now=0.0)
+    c.on_own_pose([5.0, 2.7], 0.0, "world", 0.0, received=0.0)
     s = c.step(0.0)
     assert s.level == ERROR and not s.velocity.any() and "outside the tube" in s.message
-    assert "0.500 m beyond" in s.message
+    assert "0.700 m beyond" in s.message and s.state == "error"
 
 
-def test_live_tube_update_changes_the_command():
+def test_just_outside_the_tube_flies_back_in():
     c = core()
-    c.set_tube(TUBE)
-    c.on_own_pose([3.0, 2.0], 0.0, "world", 0.0, now=0.0)
-    before = c.step(0.0).velocity
-    turned = Tube([[0, 2], [2, 6]], [[0, -2], [6, 4]])
-    c.set_tube(turned)
-    after = c.step(0.0).velocity
-    np.testing.assert_array_equal(after, velocity_command(turned, PARAMS, [3.0, 2.0], 1.0, []))
-    assert np.linalg.norm(after - before) > 0.3
+    c.on_own_pose([5.0, 2.2], 0.0, "world", 0.0, received=0.0)
+    s = c.step(0.0)
+    assert s.level == WARN and "flying back in" in s.message
+    assert s.velocity[1] < -0.5, "the keeping term points back inside"
+
+
+def test_pushed_behind_the_start_line_is_not_a_trap():
+    """The stall found under load: in the lab scenario agent_2 starts at (-2.3, 0.3), was
+    pushed by agent_0 (not started yet) to (-2.532, 0.3), just behind the start line at
+    x = -2.5, and hovered there for good. Behind the start line between the legs of Q_1 it
+    must fly in."""
+    lab = load_scenario("config/paper_lab.yaml")
+    c = AgentCore("agent_2", 0.4, lab.safety_radius, lab.avoidance_radius)
+    c.set_tube(lab.tube)
+    c.on_own_pose([-2.532, 0.3], 0.0, "world", 0.0, received=0.0)
+    c.on_pose_frame([[-2.532, 0.3], *lab.positions[[0, 1, 3]]], "world", 0.0, received=0.0)
+    s = c.step(0.0)
+    assert s.level == OK and "behind the start line" in s.message
+    assert s.velocity[0] > 0.1, "it flies forward, into the tube"
+
+
+def test_a_tube_too_narrow_for_the_agent_is_refused_and_the_last_kept():
+    c = core()
+    narrow = Tube([[0, 0.25], [10, 0.25]], [[0, -0.25], [10, -0.25]])  # half-width < r_s
+    assert c.set_tube(narrow) is False
+    assert c.tube == TUBE
+    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    s = c.step(0.0)
+    assert s.level == WARN and "refused a tube too narrow for r_s = 0.3 m" in s.message
+    assert "Theorem 2 (iii)" in s.message or "revised safety radius" in s.message
+
+
+def test_a_single_jump_of_the_own_pose_is_ignored():
+    c = core()
+    for k in range(10):
+        c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.01 * k)
+    c.on_own_pose([3.0, 0.0], 0.0, "world", 0.0, received=0.1)  # a 2 m jump
+    s = c.step(0.1)
+    assert "suspect" in s.message and s.level == WARN
+    np.testing.assert_allclose(c.own.estimate(0.1).position, [1.0, 0.0])
+    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.11)
+    assert "suspect" not in c.step(0.11).message
+
+
+def test_a_jump_that_stays_is_believed_after_jump_confirm():
+    c = core(jump_confirm=0.2)
+    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    for k in range(1, 30):  # bodies swapped: the pose now reads 1.5 m away, and stays
+        c.on_own_pose([1.0, 1.5], 0.0, "world", 0.0, received=0.01 * k)
+        if k * 0.01 < 0.2:
+            np.testing.assert_allclose(c.own.estimate(0.01 * k).position, [1.0, 0.0])
+    np.testing.assert_allclose(c.own.estimate(0.3).position, [1.0, 1.5])
+    assert "jumped" in c.step(0.3).message and c.own.jumps == 1
+
+
+def test_stamps_from_the_future_are_reported_and_timed_by_arrival():
+    c = core(latency_bound=0.02)
+    c.on_own_pose([1.0, 0.0], 0.0, "world", age=-3.0, received=5.0)  # clock 3 s ahead
+    assert c.own.last_capture == pytest.approx(4.98)
+    s = c.step(5.0)
+    assert s.velocity.any(), "not stale: timed by arrival"
+    assert "3.000 s in the future" in s.message and "clocks not synchronised" in s.message
+
+
+def test_the_own_model_knows_the_lag_and_leads_by_its_velocity():
+    c = core(response_time=0.25, pose_timeout=2.0)
+    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    for k in range(50):
+        c.step(0.02 * k)
+    est = c.own.estimate(1.0)
+    # Commanded 1 m/s along x from t = 0 through a 0.25 s lag: v = 1 - exp(-t / T).
+    np.testing.assert_allclose(est.velocity, [1.0 - math.exp(-1.0 / 0.25), 0.0], atol=1e-9)
+    x = 1.0 + 1.0 - 0.25 * (1.0 - math.exp(-1.0 / 0.25))
+    np.testing.assert_allclose(est.position, [x, 0.0], atol=1e-9)
+    np.testing.assert_allclose(est.lead, est.position + 0.25 * est.velocity)
+
+
+def test_neighbours_are_carried_to_now_with_their_velocity():
+    c = core(latency_bound=0.03)
+    c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    for k in range(12):  # a neighbour at 2 m/s along y, frames 30 ms old on arrival
+        t = k / 120
+        c.on_pose_frame([[1.0, 0.0], [3.0, -1.0 + 2.0 * t]], "world", 0.03, received=t + 0.03)
+    est = c.tracker.estimates(0.2)
+    np.testing.assert_allclose(est.velocity, [[0.0, 2.0]], atol=1e-9)
+    np.testing.assert_allclose(est.position, [[3.0, -1.0 + 2.0 * 0.2]], atol=1e-9)
 
 
 def test_arrival_flies_on_then_hovers_at_exit_distance():
     c = core(exit_distance=1.0)
-    c.set_tube(TUBE)
-    c.on_own_pose([10.2, 0.0], 0.0, "world", 0.0, now=0.0)
+    c.on_own_pose([10.2, 0.0], 0.0, "world", 0.0, received=0.0)
     s = c.step(0.0)
-    assert s.level == OK and "leaving" in s.message
+    assert s.level == OK and "leaving" in s.message and s.state == "arrived"
     np.testing.assert_allclose(s.velocity, [1.0, 0.0])
-    c.on_own_pose([11.5, 0.0], 0.0, "world", 0.0, now=0.0)
+    c = core(exit_distance=1.0)
+    c.on_own_pose([11.5, 0.0], 0.0, "world", 0.0, received=0.0)
     s = c.step(0.0)
     assert not s.velocity.any() and "hovering 1.50 m past" in s.message
 
@@ -114,25 +192,31 @@ def test_arrival_flies_on_then_hovers_at_exit_distance():
 @pytest.mark.parametrize("yaw", [0.0, math.pi / 2, -2.0])
 def test_body_mode_rotates_scales_and_clips(yaw):
     c = core(cmd_mode="body", body_scale=0.5)
-    c.set_tube(TUBE)
-    c.on_own_pose([1.0, 0.0], yaw, "world", 0.0, now=0.0)
+    c.on_own_pose([1.0, 0.0], yaw, "world", 0.0, received=0.0)
     s = c.step(0.0)
     np.testing.assert_allclose(s.velocity, [1.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(s.output, 0.5 * np.array([math.cos(yaw), -math.sin(yaw)]),
                                atol=1e-12)
-    big = AgentCore(AgentConfig("a", 1.0, cmd_mode="body", body_scale=5.0), PARAMS)
-    big.set_tube(TUBE)
-    big.on_own_pose([1.0, 0.0], yaw, "world", 0.0, now=0.0)
+    big = core(cmd_mode="body", body_scale=5.0)
+    big.on_own_pose([1.0, 0.0], yaw, "world", 0.0, received=0.0)
     assert np.all(np.abs(big.step(0.0).output) <= 1.0)
 
 
 @pytest.mark.parametrize("kw, message", [
-    ({"max_speed": 0.0}, "max_speed: must be finite and > 0"),
-    ({"pose_timeout": -1.0}, "pose_timeout"),
-    ({"cmd_mode": "ned"}, "cmd_mode: must be one of"),
-    ({"exit_distance": -1.0}, "exit_distance"),
+    ({"pose_timeout": -1.0}, "agents.pose_timeout: must be finite and > 0"),
+    ({"cmd_mode": "ned"}, "agents.cmd_mode: must be one of"),
+    ({"exit_distance": -1.0}, "agents.exit_distance"),
+    ({"response_time": float("nan")}, "agents.response_time: must be finite"),
 ])
-def test_config_validation(kw, message):
-    args = {"name": "a", "max_speed": 1.0, **kw}
+def test_settings_validation(kw, message):
     with pytest.raises(ValueError, match=message):
-        AgentConfig(**args)
+        AgentSettings(**kw)
+
+
+def test_core_validation():
+    with pytest.raises(ValueError, match="max_speed: must be finite and > 0"):
+        AgentCore("a", 0.0, 0.3, 0.6)
+    with pytest.raises(ValueError, match="must be greater than safety_radius"):
+        AgentCore("a", 1.0, 0.6, 0.3)
+    with pytest.raises(ValueError, match="controller: unknown key 'gain'"):
+        AgentCore("a", 1.0, 0.3, 0.6, law_settings={"gain": 2.0})

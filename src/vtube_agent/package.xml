@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>vtube_agent</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>vtube agent: the paper's distributed swarm controller and its per-agent rclpy node</description>
   <maintainer email="dev@vtube.local">vtube developers</maintainer>
   <license>Apache-2.0</license>
@@ -13,6 +13,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- numba has no rosdep key on every platform; it is installed from PyPI. -->
 
   <test_depend>python3-pytest</test_depend>
 

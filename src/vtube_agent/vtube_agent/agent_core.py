@@ -1,68 +1,50 @@
-"""One agent's cached inputs, failsafes and control step, without ROS.
+"""One agent's cached inputs, estimates, failsafes and control step, without ROS.
 
-Room: layer 1 logic behind the agent node. The node's callbacks hand decoded inputs to
-:class:`AgentCore` with their receive time; its timer calls :meth:`AgentCore.step`. Keeping
-this free of rclpy makes every failsafe testable with plain numbers.
+Room: layer 1 logic behind the agent node (and the batch simulator's real-loop agents). The
+node's neighbour source and callbacks hand decoded inputs to :class:`AgentCore` with their
+receive time and measured age; its control job calls :meth:`AgentCore.step`. Keeping this
+free of rclpy makes every failsafe testable with plain numbers.
+
+A step: estimate the own state now and every neighbour's (``vtube_agent.estimation``),
+locate the own position, apply the failsafes, run the law on the **lead points**
+(``p + T v``, the single integrators the paper's guarantee is for), guard the command for
+one control period (``vtube_agent.guard``), and remember it (the own model needs every
+command sent).
 
 Failsafes (each reported in the returned :class:`Step`):
 
 * no tube yet, or the own pose missing or older than ``pose_timeout``: hover (zero command);
-* a neighbour pose older than ``neighbour_timeout``: dropped;
+* a tube the agent's radii do not fit (Theorem 2 (iii)): refused, the last good one kept;
+* a neighbour track older than ``neighbour_timeout``: dropped;
 * a non-finite pose, or one in another frame than the tube's: ignored and reported;
-* own position outside the tube (and not past its finishing line): hover, error.
+* an own pose far from its prediction: suspect, not believed until it stays put;
+* stamps in the future or implausibly old (clocks not synchronised): timed by arrival with
+  ``latency_bound`` instead, and reported;
+* own position outside the tube: behind the start line between the legs, or beyond a leg by
+  at most ``recover_distance``: fly back in (the keeping term points inwards); farther:
+  hover, error.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from vtube_agent.controller import ControllerParams, velocity_command
-from vtube_msgs_py.tube import Tube
+from vtube_agent.estimation import NeighbourTracker, OwnModel
+from vtube_agent.guard import Guard
+from vtube_agent.laws import Law, law_class
+from vtube_msgs_py.settings import AgentSettings
+from vtube_msgs_py.tube import Tube, TubeError
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
-CMD_MODES = ("world", "body")
 #: How long a rejected input keeps the status at WARN [s].
 REJECT_MEMORY = 2.0
-
-
-@dataclass(frozen=True)
-class AgentConfig:
-    """Settings of one agent that are not controller gains.
-
-    Attributes:
-        name: Agent name (``/<name>/pose``, ``/<name>/cmd_vel``).
-        max_speed: ``v_m,i`` [m/s].
-        pose_timeout: Own pose older than this means hover [s].
-        neighbour_timeout: Neighbour poses older than this are dropped [s].
-        cmd_mode: ``world`` (command in the tube frame, m/s) or ``body`` (rotated into the
-            body frame by the pose's yaw, times ``body_scale``, clipped to [-1, 1]).
-        body_scale: Scale of ``body`` commands [1/(m/s)].
-        exit_distance: After arrival, fly on along ``t_c,N`` until this far past the
-            finishing line, then hover [m] (infinite: never stop, as in the paper).
-    """
-
-    name: str
-    max_speed: float
-    pose_timeout: float = 0.5
-    neighbour_timeout: float = 0.5
-    cmd_mode: str = "world"
-    body_scale: float = 1.0
-    exit_distance: float = math.inf
-
-    def __post_init__(self):
-        if not self.name:
-            raise ValueError("name: must not be empty")
-        for key in ("max_speed", "pose_timeout", "neighbour_timeout", "body_scale"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{key}: must be finite and > 0, got {value!r}")
-        if not self.exit_distance >= 0:
-            raise ValueError(f"exit_distance: must be >= 0, got {self.exit_distance!r}")
-        if self.cmd_mode not in CMD_MODES:
-            raise ValueError(f"cmd_mode: must be one of {CMD_MODES}, got {self.cmd_mode!r}")
+#: Pose stamps more than this ahead of the receive clock mean unsynchronised clocks [s].
+CLOCK_TOLERANCE = 0.05
+#: Neighbours farther than this many ``r_a + r_s`` from the agent are not tracked.
+TRACK_RANGE = 4.0
 
 
 @dataclass
@@ -74,157 +56,277 @@ class Step:
         output: What to publish: ``velocity`` (world) or the body-frame, scaled command.
         level: ``OK``, ``WARN`` or ``ERROR``.
         message: Human-readable state.
-        pose_stamp: Header stamp of the own pose used [s], or None when hovering for lack
-            of one.
-        neighbours: Neighbour positions used.
+        state: One word: ``flying``, ``hovering``, ``arrived``, ``waiting``, ``error``.
+        pose_age: Age of the newest believed own pose [s], None without one.
+        neighbours: Neighbours used.
         quadrangle: Quadrangle the agent is in (1..N, N+1 after arrival), 0 if unknown.
+        guarded: How much the guard took off the law's command [m/s].
     """
 
     velocity: np.ndarray
     output: np.ndarray
     level: int
     message: str
-    pose_stamp: float | None = None
+    state: str = "hovering"
+    pose_age: float | None = None
     neighbours: int = 0
     quadrangle: int = 0
+    guarded: float = 0.0
 
 
-@dataclass
-class _Pose:
-    position: np.ndarray
-    yaw: float
-    stamp: float  # header stamp [s]
-    received: float  # receive time [s], monotonic
-
-
-@dataclass
 class AgentCore:
-    """Cached inputs and the control step of one agent."""
+    """Cached inputs and the control step of one agent.
 
-    config: AgentConfig
-    params: ControllerParams
-    tube: Tube | None = None
-    own: _Pose | None = None
-    array: tuple | None = None  # (positions (K, 2), received)
-    topics: dict = field(default_factory=dict)  # key -> (position, received)
-    rejected: int = 0
-    last_reject: tuple | None = None  # (reason, time)
-    arrived: bool = False
+    Args:
+        name: Agent name.
+        max_speed: ``v_m,i`` [m/s].
+        safety_radius: ``r_s`` [m].
+        avoidance_radius: ``r_a`` [m].
+        settings: What the agent is told besides its law.
+        law: Control law name.
+        law_settings: The law's settings mapping.
+        control_period: Time between two steps, the guard's horizon [s].
+    """
+
+    def __init__(self, name: str, max_speed: float, safety_radius: float,
+                 avoidance_radius: float, settings: AgentSettings | None = None,
+                 law: str = "modified", law_settings: dict | None = None,
+                 control_period: float = 0.02):
+        if not name:
+            raise ValueError("name: must not be empty")
+        for key, value in (("max_speed", max_speed), ("control_period", control_period)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{key}: must be finite and > 0, got {value!r}")
+        self.name = name
+        self.max_speed = float(max_speed)
+        self.safety_radius = float(safety_radius)
+        self.avoidance_radius = float(avoidance_radius)
+        self.settings = settings or AgentSettings()
+        if not avoidance_radius > safety_radius > 0:
+            raise ValueError(f"avoidance_radius: {avoidance_radius!r} m must be greater than "
+                             f"safety_radius {safety_radius!r} m (> 0)")
+        self.law_class = law_class(law)
+        self.law_settings = self.law_class.Settings.from_mapping(law_settings or {},
+                                                                 "controller")
+        self.control_period = float(control_period)
+        self.law: Law | None = None
+        s = self.settings
+        self.own = OwnModel(s.response_time, s.jump_threshold, s.jump_confirm)
+        self.tracker = NeighbourTracker(gate=min(s.jump_threshold, self.safety_radius),
+                                        timeout=s.neighbour_timeout,
+                                        response_time=s.response_time)
+        self.guard: Guard | None = None
+        self.frame_id: str | None = None
+        self.yaw = 0.0
+        self.arrived = False
+        self.rejected = 0
+        # Notes (text, time) that keep the status at WARN for REJECT_MEMORY.
+        self.last_reject: tuple[str | None, float] = (None, -math.inf)
+        self.clock_note: tuple[str | None, float] = (None, -math.inf)
+        self.jump_note: tuple[str | None, float] = (None, -math.inf)
+        self.tube_refusal: str | None = None
+        self.last_age = math.nan  # measured age of the newest own pose at arrival [s]
 
     # --------------------------------------------------------------------- inputs
-    def set_tube(self, tube: Tube) -> None:
-        """Use a new tube from now on (a live update)."""
-        self.tube = tube
+    @property
+    def tube(self) -> Tube | None:
+        return None if self.law is None else self.law.tube
 
-    def _frame_ok(self, frame_id: str, now: float, what: str) -> bool:
-        if self.tube is not None and frame_id and frame_id != self.tube.frame_id:
-            self.reject(f"{what}: frame {frame_id!r} is not the tube frame "
-                         f"{self.tube.frame_id!r}", now)
+    def set_tube(self, tube: Tube) -> bool:
+        """Use a new tube from now on (a live update), unless the agent's radii do not fit
+        it: then it is refused, the last good tube stays, and :attr:`tube_refusal` says
+        why. Returns whether it was taken."""
+        try:
+            law = self.law_class(tube, self.safety_radius, self.avoidance_radius,
+                                 self.law_settings)
+        except TubeError as exc:
+            self.tube_refusal = (f"refused a tube too narrow for r_s = "
+                                 f"{self.safety_radius:g} m, r_a = "
+                                 f"{self.avoidance_radius:g} m: {exc}")
             return False
+        self.law, self.tube_refusal = law, None
+        self.frame_id = tube.frame_id
+        self.guard = Guard(tube.leg_segments, self.safety_radius)
         return True
-
-    def _accept(self, position, frame_id: str, now: float, what: str) -> np.ndarray | None:
-        position = np.asarray(position, dtype=float)
-        if not np.all(np.isfinite(position)):
-            self.reject(f"{what}: non-finite position {position.tolist()}", now)
-            return None
-        return position if self._frame_ok(frame_id, now, what) else None
 
     def reject(self, reason: str, now: float) -> None:
         """Count an input that could not be used (reported in the status)."""
         self.rejected += 1
-        self.last_reject = (reason, now)
+        self.last_reject = (f"ignored input: {reason}", now)
 
-    def on_own_pose(self, position, yaw: float, frame_id: str, stamp: float,
-                    now: float) -> None:
-        """Own pose ``(2,)`` [m], yaw [rad], header stamp [s], receive time [s]."""
-        p = self._accept(position, frame_id, now, "own pose")
-        if p is not None and math.isfinite(yaw):
-            self.own = _Pose(p, yaw, stamp, now)
-        elif p is not None:
-            self.reject(f"own pose: non-finite yaw {yaw!r}", now)
+    def _capture_time(self, age: float, received: float) -> float:
+        """When a pose was captured, on the receive clock: its measured age (stamp against
+        receive time) or the declared bound, whichever is larger; a stamp in the future or
+        older than ``pose_timeout`` means the clocks disagree, and the bound is used."""
+        bound = self.settings.latency_bound
+        if age < -CLOCK_TOLERANCE or age > self.settings.pose_timeout:
+            where = "in the future" if age < 0 else "old on arrival"
+            self.clock_note = (f"pose stamps are {abs(age):.3f} s {where}: clocks not "
+                               f"synchronised? timing poses by arrival with latency_bound "
+                               f"{bound:g} s", received)
+            return received - bound
+        return received - max(age, bound)
 
-    def on_pose_array(self, positions, frame_id: str, now: float) -> None:
-        """Every agent's position ``(K, 2)`` [m]; non-finite entries are dropped."""
+    def _usable(self, position, frame_id: str, now: float, what: str) -> np.ndarray | None:
+        position = np.asarray(position, dtype=float)
+        if not np.all(np.isfinite(position)):
+            self.reject(f"{what}: non-finite position {position.tolist()}", now)
+            return None
+        if self.frame_id is not None and frame_id and frame_id != self.frame_id:
+            self.reject(f"{what}: frame {frame_id!r} is not the tube frame "
+                        f"{self.frame_id!r}", now)
+            return None
+        return position
+
+    def on_own_pose(self, position, yaw: float, frame_id: str, age: float,
+                    received: float) -> None:
+        """Own pose ``(2,)`` [m], yaw [rad], measured age at arrival [s], receive time [s]."""
+        p = self._usable(position, frame_id, received, "own pose")
+        if p is None:
+            return
+        if not math.isfinite(yaw):
+            self.reject(f"own pose: non-finite yaw {yaw!r}", received)
+            return
+        self.last_age = age
+        verdict = self.own.pose(self._capture_time(age, received), p)
+        if verdict == "ok":
+            self.yaw = yaw
+        elif verdict == "jump":
+            self.yaw = yaw
+            self.jump_note = (f"own pose jumped by more than {self.settings.jump_threshold:g} "
+                              f"m and stayed: believed after "
+                              f"{self.settings.jump_confirm:g} s", received)
+
+    def _own_at(self, capture: float) -> np.ndarray | None:
+        if not self.own.has_pose:
+            return None
+        return self.own.estimate(capture).position
+
+    def on_pose_frame(self, positions, frame_id: str, age: float, received: float) -> None:
+        """Every agent's position ``(K, 2)`` [m] in one anonymous frame (a ``PoseArray``);
+        non-finite entries are dropped, the entry within ``r_s`` of the own predicted
+        position is the agent itself."""
         positions = np.asarray(positions, dtype=float).reshape(-1, 2)
         finite = np.all(np.isfinite(positions), axis=1)
         if not finite.all():
-            self.reject(f"pose array: {int((~finite).sum())} non-finite entries", now)
-        if self._frame_ok(frame_id, now, "pose array"):
-            self.array = (positions[finite], now)
+            self.reject(f"pose array: {int((~finite).sum())} non-finite entries", received)
+        if self._usable(np.zeros(2), frame_id, received, "pose array") is None:
+            return
+        capture = self._capture_time(age, received)
+        own = self._own_at(capture)
+        positions = positions[finite]
+        if own is not None:
+            reach = TRACK_RANGE * (self.avoidance_radius + self.safety_radius)
+            positions = positions[np.hypot(*(positions - own).T) < reach]
+        self.tracker.observe_frame(capture, positions, exclude=own,
+                                   exclude_radius=self.safety_radius)
 
-    def on_neighbour_pose(self, key: str, position, frame_id: str, now: float) -> None:
+    def on_neighbour_pose(self, key: str, position, frame_id: str, age: float,
+                          received: float) -> None:
         """One neighbour's position from its own topic ``key``."""
-        p = self._accept(position, frame_id, now, key)
-        if p is not None:
-            self.topics[key] = (p, now)
+        p = self._usable(position, frame_id, received, key)
+        if p is not None and not self.tracker.observe_keyed(
+                key, self._capture_time(age, received), p):
+            self.jump_note = (f"{key} jumped by more than {self.tracker.gate:g} m: its track "
+                              f"starts over", received)
 
     # ------------------------------------------------------------------------ step
-    def neighbours(self, now: float) -> np.ndarray:
-        """Fresh neighbour positions ``(K, 2)``; the array entry within ``r_s`` of the own
-        position is the agent itself and is left out."""
-        found = []
-        timeout = self.config.neighbour_timeout
-        if self.array is not None and now - self.array[1] <= timeout:
-            positions = self.array[0]
-            if self.own is not None and len(positions):
-                d = np.linalg.norm(positions - self.own.position, axis=1)
-                i = int(np.argmin(d))
-                if d[i] < self.params.safety_radius:
-                    positions = np.delete(positions, i, axis=0)
-            found.append(positions)
-        fresh = [p for p, t in self.topics.values() if now - t <= timeout]
-        if fresh:
-            found.append(np.array(fresh))
-        return np.vstack(found) if found else np.zeros((0, 2))
-
-    def _hover(self, level: int, message: str, **kw) -> Step:
+    def _hover(self, level: int, message: str, state: str = "hovering", **kw) -> Step:
         zero = np.zeros(2)
-        return Step(zero, zero.copy(), level, message, **kw)
+        return Step(zero, zero.copy(), level, message, state, **kw)
 
     def step(self, now: float) -> Step:
-        """The command for this instant ``now`` [s, same clock as the receive times]."""
+        """The command for this instant ``now`` [s, the receive clock]; it is remembered as
+        sent (the own model integrates it)."""
         result = self._step(now)
-        if self.last_reject is not None and now - self.last_reject[1] <= REJECT_MEMORY:
+        notes = [text for text, at in (self.last_reject, self.clock_note, self.jump_note)
+                 if text is not None and now - at <= REJECT_MEMORY]
+        if self.tube_refusal:
+            notes.append(self.tube_refusal)
+        if notes:
             result.level = max(result.level, WARN)
-            result.message = f"{result.message}; ignored input: {self.last_reject[0]}"
+            result.message = "; ".join([result.message, *notes])
+        self.own.command(now, self._world(result.output))
         return result
 
     def _step(self, now: float) -> Step:
-        if self.tube is None:
-            return self._hover(WARN, "hovering: no tube received yet")
-        if self.own is None:
-            return self._hover(WARN, "hovering: no own pose received yet")
-        age = now - self.own.received
-        if age > self.config.pose_timeout:
+        if self.law is None:
+            return self._hover(WARN, "hovering: no tube received yet", "waiting")
+        if not self.own.has_pose:
+            return self._hover(WARN, "hovering: no own pose received yet", "waiting")
+        s = self.settings
+        age = now - self.own.last_capture
+        if age > s.pose_timeout:
             return self._hover(WARN, f"hovering: own pose is {age:.3f} s old "
-                                     f"(pose_timeout {self.config.pose_timeout:g} s)")
-        tube, p = self.tube, self.own.position
-        q = int(tube.locate(p[None], self.params.eps_0)[0])
+                                     f"(pose_timeout {s.pose_timeout:g} s)", pose_age=age)
+        law, tube = self.law, self.law.tube
+        own = self.own.estimate(now)
+        others = self.tracker.estimates(now)
+        eps_0 = getattr(law.settings, "eps_0", 0.0)
+        q, violation = tube.locate_with_violation(own.position, eps_0)
+        q, violation = int(q[0]), float(violation[0])
         self.arrived = self.arrived or q > tube.n_quads
-        others = self.neighbours(now)
-        info = {"pose_stamp": self.own.stamp, "neighbours": len(others), "quadrangle": q}
+        gone = tube.locate(others.position, eps_0) > tube.n_quads if len(others) else \
+            np.zeros(0, bool)
+        info = {"pose_age": age, "neighbours": int((~gone).sum()), "quadrangle": q}
+        if self.own.suspect_since is not None:
+            note = (f"own pose suspect for {now - self.own.suspect_since:.2f} s (more than "
+                    f"{s.jump_threshold:g} m from its prediction): flying on the model")
+        else:
+            note = ""
         if self.arrived:
             t_n = tube.forward_normals[-1]
-            past = float(t_n @ (p - tube.left[-1]))
-            if past >= self.config.exit_distance:
+            past = float(t_n @ (own.position - tube.left[-1]))
+            if past >= s.exit_distance:
                 return self._hover(OK, f"arrived: hovering {past:.2f} m past the finishing "
-                                       f"line", **info)
-            velocity = self.config.max_speed * t_n
-            message = "arrived: leaving the tube along t_c,N"
-        elif not tube.contains(p[None])[0]:
-            clearance = float(tube.boundary_distance(p[None])[0])
-            return self._hover(ERROR, f"hovering: outside the tube at ({p[0]:.3f}, {p[1]:.3f}),"
-                                      f" {-clearance:.3f} m beyond its boundary", **info)
-        else:
-            velocity = velocity_command(tube, self.params, p, self.config.max_speed, others)
-            message = f"flying in quadrangle {q}"
-        return Step(velocity, self.output(velocity), OK, message, **info)
+                                       f"line", "arrived", **info)
+            velocity = self.max_speed * t_n
+            return self._flying(velocity, OK, "arrived: leaving the tube along t_c,N",
+                                "arrived", info)
+        level, message = OK, f"flying in quadrangle {q}"
+        inside = violation <= 0.0
+        if not inside:
+            if tube.in_start_extension(own.position[None])[0]:
+                message = "behind the start line: flying into the tube"
+            else:
+                beyond = -float(tube.boundary_distance(own.position[None])[0])
+                where = f"outside the tube at ({own.position[0]:.3f}, {own.position[1]:.3f})" \
+                        f", {beyond:.3f} m beyond its boundary"
+                if beyond > s.recover_distance:
+                    return self._hover(ERROR, f"hovering: {where} (recover_distance "
+                                              f"{s.recover_distance:g} m)", "error", **info)
+                level, message = WARN, f"{where}: flying back in"
+        lead = np.vstack([own.lead[None], others.lead[~gone]])
+        current = np.vstack([own.position[None], others.position[~gone]])
+        nominal = law.commands(lead, [self.max_speed], rows=1).velocity
+        velocity = nominal[0]
+        guarded = 0.0
+        if s.guard:
+            uncertainty = np.concatenate([[own.uncertainty], others.uncertainty[~gone]])
+            velocity = self.guard.apply(nominal, lead, current, self.control_period,
+                                        inside=np.array([inside]),
+                                        uncertainty=uncertainty)[0]
+            guarded = float(np.hypot(*(nominal[0] - velocity)))
+        if note:
+            level, message = max(level, WARN), f"{message}; {note}"
+        info["guarded"] = guarded
+        return self._flying(velocity, level, message, "flying", info)
+
+    def _flying(self, velocity, level, message, state, info) -> Step:
+        return Step(velocity, self.output(velocity), level, message, state, **info)
 
     def output(self, velocity: np.ndarray) -> np.ndarray:
         """The command to publish for a tube-frame velocity, per ``cmd_mode``."""
-        if self.config.cmd_mode == "world":
+        if self.settings.cmd_mode == "world":
             return np.asarray(velocity, dtype=float).copy()
-        c, s = math.cos(self.own.yaw), math.sin(self.own.yaw)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
         body = np.array([c * velocity[0] + s * velocity[1], -s * velocity[0] + c * velocity[1]])
-        return np.clip(body * self.config.body_scale, -1.0, 1.0)
+        return np.clip(body * self.settings.body_scale, -1.0, 1.0)
+
+    def _world(self, output: np.ndarray) -> np.ndarray:
+        """The tube-frame velocity the vehicle is asked for by a published ``output``."""
+        if self.settings.cmd_mode == "world":
+            return output
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        body = output / self.settings.body_scale
+        return np.array([c * body[0] - s * body[1], s * body[0] + c * body[1]])

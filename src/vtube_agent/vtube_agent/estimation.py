@@ -1,0 +1,422 @@
+"""What an agent believes about its own vehicle and its neighbours, from late, noisy and
+sometimes missing poses (pure maths, no ROS).
+
+Room: layer 1. Three pieces:
+
+* :func:`lag_step`: the vehicle model agents assume, a first-order velocity lag
+  ``dv/dt = (u - v) / T`` integrated exactly over a held command (``T = 0``: ``v = u``).
+  The simulators' lag backend integrates the same function.
+* :class:`OwnModel`: the agent knows every command it sent, so it knows its own velocity
+  through the lag model and its displacement since any pose was captured. Its position now
+  is the recent poses' mean offset from the model's displacement, carried to now; a pose
+  far from that prediction is suspect (a swapped body, a glitch) and is not believed until
+  it has stayed put for ``jump_confirm`` seconds. (The model only carries poses over the
+  latency and smooths their noise: a vehicle that does not follow its commands is tracked
+  by its poses within ``OWN_WINDOW``.)
+* :class:`NeighbourTracker`: neighbours are anonymous positions (no IDs). Each frame is
+  associated with tracks by nearest neighbour within a gate; each track's velocity is the
+  least-squares slope of its last ``window`` seconds; its position is carried to now.
+
+The **lead point** ``z = p + T v`` is what the controller steers. For the lag model
+``dz/dt = v + T (u - v) / T = u``: the lead point is exactly a single integrator driven by
+the command, the system the paper's guarantees are for. And the real position follows it
+safely: along any direction ``e``, ``e.p`` has an extremum only where ``e.v = 0``, and there
+``e.p = e.z``; so a leg that the lead point never comes within ``r_s`` of, the vehicle never
+does either (the README gives the argument for pairs).
+
+All times are the agent's own monotonic clock [s]; positions ``(.., 2)`` [m], tube frame.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+#: Own poses whose offsets are averaged [s].
+OWN_WINDOW = 0.1
+#: How long the command log reaches back [s] (must cover the oldest pose still used).
+COMMAND_MEMORY = 5.0
+#: Samples kept per neighbour track.
+TRACK_CAPACITY = 32
+#: Neighbour samples fitted for velocity [s].
+TRACK_WINDOW = 0.1
+#: A fitted velocity needs this many samples spanning at least this long [s].
+TRACK_MIN_SAMPLES, TRACK_MIN_SPAN = 3, 0.015
+#: Estimation uncertainties are this many standard deviations.
+UNCERTAINTY_SIGMAS = 3.0
+
+
+def lag_step(position, velocity, command, dt: float, response_time: float):
+    """Exact first-order lag over ``dt`` [s] with the command held: returns the new
+    ``(position, velocity)`` ``(.., 2)`` [m, m/s]. ``response_time`` ``T`` [s]; 0: ``v = u``."""
+    command = np.asarray(command, dtype=float)
+    if response_time <= 0.0:
+        return position + dt * command, command.copy()
+    decay = math.exp(-dt / response_time)
+    lagging = velocity - command
+    return (position + dt * command + response_time * (1.0 - decay) * lagging,
+            command + decay * lagging)
+
+
+@dataclass
+class OwnEstimate:
+    """The agent's own state now.
+
+    Attributes:
+        position: ``(2,)`` [m].
+        velocity: ``(2,)`` [m/s] (from the model of its own commands).
+        lead: ``position + T velocity`` [m].
+        uncertainty: [m] (from the poses' scatter).
+        age: Time since the newest believed pose was captured [s].
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    lead: np.ndarray
+    uncertainty: float
+    age: float
+
+
+class OwnModel:
+    """Own commands through the lag model, corrected by own poses.
+
+    Args:
+        response_time: ``T`` told to the agent [s].
+        jump_threshold: A pose farther than this from the prediction is suspect [m].
+        jump_confirm: A suspect pose that stays put this long is believed [s].
+    """
+
+    def __init__(self, response_time: float, jump_threshold: float, jump_confirm: float):
+        self.response_time = float(response_time)
+        self.jump_threshold = float(jump_threshold)
+        self.jump_confirm = float(jump_confirm)
+        # Command segments: start time, displacement and velocity there, command.
+        self._t: list[float] = []
+        self._seg: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._poses: list[tuple[float, np.ndarray]] = []  # (capture, offset)
+        self._stats = None  # (mean offset, spread, newest capture) of _poses
+        self._suspect: list[tuple[float, np.ndarray]] = []
+        self.jumps = 0  # poses believed after a jump
+        self.suspect_since: float | None = None
+
+    # ------------------------------------------------------------------------ model
+    def displacement(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(Phi(t), v(t))``: displacement since the first command and velocity [m, m/s]."""
+        k = bisect.bisect_right(self._t, t) - 1
+        if k < 0:
+            return np.zeros(2), np.zeros(2)
+        phi, v, u = self._seg[k]
+        return lag_step(phi, v, u, t - self._t[k], self.response_time)
+
+    def command(self, t: float, u) -> None:
+        """The agent sent command ``u`` ``(2,)`` [m/s] at ``t``; it holds until the next."""
+        phi, v = self.displacement(t)
+        if self._t and t <= self._t[-1]:
+            self._t.pop()
+            self._seg.pop()
+        self._t.append(t)
+        self._seg.append((phi, v, np.array(u, dtype=float)))
+        keep_from = t - COMMAND_MEMORY
+        while len(self._t) > 2 and self._t[1] <= keep_from:
+            self._t.pop(0)
+            self._seg.pop(0)
+
+    # ------------------------------------------------------------------------ poses
+    def pose(self, capture: float, position) -> str:
+        """A pose captured at ``capture``. Returns ``"ok"``, ``"suspect"`` or ``"jump"``
+        (a suspect position believed after ``jump_confirm``)."""
+        offset = np.asarray(position, dtype=float) - self.displacement(capture)[0]
+        if self._poses:
+            # Against the newest believed pose carried by the model: a vehicle that does not
+            # follow its commands drifts from the model slowly, a swapped body jumps.
+            reference = self._poses[-1][1]
+            if math.hypot(offset[0] - reference[0], offset[1] - reference[1]) \
+                    > self.jump_threshold:
+                return self._on_suspect(capture, offset)
+        self._suspect.clear()
+        self.suspect_since = None
+        self._poses.append((capture, offset))
+        self._trim(capture)
+        return "ok"
+
+    def _on_suspect(self, capture: float, offset: np.ndarray) -> str:
+        if self._suspect and np.hypot(*(offset - self._suspect[-1][1])) > self.jump_threshold:
+            self._suspect.clear()  # not even consistent with itself: start over
+        if not self._suspect:
+            self.suspect_since = capture
+        self._suspect.append((capture, offset))
+        if capture - self._suspect[0][0] >= self.jump_confirm:
+            self._poses = list(self._suspect)
+            self._stats = None
+            self._suspect.clear()
+            self.suspect_since = None
+            self.jumps += 1
+            self._trim(capture)
+            return "jump"
+        return "suspect"
+
+    def _trim(self, newest: float) -> None:
+        while len(self._poses) > 1 and self._poses[0][0] < newest - OWN_WINDOW:
+            self._poses.pop(0)
+        self._stats = None
+
+    def _offset_stats(self) -> tuple[np.ndarray, float, float]:
+        """Mean offset, its scatter (root of the summed variances) [m], newest capture [s]."""
+        if self._stats is None:
+            n = len(self._poses)
+            mx = sum(o[0] for _, o in self._poses) / n
+            my = sum(o[1] for _, o in self._poses) / n
+            var = sum((o[0] - mx) ** 2 + (o[1] - my) ** 2 for _, o in self._poses) / n
+            newest = max(c for c, _ in self._poses)
+            self._stats = (np.array([mx, my]), math.sqrt(var) if n > 1 else 0.0, newest)
+        return self._stats
+
+    @property
+    def has_pose(self) -> bool:
+        return bool(self._poses)
+
+    @property
+    def last_capture(self) -> float:
+        """Capture time of the newest believed pose [s] (-inf before the first)."""
+        return self._offset_stats()[2] if self._poses else -math.inf
+
+    def estimate(self, t: float) -> OwnEstimate:
+        """The own state at ``t``; needs :attr:`has_pose`."""
+        mean, spread, newest = self._offset_stats()
+        phi, v = self.displacement(t)
+        position = mean + phi
+        return OwnEstimate(position=position, velocity=v,
+                           lead=position + self.response_time * v,
+                           uncertainty=UNCERTAINTY_SIGMAS * spread, age=t - newest)
+
+
+@dataclass
+class NeighbourEstimates:
+    """Fresh neighbours now, one row each.
+
+    Attributes:
+        position: ``(K, 2)`` [m].
+        velocity: ``(K, 2)`` [m/s] (zero until a track has enough samples).
+        lead: ``position + T velocity`` ``(K, 2)`` [m].
+        uncertainty: ``(K,)`` [m].
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    lead: np.ndarray
+    uncertainty: np.ndarray
+
+    def __len__(self) -> int:
+        return self.position.shape[0]
+
+
+class NeighbourTracker:
+    """Tracks of anonymous (or keyed) neighbour positions.
+
+    Args:
+        gate: Largest distance between a track's prediction and the sample it takes [m];
+            below half the smallest separation of two agents (``r_s``) so that association
+            is unambiguous.
+        timeout: A track with no sample for this long is dropped [s].
+        response_time: ``T`` for the lead points [s].
+    """
+
+    def __init__(self, gate: float, timeout: float, response_time: float):
+        self.gate, self.timeout = float(gate), float(timeout)
+        self.response_time = float(response_time)
+        self.times = np.full((0, TRACK_CAPACITY), -np.inf)
+        self.pos = np.zeros((0, TRACK_CAPACITY, 2))
+        self.count = np.zeros(0, np.int64)
+        self.keys: list = []
+        self._fit = None
+        self.jumps = 0  # keyed tracks restarted after a jump
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    # ----------------------------------------------------------------------- fitting
+    def fit(self):
+        """Per track: ``(t_mean, p_mean (n, 2), velocity (n, 2), sigma (n,), sxx (n,),
+        samples (n,), last (n,))``: the least-squares line of its recent samples."""
+        if self._fit is None:
+            self._fit = _fit_tracks(self.times, self.pos, TRACK_WINDOW, TRACK_MIN_SAMPLES,
+                                    TRACK_MIN_SPAN)
+        return self._fit
+
+    def predict(self, t: float) -> np.ndarray:
+        """Every track's position at ``t`` ``(n, 2)`` [m]."""
+        t_mean, p_mean, velocity = self.fit()[:3]
+        return p_mean + velocity * (t - t_mean)[:, None]
+
+    # ---------------------------------------------------------------------- updates
+    def _append(self, rows: np.ndarray, capture: float, positions: np.ndarray) -> None:
+        slot = self.count[rows] % TRACK_CAPACITY
+        self.times[rows, slot] = capture
+        self.pos[rows, slot] = positions
+        self.count[rows] += 1
+
+    def _add(self, keys: list, capture: float, positions: np.ndarray) -> None:
+        k = len(keys)
+        times = np.full((k, TRACK_CAPACITY), -np.inf)
+        times[:, 0] = capture
+        pos = np.zeros((k, TRACK_CAPACITY, 2))
+        pos[:, 0] = positions
+        self.times = np.concatenate([self.times, times])
+        self.pos = np.concatenate([self.pos, pos])
+        self.count = np.concatenate([self.count, np.ones(k, np.int64)])
+        self.keys.extend(keys)
+
+    def _drop_stale(self, now: float) -> None:
+        keep = self.times.max(axis=1) >= now - self.timeout
+        if not keep.all():
+            self.times, self.pos, self.count = self.times[keep], self.pos[keep], self.count[keep]
+            self.keys = [k for k, ok in zip(self.keys, keep, strict=True) if ok]
+
+    def observe_frame(self, capture: float, positions, exclude=None,
+                      exclude_radius: float = 0.0) -> None:
+        """A frame of anonymous positions ``(K, 2)`` captured at ``capture``; the one
+        nearest ``exclude`` (the agent's own predicted position) within ``exclude_radius``
+        is the agent itself and is left out."""
+        det = np.asarray(positions, dtype=float).reshape(-1, 2)
+        if exclude is not None and len(det):
+            d = np.hypot(*(det - exclude).T)
+            i = int(np.argmin(d))
+            if d[i] < exclude_radius:
+                det = np.delete(det, i, axis=0)
+        anonymous = np.array([k is None for k in self.keys], bool)
+        taken = np.zeros(len(det), bool)
+        if anonymous.any() and len(det):
+            rows = np.flatnonzero(anonymous)
+            track_rows, det_rows = _assign(det, np.ascontiguousarray(
+                self.predict(capture)[rows]), self.gate)
+            track_rows = rows[track_rows]
+            taken[det_rows] = True
+            if len(track_rows):
+                self._append(track_rows, capture, det[det_rows])
+        if (~taken).any():
+            self._add([None] * int((~taken).sum()), capture, det[~taken])
+        self._fit = None
+        self._drop_stale(capture)
+
+    def observe_keyed(self, key, capture: float, position) -> bool:
+        """One neighbour's position from its own topic ``key``. Returns False if it jumped
+        (farther than the gate from its track's prediction): its track starts over."""
+        position = np.asarray(position, dtype=float)
+        ok = True
+        if key in self.keys:
+            row = self.keys.index(key)
+            if np.hypot(*(position - self.predict(capture)[row])) > self.gate:
+                ok = False
+                self.jumps += 1
+                self.times[row] = -np.inf
+                self.count[row] = 0
+            self._append(np.array([row]), capture, position[None])
+        else:
+            self._add([key], capture, position[None])
+        self._fit = None
+        self._drop_stale(capture)
+        return ok
+
+    def estimates(self, now: float) -> NeighbourEstimates:
+        """Fresh tracks carried to ``now``."""
+        t_mean, p_mean, velocity, sigma, sxx, n, last = self.fit()
+        fresh = last >= now - self.timeout
+        ahead = now - t_mean[fresh]
+        position = p_mean[fresh] + velocity[fresh] * ahead[:, None]
+        v = velocity[fresh]
+        # Standard error of the line at `now` and of the lead point's extra T v.
+        sig, s = sigma[fresh], sxx[fresh]
+        spread = sig * np.sqrt(1.0 / np.maximum(n[fresh], 1)
+                               + (ahead + self.response_time) ** 2 / s)
+        return NeighbourEstimates(position=position, velocity=v,
+                                  lead=position + self.response_time * v,
+                                  uncertainty=UNCERTAINTY_SIGMAS * spread)
+
+
+@njit(cache=True)
+def _fit_tracks(times, pos, window, min_samples, min_span):
+    """The least-squares line of each track's samples within ``window`` of its newest."""
+    n_tracks, cap = times.shape
+    t_mean = np.zeros(n_tracks)
+    p_mean = np.zeros((n_tracks, 2))
+    velocity = np.zeros((n_tracks, 2))
+    sigma = np.zeros(n_tracks)
+    sxx = np.full(n_tracks, np.inf)
+    count = np.zeros(n_tracks, np.int64)
+    last = np.full(n_tracks, -np.inf)
+    for r in range(n_tracks):
+        newest, k = -np.inf, 0
+        for c in range(cap):
+            if times[r, c] > newest:
+                newest, k = times[r, c], c
+        last[r] = newest
+        lo = newest - window - 1e-9
+        n, st, sx, sy, first = 0, 0.0, 0.0, 0.0, np.inf
+        for c in range(cap):
+            if times[r, c] >= lo:
+                n += 1
+                st += times[r, c]
+                sx += pos[r, c, 0]
+                sy += pos[r, c, 1]
+                first = min(first, times[r, c])
+        count[r] = n
+        if n == 0:
+            continue
+        tm, xm, ym = st / n, sx / n, sy / n
+        s_tt, s_tx, s_ty = 0.0, 0.0, 0.0
+        for c in range(cap):
+            if times[r, c] >= lo:
+                dt = times[r, c] - tm
+                s_tt += dt * dt
+                s_tx += dt * (pos[r, c, 0] - xm)
+                s_ty += dt * (pos[r, c, 1] - ym)
+        if n >= min_samples and newest - first >= min_span and s_tt > 0.0:
+            vx, vy = s_tx / s_tt, s_ty / s_tt
+            res = 0.0
+            for c in range(cap):
+                if times[r, c] >= lo:
+                    dt = times[r, c] - tm
+                    ex = pos[r, c, 0] - xm - vx * dt
+                    ey = pos[r, c, 1] - ym - vy * dt
+                    res += ex * ex + ey * ey
+            t_mean[r], p_mean[r, 0], p_mean[r, 1] = tm, xm, ym
+            velocity[r, 0], velocity[r, 1] = vx, vy
+            sigma[r] = np.sqrt(res / (2.0 * max(n - 2, 1)))
+            sxx[r] = s_tt
+        else:
+            # Not enough for a line: the newest sample, standing still.
+            t_mean[r], p_mean[r, 0], p_mean[r, 1] = newest, pos[r, k, 0], pos[r, k, 1]
+    return t_mean, p_mean, velocity, sigma, sxx, count, last
+
+
+@njit(cache=True)
+def _assign(det, pred, gate):
+    """Greedy one-to-one assignment of detections ``(K, 2)`` to track predictions
+    ``(n, 2)`` by increasing distance under the gate: ``(track indices, detection
+    indices)``. Agents are at least ``2 r_s`` apart and the gate is below ``r_s``, so the
+    nearest match is the right one."""
+    k, n = det.shape[0], pred.shape[0]
+    d = np.empty(k * n)
+    for i in range(k):
+        for r in range(n):
+            d[i * n + r] = np.hypot(det[i, 0] - pred[r, 0], det[i, 1] - pred[r, 1])
+    order = np.argsort(d)
+    free_det = np.ones(k, np.bool_)
+    free_track = np.ones(n, np.bool_)
+    tracks = np.empty(min(k, n), np.int64)
+    dets = np.empty(min(k, n), np.int64)
+    m = 0
+    for flat in order:
+        if d[flat] > gate:
+            break
+        i, r = flat // n, flat % n
+        if free_det[i] and free_track[r]:
+            free_det[i] = False
+            free_track[r] = False
+            tracks[m], dets[m] = r, i
+            m += 1
+    return tracks[:m], dets[:m]

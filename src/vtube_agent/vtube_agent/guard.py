@@ -1,0 +1,145 @@
+"""The discrete-time guard: each control period, limit an agent's approach to a neighbour or
+a tube leg to what the remaining gap allows (pure maths, no ROS).
+
+Room: layer 1. The paper's barriers keep agents apart in continuous time, where the command
+changes the moment a gap closes. A real agent holds each command for a control period
+``H``: at 3 m/s and 50 Hz it moves 6 cm before it can react. The guard is a discrete-time
+barrier condition (Agrawal and Sreenath 2017) in its reciprocal form (each agent takes half,
+as Wang, Ames and Egerstedt's decentralised CBF does): with the gap
+``h_ij = |p_i - p_j| - 2 r_s - e_i - e_j`` (``e`` the uncertainty of each position) the
+command must satisfy ``e_ij . u_i <= gamma max(h_ij, 0) / (2 H)``, towards a leg
+``e_l . u_i <= gamma max(h_il, 0) / H`` with ``h_il = dist(p_i, leg) - r_s - e_i``. If both
+agents of a pair obey it over their own periods, ``h`` shrinks by at most ``gamma h`` per
+period; with ``gamma = 1/2`` it stays positive even if a period runs twice as long as ``H``.
+Zero is always feasible, so a command is first projected onto the constraints (cyclically,
+which keeps as much of it as it can) and then, if need be, scaled towards zero.
+
+Away from contact (``h > 2 H v_m / gamma``) the guard changes nothing, so the ideal loop
+(``H`` = the integration step) flies exactly the paper's law.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from vtube_agent.neighbourhood import neighbour_pairs
+
+#: gamma: the fraction of a gap that one control period may close (see the module text).
+GAIN = 0.5
+#: Rounds of cyclic projection before the final scaling.
+PROJECTION_ROUNDS = 20
+
+
+@njit(cache=True)
+def _guard(u, lead, now, pair_i, pair_j, rows, legs, inside, uncert, r_s, horizon, gain):
+    out = u.copy()
+    n_legs = legs.shape[0]
+    start = 0
+    for a in range(rows):
+        # Constraints of row a: pairs (a, j) are contiguous in pair_i (sorted by i).
+        end = start
+        while end < pair_i.shape[0] and pair_i[end] == a:
+            end += 1
+        count = (end - start) + (n_legs if inside[a] else 0)
+        if count == 0:
+            start = end
+            continue
+        dirs = np.empty((count, 2))
+        lims = np.empty(count)
+        c = 0
+        for p in range(start, end):
+            j = pair_j[p]
+            dx, dy = lead[j, 0] - lead[a, 0], lead[j, 1] - lead[a, 1]
+            dist = np.sqrt(dx * dx + dy * dy)
+            cur = np.hypot(now[j, 0] - now[a, 0], now[j, 1] - now[a, 1])
+            gap = min(dist, cur) - 2.0 * r_s - uncert[a] - uncert[j]
+            dist = max(dist, 1e-9)
+            dirs[c, 0], dirs[c, 1] = dx / dist, dy / dist
+            lims[c] = gain * max(gap, 0.0) / (2.0 * horizon)
+            c += 1
+        if inside[a]:
+            for leg in range(n_legs):
+                ax, ay = legs[leg, 0, 0], legs[leg, 0, 1]
+                ex, ey = legs[leg, 1, 0] - ax, legs[leg, 1, 1] - ay
+                gaps = np.empty(2)
+                for which in range(2):
+                    px = lead[a, 0] if which == 0 else now[a, 0]
+                    py = lead[a, 1] if which == 0 else now[a, 1]
+                    lam = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
+                    lam = min(max(lam, 0.0), 1.0)
+                    cx, cy = ax + lam * ex - px, ay + lam * ey - py
+                    gaps[which] = np.sqrt(cx * cx + cy * cy)
+                    if which == 0:
+                        norm = max(gaps[0], 1e-9)
+                        dirs[c, 0], dirs[c, 1] = cx / norm, cy / norm
+                gap = min(gaps[0], gaps[1]) - r_s - uncert[a]
+                lims[c] = gain * max(gap, 0.0) / horizon
+                c += 1
+        x, y = out[a, 0], out[a, 1]
+        for _ in range(PROJECTION_ROUNDS):
+            worst = 0.0
+            for k in range(count):
+                excess = dirs[k, 0] * x + dirs[k, 1] * y - lims[k]
+                if excess > 1e-12:
+                    x -= excess * dirs[k, 0]
+                    y -= excess * dirs[k, 1]
+                    worst = max(worst, excess)
+            if worst < 1e-9:
+                break
+        scale = 1.0
+        for k in range(count):
+            along = dirs[k, 0] * x + dirs[k, 1] * y
+            if along > lims[k] + 1e-12:
+                scale = min(scale, lims[k] / along)
+        out[a, 0], out[a, 1] = scale * x, scale * y
+        start = end
+    return out
+
+
+class Guard:
+    """The guard for one tube and safety radius.
+
+    Args:
+        legs: Tube leg segments ``(2N, 2, 2)`` [m] (``Tube.leg_segments``).
+        safety_radius: ``r_s`` [m].
+        gain: gamma (default :data:`GAIN`).
+    """
+
+    def __init__(self, legs: np.ndarray, safety_radius: float, gain: float = GAIN):
+        self.legs = np.ascontiguousarray(legs, dtype=float)
+        self.safety_radius = float(safety_radius)
+        self.gain = float(gain)
+
+    def apply(self, commands, lead, now=None, horizon: float = 1e-3, inside=None,
+              uncertainty=None, active=None) -> np.ndarray:
+        """Guarded commands of rows ``0..rows-1``.
+
+        Args:
+            commands: ``(rows, 2)`` [m/s], e.g. a law's output.
+            lead: Where each agent is heading to be controlled ``(M, 2)`` [m]: its position,
+                or its lead point when the vehicle lags (see ``vtube_agent.estimation``).
+            now: Current position estimates ``(M, 2)`` [m] (default: ``lead``).
+            horizon: ``H``, the time until this agent's next command [s].
+            inside: ``(rows,)`` whether each commanded agent is inside the tube (legs are
+                guarded only then; default all).
+            uncertainty: ``(M,)`` uncertainty of each position [m] (default 0).
+            active: ``(M,)`` agents that count (default all; arrived ones do not).
+        """
+        u = np.ascontiguousarray(commands, dtype=float).reshape(-1, 2)
+        rows = u.shape[0]
+        lead = np.ascontiguousarray(lead, dtype=float).reshape(-1, 2)
+        now = lead if now is None else np.ascontiguousarray(now, dtype=float).reshape(-1, 2)
+        m = lead.shape[0]
+        uncert = np.zeros(m) if uncertainty is None else np.ascontiguousarray(
+            uncertainty, dtype=float)
+        active = np.ones(m, bool) if active is None else np.asarray(active, dtype=bool)
+        inside = np.ones(rows, bool) if inside is None else np.asarray(inside, dtype=bool)
+        if not horizon > 0:
+            raise ValueError(f"guard horizon: must be > 0, got {horizon!r}")
+        speed = float(np.sqrt((u * u).sum(axis=1)).max()) if rows else 0.0
+        reach = (2.0 * self.safety_radius + 2.0 * float(uncert.max(initial=0.0))
+                 + 2.0 * horizon * speed / self.gain + 1e-9)
+        pair_i, pair_j = neighbour_pairs(lead, reach, active, rows)
+        return _guard(u, lead, now, pair_i, pair_j, rows, self.legs, inside & active[:rows],
+                      uncert, self.safety_radius, float(horizon), self.gain)
