@@ -2,7 +2,8 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.vtube-installed
-PACKAGES := src/vtube_msgs_py src/vtube_agent src/vtube_tube_server src/vtube_sim
+PACKAGES := src/vtube_msgs_py src/vtube_agent src/vtube_tube_server src/vtube_sim \
+	src/vtube_analysis src/vtube_baselines src/vtube_bringup
 DEMO_OUT ?= runs/demo
 # Five agent nodes per process: on 2 cores, 20 agent processes saturate the CPU and the run
 # is no longer safe (README, Speed). Use DEMO_FLAGS= for one process per agent.
@@ -18,7 +19,7 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xm
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.txt
 	$(PY) -m pip install --quiet --no-deps "pyrvo>=0.4.3"
-	$(PY) -m pip install --quiet $(foreach p,$(PACKAGES),-e $(p))
+	$(PY) -m pip install --quiet --no-deps $(foreach p,$(PACKAGES),-e $(p))
 	touch $(STAMP)
 
 # A previous demo run is kept, renamed with its time, never overwritten.

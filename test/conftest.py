@@ -3,7 +3,7 @@ any test initialises rclpy, so runs never see each other or the network."""
 
 import os
 
-from vtube_sim.launch import pick_domain_id
+from vtube_bringup.environment import pick_domain_id
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"

@@ -2,8 +2,7 @@
 and not from controller internals)."""
 
 import numpy as np
-
-from vtube_sim.bag import read_trajectories
+from vtube_analysis.bag import read_trajectories
 
 
 def _segment_distance(p, a, b):

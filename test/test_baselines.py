@@ -2,12 +2,13 @@
 
 import numpy as np
 import pytest
+from vtube_analysis.metrics import centreline_remaining, passing_efficiency
+from vtube_baselines._solvers import CbfQp, Orca, nominal_velocities
 
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.tube import Tube
-from vtube_sim.baselines import CbfQp, Orca, nominal_velocities
 from vtube_sim.batch import simulate
-from vtube_sim.bench import centreline_remaining, growth_exponent, passing_efficiency
+from vtube_sim.bench import growth_exponent
 
 WIDE = Tube([[-10, 5], [10, 5]], [[-10, -5], [10, -5]])
 R_S = 0.3

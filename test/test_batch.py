@@ -81,7 +81,7 @@ def _cli(*args):
 
 def test_report_cli_reproduces_the_batch_summary(paper_run, tmp_path):
     out, summary = paper_run
-    res = _cli("vtube_sim.report", str(out / "bag"), "--out", str(tmp_path),
+    res = _cli("vtube_analysis.report", str(out / "bag"), "--out", str(tmp_path),
                "--scenario", "config/paper_sim.yaml")
     assert res.returncode == 0, res.stderr
     again = json.loads((tmp_path / "summary.json").read_text())
@@ -96,8 +96,10 @@ def test_report_cli_reproduces_the_batch_summary(paper_run, tmp_path):
     (("vtube_sim.batch", "missing.yaml", "--out", "{tmp}/x"), "missing.yaml: cannot read"),
     (("vtube_sim.batch", "config/paper_lab.yaml", "--out", "{tmp}/x", "--dt", "-1"),
      "--dt: must be finite and > 0, got -1"),
-    (("vtube_sim.report", "{tmp}", "--out", "{tmp}/r"), "not a readable rosbag2"),
-    (("vtube_sim.report", "{tmp}/nothing", "--out", "{tmp}/r"), "no such bag"),
+    (("vtube_analysis.report", "{tmp}", "--out", "{tmp}/r"), "not a readable rosbag2"),
+    (("vtube_analysis.report", "{tmp}/nothing", "--out", "{tmp}/r"), "no such bag"),
+    (("vtube_sim.batch", "config/paper_lab.yaml", "--out", "{tmp}/x", "--controller", "ufo"),
+     "controller.law: must be one of"),
 ])
 def test_cli_errors_are_one_line(tmp_path, args, message):
     res = _cli(*(a.format(tmp=tmp_path) for a in args))

@@ -2,16 +2,20 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>vtube_sim</name>
-  <version>0.1.0</version>
-  <description>vtube simulation: mocap-like sim node, batch simulator, recorder, launcher and reports</description>
+  <version>0.2.0</version>
+  <description>vtube simulation: vehicle and motion capture models, the mocap-like sim node, the batch simulator and the benchmarks</description>
   <maintainer email="dev@vtube.local">vtube developers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>vtube_msgs_py</exec_depend>
   <exec_depend>vtube_agent</exec_depend>
+  <exec_depend>vtube_analysis</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

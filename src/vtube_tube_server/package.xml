@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>vtube_tube_server</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>vtube tube server: publishes the latched tube and its markers</description>
   <maintainer email="dev@vtube.local">vtube developers</maintainer>
   <license>Apache-2.0</license>

@@ -6,13 +6,13 @@ PACKAGE = "vtube_tube_server"
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
+    version="0.2.0",
     packages=[PACKAGE],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
     ],
-    install_requires=['setuptools'],
+    install_requires=["setuptools", "vtube_msgs_py"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",

@@ -1,9 +1,9 @@
-"""Baseline swarm controllers for comparison with the paper's: a decentralised CBF-QP and
-ORCA (pure maths and solvers, no ROS).
+"""The baselines' solvers: a decentralised CBF-QP safety filter and ORCA (pure maths and
+solvers, no ROS).
 
-Room: layer 1, comparison controllers. Both take the nominal velocity the paper's line term
-gives (``v_m t_c`` of the agent's quadrangle; after arrival ``v_m t_c,N`` and no constraints)
-and make it safe their own way:
+Room: layer 1, comparison controllers; ``vtube_baselines.laws`` wraps them as laws. Both
+take the nominal velocity the paper's line term gives (``v_m t_c`` of the agent's
+quadrangle; after arrival ``v_m t_c,N`` and no constraints) and make it safe their own way:
 
 * **CBF-QP**, after Wang, Ames, Egerstedt 2017, decentralised as the Robotarium's
   ``create_single_integrator_barrier_certificate``: each agent solves
@@ -63,24 +63,25 @@ class CbfQp:
     infeasible: int = 0
 
     def __post_init__(self):
-        self.leg_a = np.concatenate([self.tube.left[:-1], self.tube.right[:-1]])
-        self.leg_b = np.concatenate([self.tube.left[1:], self.tube.right[1:]])
+        self.leg_a = self.tube.leg_segments[:, 0]
+        self.leg_b = self.tube.leg_segments[:, 1]
         angles = 2 * np.pi * np.arange(SPEED_POLYGON_SIDES) / SPEED_POLYGON_SIDES
         self.speed_dirs = np.column_stack([np.cos(angles), np.sin(angles)])
         # Inscribed polygon: its faces are cos(pi/n) v_m from the centre.
         self.speed_face = np.cos(np.pi / SPEED_POLYGON_SIDES)
 
     def filter(self, positions: np.ndarray, nominal: np.ndarray, max_speeds: np.ndarray,
-               active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Safe commands ``(M, 2)`` and the infeasible mask ``(M,)``; inactive agents keep
-        their nominal velocity and constrain nobody."""
-        m = len(positions)
-        out = nominal.copy()
-        failed = np.zeros(m, bool)
+               active: np.ndarray, rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Safe commands ``(rows, 2)`` of agents ``0..rows-1`` (default all) and their
+        infeasible mask; inactive agents keep their nominal velocity and constrain nobody.
+        ``nominal`` and ``max_speeds`` cover the commanded rows."""
+        rows = len(positions) if rows is None else rows
+        out = nominal[:rows].copy()
+        failed = np.zeros(rows, bool)
         r2 = (2.0 * self.safety_radius) ** 2
         idx = np.flatnonzero(active)
-        inside = self.tube.contains(positions)
-        for i in idx:
+        inside = self.tube.contains(positions[:rows])
+        for i in idx[idx < rows]:
             p = positions[i]
             rows, bounds = [], []
             d = p - positions[idx]

@@ -11,21 +11,39 @@ from __future__ import annotations
 import fnmatch
 import importlib
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from vtube_analysis.bag import BagError, BagWriter, qos_metadata
 
 from vtube_msgs_py import qos
-from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
-from vtube_sim.bag import BagError, BagWriter, qos_metadata
+from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
+from vtube_msgs_py.settings import Settings, setting
+from vtube_msgs_py.topics import (
+    AGENT_NAMES_TOPIC,
+    COMMAND_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    GROUND_TRUTH_TOPIC,
+    HEARTBEAT_TOPIC,
+    MARKERS_TOPIC,
+    POSES_TOPIC,
+    TUBE_TOPIC,
+    cmd_topic,
+    pose_topic,
+)
 
-PARAMS = [
-    Param("out", "", "bag directory to create (must not exist)"),
-    Param("agents", [""], "agent names whose pose and cmd_vel topics are recorded from the start"),
-    Param("patterns", ["/*/pose", "/*/cmd_vel", "/vtube/*", "/diagnostics"],
-          "globs of further topics to record when discovery finds them"),
-    Param("discovery_period", 0.5, "how often to look for new topics [s]", 0.05, 60.0),
-]
+
+@dataclass(frozen=True)
+class RecorderParams(Settings):
+    SECTION = "parameter"
+
+    out: str = setting("", "bag directory to create (must not exist)")
+    agents: tuple = setting((), "agent names whose pose and cmd_vel topics are recorded from "
+                            "the start")
+    patterns: tuple = setting(("/*/pose", "/*/cmd_vel", "/vtube/*", "/diagnostics"),
+                              "globs of further topics to record when discovery finds them")
+    discovery_period: float = setting(0.5, "how often to look for new topics", "s", 0.05, 60.0)
 
 #: How often pending messages are written [Hz]; queues are deep enough for several periods.
 DRAIN_RATE = 100.0
@@ -33,11 +51,18 @@ DRAIN_RATE = 100.0
 RECORD_DEPTH = 50
 
 KNOWN = {
-    qos.TUBE_TOPIC: "geometry_msgs/msg/PolygonStamped",
-    qos.MARKERS_TOPIC: "visualization_msgs/msg/MarkerArray",
-    qos.POSES_TOPIC: "geometry_msgs/msg/PoseArray",
-    qos.DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
+    TUBE_TOPIC: "geometry_msgs/msg/PolygonStamped",
+    MARKERS_TOPIC: "visualization_msgs/msg/MarkerArray",
+    POSES_TOPIC: "geometry_msgs/msg/PoseArray",
+    GROUND_TRUTH_TOPIC: "geometry_msgs/msg/PoseArray",
+    AGENT_NAMES_TOPIC: "std_msgs/msg/String",
+    COMMAND_TOPIC: "std_msgs/msg/String",
+    HEARTBEAT_TOPIC: "std_msgs/msg/String",
+    DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
 }
+#: Latched topics: subscribed transient-local and recorded as such.
+LATCHED = {TUBE_TOPIC: qos.TUBE_QOS, MARKERS_TOPIC: qos.MARKERS_QOS,
+           AGENT_NAMES_TOPIC: qos.LATCHED_QOS, COMMAND_TOPIC: qos.LATCHED_QOS}
 
 
 def get_message(msgtype: str):
@@ -48,9 +73,9 @@ def get_message(msgtype: str):
 
 def _profiles(topic: str):
     """(subscription QoS, QoS recorded in the bag) for a topic."""
-    if topic in (qos.TUBE_TOPIC, qos.MARKERS_TOPIC):
-        return qos.TUBE_QOS, qos_metadata(latched=True)
-    if topic.endswith("/pose") or topic == qos.POSES_TOPIC:
+    if topic in LATCHED:
+        return LATCHED[topic], qos_metadata(latched=True)
+    if topic.endswith("/pose") or topic in (POSES_TOPIC, GROUND_TRUTH_TOPIC):
         return (QoSProfile(depth=RECORD_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT),
                 qos_metadata(latched=False, reliable=False, depth=5))
     return QoSProfile(depth=RECORD_DEPTH), qos_metadata(latched=False)
@@ -61,21 +86,21 @@ class Recorder(TickingNode):
 
     def __init__(self, **kwargs):
         super().__init__("vtube_recorder", **kwargs)
-        p = declare(self, PARAMS)
-        if not p["out"]:
+        p = declare_settings(self, RecorderParams)
+        if not p.out:
             raise ValueError("parameter out: must name the bag directory to create")
-        self.patterns = [x for x in p["patterns"] if x]
-        self.bag = BagWriter(Path(p["out"]))
-        self.bag.__enter__()
+        self.patterns = [x for x in p.patterns if x]
+        self.bag = BagWriter(Path(p.out))
+        self.bag.open()
         self.subs = {}
         self.counts = {}
         topics = dict(KNOWN)
-        for name in filter(None, p["agents"]):
-            topics[qos.pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
-            topics[qos.cmd_topic(name)] = "geometry_msgs/msg/Twist"
+        for name in filter(None, p.agents):
+            topics[pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
+            topics[cmd_topic(name)] = "geometry_msgs/msg/Twist"
         for topic, msgtype in topics.items():
             self._record(topic, msgtype)
-        self.every(p["discovery_period"], self._discover)
+        self.every(p.discovery_period, self._discover)
         # Callbacks are drained at this rate; messages wait in their DDS queues meanwhile.
         self.every(1.0 / DRAIN_RATE, lambda now: None)
 

@@ -1,148 +1,237 @@
-"""Offline batch simulator (``vtube-batch``): forward-Euler single integrators driven by
-the paper's ``swarm_velocities`` (laws ``modified``, ``panel``) or a baseline (``cbf``,
-``orca``), recorded to a rosbag2 and reported with the same code as ``vtube-report``.
+"""Offline batch simulator (``vtube-batch``): vehicles (``vtube_sim.vehicle``) driven by a
+control law (``vtube_agent.laws``) through the loop of the scenario's ``sim`` section,
+recorded to a rosbag2 and reported with the same code as ``vtube-report``.
 
-Room: simulation and I/O; the maths is in ``vtube_agent.controller``.
+Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
+``vtube_analysis``. Two ways to run, chosen by the loop:
+
+* **The ideal loop** (the ``sim`` defaults: the paper's setting): every integration step,
+  all commands at once from exact positions (``law.commands`` on the whole swarm), forward
+  Euler, as the paper's MATLAB does.
+* **A real loop** (any of ``control_rate``, ``mocap_rate``, ``latency``, ``noise_std``,
+  ``dropout``, ``response_time``, ``start_spread`` set): every agent is its own
+  :class:`~vtube_agent.agent_core.AgentCore`, the same class as in the agent node, fed by
+  the motion capture model's frames when they arrive, stepping at its own control rate
+  with a random phase, holding its command in between; vehicles follow their commands
+  through the vehicle model, integrated exactly between events. Deterministic for a seed.
+
+Bags hold ``/vtube/tube`` and, at 100 Hz, every agent's true position (``/<name>/pose``)
+and command (``/<name>/cmd_vel``), stamped with the run's start (wall clock, whole
+seconds) plus simulated time.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+from vtube_analysis.bag import BagError, BagWriter, qos_metadata
+from vtube_analysis.metrics import FINISH_MARGIN, passed
+from vtube_analysis.report import summary_line, write_report
 
-from vtube_agent.controller import LAWS, ControllerParams, check_tube, swarm_velocities
-from vtube_msgs_py.conversions import (
-    position_to_pose_stamped,
-    seconds_to_time,
-    tube_to_polygon,
-    velocity_to_twist,
-)
+from vtube_agent.agent_core import AgentCore
+from vtube_agent.guard import Guard
+from vtube_agent.laws import Law, available_laws, law_for
+from vtube_msgs_py import cdr
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from vtube_msgs_py.settings import LoopSettings
+from vtube_msgs_py.topics import TUBE_TOPIC, cmd_topic, pose_topic
 from vtube_msgs_py.tube import TubeError
-from vtube_sim.bag import TUBE_TOPIC, BagError, BagWriter, qos_metadata
-from vtube_sim.kinematics import single_integrator_step
-from vtube_sim.report import summary_line, write_report
+from vtube_sim.mocap import MocapModel
+from vtube_sim.vehicle import VehicleState, make_vehicle
 
 #: Rate at which poses and commands are recorded [Hz].
 RECORD_RATE = 100.0
-#: Time the simulation goes on after every agent has passed [s].
-FINISH_MARGIN = 1.0
-#: Every control law the batch simulator runs.
-CONTROLLERS = (*LAWS, "cbf", "orca")
+#: Events closer than this are simultaneous [s].
+EPSILON = 1e-9
 
 
-def make_policy(scenario: Scenario, law: str, dt: float):
-    """``(policy, stats)``: ``policy(positions, arrived, velocities) -> commands (M, 2)`` for
-    a control law, and a dict of counters it updates (e.g. infeasible CBF-QPs)."""
-    settings = dict(scenario.controller)
-    tube, speeds = scenario.tube, scenario.max_speeds
-    if law not in CONTROLLERS:
-        raise ValueError(f"--controller: must be one of {CONTROLLERS}, got {law!r}")
-    if law in LAWS:
-        settings["law"] = law
-    else:
-        settings.pop("law", None)  # a baseline: the gains only serve the tube check
-    params = ControllerParams.from_settings(scenario.safety_radius, scenario.avoidance_radius,
-                                            settings)
-    check_tube(tube, params)
-    stats = {}
-    reach = scenario.avoidance_radius + scenario.safety_radius
-    if law in LAWS:
-        def policy(p, arrived, velocities):
-            return swarm_velocities(tube, params, p, speeds, arrived)
-    elif law == "cbf":
-        from vtube_sim.baselines import CbfQp, nominal_velocities
-        cbf = CbfQp(tube, scenario.safety_radius, reach)
-        stats["infeasible_qp_steps"] = 0
+class Recording:
+    """The bag of a batch run: the tube, and at 100 Hz true poses and commands."""
 
-        def policy(p, arrived, velocities):
-            v, failed = cbf.filter(p, nominal_velocities(tube, p, speeds, arrived), speeds,
-                                   ~arrived)
-            stats["infeasible_qp_steps"] += int(failed.sum())
-            return v
-    else:
-        from vtube_sim.baselines import Orca, nominal_velocities
-        orca = Orca(tube, scenario.safety_radius, speeds, dt, reach)
+    def __init__(self, bag: BagWriter, scenario: Scenario, epoch_ns: int):
+        self.bag, self.scenario, self.epoch_ns = bag, scenario, epoch_ns
+        tube = scenario.tube
+        bag.add_topic(TUBE_TOPIC, "geometry_msgs/msg/PolygonStamped", qos_metadata(latched=True))
+        for name in scenario.names:
+            bag.add_topic(pose_topic(name), "geometry_msgs/msg/PoseStamped",
+                          qos_metadata(latched=False, reliable=False, depth=5))
+            bag.add_topic(cmd_topic(name), "geometry_msgs/msg/Twist")
+        sec, nanosec = divmod(epoch_ns, 1_000_000_000)
+        bag.write_raw(TUBE_TOPIC, epoch_ns, cdr.encode_polygon_stamped(
+            sec, nanosec, tube.frame_id, tube.outline()))
 
-        def policy(p, arrived, velocities):
-            return orca.filter(p, velocities, nominal_velocities(tube, p, speeds, arrived),
-                               ~arrived)
-    return policy, stats
+    def write(self, t: float, positions: np.ndarray, commands: np.ndarray) -> None:
+        stamp_ns = self.epoch_ns + int(round(t * 1e9))
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        frame = self.scenario.tube.frame_id
+        for a, name in enumerate(self.scenario.names):
+            self.bag.write_raw(pose_topic(name), stamp_ns, cdr.encode_pose_stamped(
+                sec, nanosec, frame, positions[a, 0], positions[a, 1]))
+            self.bag.write_raw(cmd_topic(name), stamp_ns,
+                               cdr.encode_twist(commands[a, 0], commands[a, 1]))
+
+
+class _Run:
+    """Book-keeping shared by both loops: arrival, the stop rule, the progress bar and the
+    controller's compute time."""
+
+    def __init__(self, scenario: Scenario, duration: float, progress: bool):
+        self.scenario, self.duration = scenario, duration
+        self.arrived = np.zeros(scenario.n_agents, bool)
+        self.done_at = None
+        self.step_times: list[float] = []
+        self.bar = tqdm(total=int(math.ceil(duration)), unit="s", disable=not progress or None,
+                        file=sys.stderr, mininterval=0.5, desc="vtube-batch")
+        self.shown = 0
+
+    def record(self, t: float, positions: np.ndarray) -> bool:
+        """Update arrival at a recording instant; whether the run is over."""
+        self.arrived |= passed(self.scenario.tube, positions)
+        if self.done_at is None and self.arrived.all():
+            self.done_at = t
+        if int(t) > self.shown:
+            self.bar.update(int(t) - self.shown)
+            self.shown = int(t)
+        return self.done_at is not None and t >= self.done_at + FINISH_MARGIN - EPSILON
+
+
+def _ideal(scenario: Scenario, law: Law, loop: LoopSettings, rec: Recording, run: _Run,
+           guard: Guard | None) -> int:
+    """Every step: all commands from exact positions, forward Euler. Returns the step count."""
+    dt = loop.dt
+    vehicle = make_vehicle(loop)
+    speeds = scenario.max_speeds
+    record_every = max(1, int(round(1.0 / (RECORD_RATE * dt))))
+    steps = int(np.ceil(run.duration / dt - 1e-9))
+    state = VehicleState.at_rest(scenario.positions)
+    v = np.zeros_like(state.position)
+    law.commands(state.position, speeds, arrived=run.arrived, velocities=v, dt=dt)  # compile
+    for step in range(steps + 1):
+        t = step * dt
+        begin = time.perf_counter()
+        out = law.commands(state.position, speeds, arrived=run.arrived, velocities=v, dt=dt)
+        v = out.velocity
+        if guard is not None:
+            v = guard.apply(v, state.position, horizon=dt, active=~(run.arrived | out.arrived))
+        run.step_times.append((time.perf_counter() - begin) / scenario.n_agents)
+        if step % record_every == 0 or step == steps:
+            rec.write(t, state.position, v)
+            if run.record(t, state.position):
+                break
+        if step == steps:
+            break
+        state = vehicle.step(state, v, dt)
+    return len(run.step_times)
+
+
+def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> int:
+    """Every agent its own AgentCore, fed by the motion capture model, at its own rate;
+    vehicles integrated exactly between events. Returns the number of agent steps."""
+    m = scenario.n_agents
+    rng = np.random.default_rng(loop.seed)
+    start_rng, phase_rng, mocap_rng = rng.spawn(3)
+    period = 1.0 / loop.control_rate if loop.control_rate else loop.dt
+    frame_period = 1.0 / loop.mocap_rate if loop.mocap_rate else loop.dt
+    start = start_rng.uniform(0.0, loop.start_spread, m) if loop.start_spread else np.zeros(m)
+    phase = phase_rng.uniform(0.0, period, m) if loop.control_rate else np.zeros(m)
+    mocap = MocapModel(loop.noise_std, loop.latency, loop.dropout, mocap_rng)
+    vehicle = make_vehicle(loop)
+    cores = [AgentCore(name, float(vm), scenario.safety_radius, scenario.avoidance_radius,
+                       scenario.agent, scenario.law, scenario.controller, period)
+             for name, vm in zip(scenario.names, scenario.max_speeds, strict=True)]
+    for core in cores:
+        core.set_tube(scenario.tube)
+    frame_id = scenario.tube.frame_id
+    state = VehicleState.at_rest(scenario.positions)
+    commands = np.zeros((m, 2))
+    ticks = np.zeros(m, np.int64)
+    frames = records = 0
+    t = 0.0
+    while True:
+        next_tick = start + phase + ticks * period
+        t_next = min(frames * frame_period, records / RECORD_RATE, float(next_tick.min()),
+                     mocap.pending[0].arrival if mocap.pending else math.inf, run.duration)
+        if t_next > t:
+            state = vehicle.step(state, commands, t_next - t)
+            t = t_next
+        if frames * frame_period <= t + EPSILON:
+            mocap.capture(t, state.position)
+            frames += 1
+        for frame in mocap.deliver(t):
+            age = t - frame.capture
+            seen = frame.positions[frame.visible]
+            for i in np.flatnonzero(start <= t + EPSILON):
+                if frame.visible[i]:
+                    cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, t)
+                cores[i].on_pose_frame(seen, frame_id, age, t)
+        for i in np.flatnonzero(next_tick <= t + EPSILON):
+            begin = time.perf_counter()
+            commands[i] = cores[i].step(t).velocity
+            run.step_times.append(time.perf_counter() - begin)
+            ticks[i] += 1
+        if records / RECORD_RATE <= t + EPSILON:
+            rec.write(t, state.position, commands)
+            records += 1
+            if run.record(t, state.position) or t >= run.duration - EPSILON:
+                break
+    return len(run.step_times)
 
 
 def simulate(scenario: Scenario, out: Path, duration: float | None = None,
-             dt: float | None = None, law: str | None = None, progress: bool = True) -> dict:
+             dt: float | None = None, law: str | None = None, progress: bool = True,
+             loop: LoopSettings | None = None) -> dict:
     """Run the scenario, write ``out/bag`` and the report; return the summary.
 
-    Stops at ``duration`` or ``FINISH_MARGIN`` after every agent has passed.
+    Args:
+        scenario: The scenario.
+        out: Output directory (``out/bag`` must not exist).
+        duration: Longest simulated time [s] (default: the scenario's).
+        dt: Integration step [s] (default: the scenario's).
+        law: Control law name (default: the scenario's).
+        progress: Show a progress bar.
+        loop: The loop to simulate (default: the scenario's ``sim`` section).
 
     Raises:
         ValueError: bad parameters or a tube the controller cannot use.
         BagError: ``out/bag`` exists.
     """
-    duration = scenario.duration if duration is None else duration
-    dt = scenario.dt if dt is None else dt
-    for name, value in (("duration", duration), ("dt", dt)):
+    loop = loop or scenario.sim
+    changes = {k: v for k, v in (("duration", duration), ("dt", dt)) if v is not None}
+    for name, value in changes.items():
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"--{name}: must be finite and > 0, got {value}")
-    law = law or scenario.controller.get("law", "modified")
-    policy, stats = make_policy(scenario, law, dt)
-    tube = scenario.tube
+    loop = replace(loop, **changes)
+    built = law_for(scenario, law)
+    # The agents of the real loop build the same law from the scenario.
+    scenario = replace(scenario, law=built.name, sim=loop,
+                       controller=built.settings.changed())
+    guard = Guard(scenario.tube.leg_segments, scenario.safety_radius) \
+        if scenario.agent.guard else None
     out.mkdir(parents=True, exist_ok=True)
     bag_path = out / "bag"
-    record_every = max(1, int(round(1.0 / (RECORD_RATE * dt))))
-    steps = int(np.ceil(duration / dt - 1e-9))
-    p = np.array(scenario.positions, dtype=float)
-    arrived = np.zeros(len(p), bool)
-    compute, calls, done_at = 0.0, 0, None
-    step_times = []
-    v = np.zeros_like(p)
-    policy(p, arrived, v)  # compile or load the kernel first
+    epoch_ns = int(time.time()) * 1_000_000_000
+    run = _Run(scenario, loop.duration, progress)
     with BagWriter(bag_path) as bag:
-        bag.add_topic(TUBE_TOPIC, "geometry_msgs/msg/PolygonStamped", qos_metadata(latched=True))
-        for name in scenario.names:
-            bag.add_topic(f"/{name}/pose", "geometry_msgs/msg/PoseStamped",
-                          qos_metadata(latched=False, reliable=False, depth=5))
-            bag.add_topic(f"/{name}/cmd_vel", "geometry_msgs/msg/Twist")
-        bag.write(TUBE_TOPIC, 0, tube_to_polygon(tube, seconds_to_time(0.0)))
-        bar = tqdm(total=steps, unit="step", disable=not progress or None, file=sys.stderr,
-                   mininterval=0.5, desc="vtube-batch")
-        for step in range(steps + 1):
-            t = step * dt
-            begin = time.perf_counter()
-            v = policy(p, arrived, v)
-            elapsed = time.perf_counter() - begin
-            compute += elapsed
-            step_times.append(elapsed)
-            calls += 1
-            if step % record_every == 0 or step == steps:
-                stamp_ns = int(round(t * 1e9))
-                stamp = seconds_to_time(t)
-                for a, name in enumerate(scenario.names):
-                    bag.write(f"/{name}/pose", stamp_ns,
-                              position_to_pose_stamped(p[a], tube.frame_id, stamp))
-                    bag.write(f"/{name}/cmd_vel", stamp_ns, velocity_to_twist(v[a]))
-                arrived |= tube.locate(p) > tube.n_quads
-                if done_at is None and arrived.all():
-                    done_at = t
-                if done_at is not None and t >= done_at + FINISH_MARGIN:
-                    break
-                bar.update(record_every)
-            if step == steps:
-                break
-            p = single_integrator_step(p, v, dt)
-        bar.close()
-    per_agent = np.array(step_times) / max(len(p), 1)
-    return write_report(bag_path, out, scenario, compute_time_per_step=compute / max(calls, 1),
-                        extra={"controller": law, "dt": dt, "steps": calls,
-                               "compute_time_per_agent_step_median": float(np.median(per_agent)),
-                               "compute_time_per_agent_step_p95": float(
-                                   np.percentile(per_agent, 95)), **stats})
+        rec = Recording(bag, scenario, epoch_ns)
+        steps = _ideal(scenario, built, loop, rec, run, guard) if loop.ideal else \
+            _real(scenario, loop, rec, run)
+    run.bar.close()
+    per_agent = np.array(run.step_times)
+    extra = {"controller": scenario.law, "dt": loop.dt, "steps": steps,
+             "loop": loop.changed(), "agents_told": scenario.agent.changed(),
+             "compute_time_per_agent_step_median": float(np.median(per_agent)),
+             "compute_time_per_agent_step_p95": float(np.percentile(per_agent, 95)),
+             **getattr(built, "stats", {})}
+    return write_report(bag_path, out, scenario, extra=extra,
+                        compute_time_per_step=float(per_agent.mean() * scenario.n_agents)
+                        if loop.ideal else None)
 
 
 def main(argv=None) -> int:
@@ -155,9 +244,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--duration", type=float, help="simulated time [s] (default: scenario)")
     parser.add_argument("--dt", type=float, help="integration step [s] (default: scenario)")
-    parser.add_argument("--controller", choices=CONTROLLERS,
-                        help="control law: the paper's modified or panel, or the cbf / orca "
-                             "baselines (default: scenario, else modified)")
+    parser.add_argument("--controller", metavar="LAW",
+                        help=f"control law, one of {', '.join(available_laws())} "
+                             f"(default: the scenario's, else modified)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:

@@ -19,44 +19,30 @@ import sys
 import tempfile
 import time
 import tracemalloc
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from vtube_analysis.bag import read_trajectories
+from vtube_analysis.metrics import passing_efficiency
 
-from vtube_agent.controller import ControllerParams, swarm_velocities
+from vtube_agent.laws import available_laws, make_law
 from vtube_msgs_py.scenario import ScenarioError, load_scenario
 from vtube_msgs_py.tube import Tube
-from vtube_sim.bag import read_trajectories
 from vtube_sim.batch import simulate
 
 SCENARIOS = ("paper_sim", "paper_lab", "zigzag", "neck", "sharp_turn")
 CONTROLLERS = ("modified", "cbf", "orca")
+#: The paper's laws fly with the agents' guard; the baselines fly as published.
+GUARDED = ("modified", "panel")
 SCALE_SIZES = (20, 100, 500, 2000)
-
-
-def centreline_remaining(tube: Tube, point: np.ndarray) -> float:
-    """Length of the centreline (polyline of section midpoints) from the projection of
-    ``point`` to the finishing line [m]."""
-    mid = 0.5 * (tube.left + tube.right)
-    seg = np.diff(mid, axis=0)
-    length = np.linalg.norm(seg, axis=1)
-    lam = np.clip(((point - mid[:-1]) * seg).sum(axis=1) / (length * length), 0.0, 1.0)
-    foot = mid[:-1] + lam[:, None] * seg
-    k = int(np.argmin(np.linalg.norm(foot - point, axis=1)))
-    return float((1.0 - lam[k]) * length[k] + length[k + 1:].sum())
-
-
-def passing_efficiency(tube: Tube, starts: np.ndarray, max_speeds: np.ndarray,
-                       pass_times: np.ndarray) -> np.ndarray:
-    """Free-flight time along the centreline at max speed over the actual passing time,
-    per agent; NaN for an agent that never passed."""
-    free = np.array([centreline_remaining(tube, p) for p in starts]) / max_speeds
-    return np.where(np.isfinite(pass_times), free / pass_times, np.nan)
 
 
 def run_one(scenario_path: Path, controller: str, out: Path, dt: float | None) -> dict:
     """One batch run and its benchmark metrics."""
     scenario = load_scenario(scenario_path)
+    if controller not in GUARDED:
+        scenario = replace(scenario, agent=replace(scenario.agent, guard=False))
     begin = time.perf_counter()
     summary = simulate(scenario, out, dt=dt, law=controller, progress=False)
     wall = time.perf_counter() - begin
@@ -85,17 +71,17 @@ def run_one(scenario_path: Path, controller: str, out: Path, dt: float | None) -
 def scaling(sizes=SCALE_SIZES, steps: int = 50) -> list[dict]:
     """The paper's controller on a jittered grid in a long 40 m wide tube: time per step
     and peak memory allocated per step."""
-    params = ControllerParams(0.5, 0.8)
     rows = []
     for m in sizes:
         tube, pos, vm = wide_swarm(m)
-        swarm_velocities(tube, params, pos, vm)
+        law = make_law("modified", tube, 0.5, 0.8)
+        law.commands(pos, vm)
         begin = time.perf_counter()
         for _ in range(steps):
-            swarm_velocities(tube, params, pos, vm)
+            law.commands(pos, vm)
         per_step = (time.perf_counter() - begin) / steps
         tracemalloc.start()
-        swarm_velocities(tube, params, pos, vm)
+        law.commands(pos, vm)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         rows.append({"agents": m, "time_per_step": per_step, "peak_memory_bytes": peak})
@@ -177,7 +163,7 @@ def main(argv=None) -> int:
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS),
                         help="scenario names under config/ or paths")
     parser.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
-                        choices=["modified", "panel", "cbf", "orca"])
+                        choices=available_laws())
     parser.add_argument("--dt", type=float, help="integration step [s] (default: scenario)")
     parser.add_argument("--config", type=Path, default=Path("config"),
                         help="folder of the named scenarios")

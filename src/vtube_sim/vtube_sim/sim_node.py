@@ -1,77 +1,114 @@
 """``vtube-sim``: stands in for the drones and the motion capture system.
 
 Room: node. Subscribes every ``/<name>/cmd_vel``. A job at ``mocap_rate`` first advances
-the physics to now, in steps of at most ``1 / physics_rate``, integrating single
-integrators with the latest commands (an agent whose command is older than ``cmd_timeout``
-gets zero velocity, like a drone's offboard failsafe), then publishes every
-``/<name>/pose`` (``PoseStamped``, sensor-data QoS, stamped with the capture time) and the
-aggregated ``/vtube/poses`` (``PoseArray``), with optional noise, latency and dropout. The
-physics step never publishes. Names and initial positions come from the scenario file.
+the vehicles (``vtube_sim.vehicle``, the same model as the batch simulator's) to now, in
+steps of at most ``1 / physics_rate``, with the latest commands (an agent whose command is
+older than ``cmd_timeout`` gets zero, like a drone's offboard failsafe); then it captures a
+frame through the motion capture model (``vtube_sim.mocap``: noise, dropout, latency) and
+publishes every frame that has arrived: each visible ``/<name>/pose`` (``PoseStamped``,
+sensor-data QoS, stamped with the capture time) and the aggregated ``/vtube/poses``
+(``PoseArray`` of the visible bodies, no IDs). It also publishes the truth,
+``/vtube/ground_truth`` (every body, in the order of the latched ``/vtube/agent_names``), so
+that a run is judged on where the agents really were. The physics step never publishes.
+
+The loop (``mocap_rate``, ``latency``, ``noise_std``, ``dropout``, ``response_time``,
+``seed``) defaults to the scenario file's ``sim`` section; parameters override it.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist
+from std_msgs.msg import String
 
 from vtube_msgs_py import qos
-from vtube_msgs_py.cdr import encode_pose_array, encode_pose_stamped
-from vtube_msgs_py.conversions import diagnostics, twist_to_velocity
-from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
-from vtube_msgs_py.scenario import load_scenario
-from vtube_sim.kinematics import MocapModel, single_integrator_step
+from vtube_msgs_py.cdr import decode_twist, encode_pose_array, encode_pose_stamped, encode_string
+from vtube_msgs_py.conversions import diagnostics
+from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
+from vtube_msgs_py.scenario import ScenarioError, load_scenario
+from vtube_msgs_py.settings import LoopSettings, Settings, setting
+from vtube_msgs_py.topics import (
+    AGENT_NAMES_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    GROUND_TRUTH_TOPIC,
+    POSES_TOPIC,
+    cmd_topic,
+    pose_topic,
+)
+from vtube_sim.mocap import MocapModel
+from vtube_sim.vehicle import VehicleState, make_vehicle
 
-PARAMS = [
-    Param("scenario_file", "", "scenario YAML: agent names, initial positions, tube frame"),
-    Param("physics_rate", 500.0, "integration rate [Hz]", 1.0, 10000.0),
-    Param("mocap_rate", 120.0, "pose publishing rate [Hz]", 1.0, 1000.0),
-    Param("cmd_timeout", 0.2, "commands older than this count as zero [s]", 1e-3, 60.0),
-    Param("noise_std", 0.0, "mocap position noise, standard deviation per axis [m]", 0.0, 10.0),
-    Param("latency", 0.0, "mocap latency [s]", 0.0, 10.0),
-    Param("dropout", 0.0, "probability a body is missing from a mocap frame", 0.0, 0.99),
-    Param("seed", 0, "random seed of the mocap model", 0, 2**31 - 1),
-]
+#: Motion capture rate when neither the scenario nor a parameter sets one [Hz].
+DEFAULT_MOCAP_RATE = 120.0
+#: Keys of the scenario's sim section that only the batch simulator or the launcher use.
+BATCH_ONLY = ("dt", "duration", "control_rate", "start_spread")
+
+
+@dataclass(frozen=True)
+class SimParams(Settings):
+    """``vtube-sim`` parameters besides the loop."""
+
+    SECTION = "sim"
+
+    scenario_file: str = setting("", "scenario YAML: agent names, initial positions, tube "
+                                 "frame, and the loop")
+    physics_rate: float = setting(500.0, "largest integration step is 1 / physics_rate", "Hz",
+                                  1.0, 1e4)
+    cmd_timeout: float = setting(0.2, "commands older than this count as zero", "s", 0.0,
+                                 60.0, low_open=True)
 
 
 class SimNode(TickingNode):
-    """Single-integrator agents seen through a mocap model."""
+    """Vehicles seen through a motion capture model."""
 
     def __init__(self, **kwargs):
         super().__init__("vtube_sim", **kwargs)
-        p = declare(self, PARAMS)
-        if not p["scenario_file"]:
+        p = declare_settings(self, SimParams)
+        if not p.scenario_file:
             raise ValueError("parameter scenario_file: must name a scenario YAML file")
-        scenario = load_scenario(p["scenario_file"])
+        scenario = load_scenario(p.scenario_file)
+        # The loop: the scenario's sim section, overridden by parameters; the batch-only
+        # keys (step, duration, control rate, start spread) are not the sim node's.
+        loop = declare_settings(self, LoopSettings, defaults=scenario.sim.as_dict(),
+                                skip=BATCH_ONLY)
+        mocap_rate = loop.mocap_rate or DEFAULT_MOCAP_RATE
         self.names = scenario.names
         self.frame_id = scenario.tube.frame_id
-        self.positions = np.array(scenario.positions, dtype=float)
+        self.vehicle = make_vehicle(loop)
+        self.state = VehicleState.at_rest(scenario.positions)
         m = len(self.names)
         self.commands = np.zeros((m, 2))
         self.command_time = np.full(m, -np.inf)
         self.rejected = 0
-        self.cmd_timeout = p["cmd_timeout"]
-        self.physics_step = 1.0 / p["physics_rate"]
-        self.mocap = MocapModel(p["noise_std"], p["latency"], p["dropout"], p["seed"])
-        self.mocap.record(time.monotonic(), self.positions)
+        self.cmd_timeout = p.cmd_timeout
+        self.physics_step = 1.0 / p.physics_rate
+        self.mocap = MocapModel(loop.noise_std, loop.latency, loop.dropout, loop.seed)
         self.clock_offset = time.time() - time.monotonic()
-        self.pose_pubs = [self.create_publisher(PoseStamped, qos.pose_topic(n), qos.POSE_QOS)
+        self.pose_pubs = [self.create_publisher(PoseStamped, pose_topic(n), qos.POSE_QOS)
                           for n in self.names]
-        self.array_pub = self.create_publisher(PoseArray, qos.POSES_TOPIC, qos.POSE_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+        self.array_pub = self.create_publisher(PoseArray, POSES_TOPIC, qos.POSE_QOS)
+        self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, qos.POSE_QOS)
+        self.names_pub = self.create_publisher(String, AGENT_NAMES_TOPIC, qos.LATCHED_QOS)
+        self.names_pub.publish(encode_string(",".join(self.names)))
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
         for i, name in enumerate(self.names):
-            self.subscribe(Twist, qos.cmd_topic(name), lambda msg, i=i: self._on_cmd(i, msg),
-                           qos.CMD_QOS)
+            self.subscribe(Twist, cmd_topic(name), lambda data, i=i: self._on_cmd(i, data),
+                           qos.CMD_QOS, raw=True)
         self.last_physics = time.monotonic()
-        self.every(1.0 / p["mocap_rate"], self._on_mocap)
+        self.every(1.0 / mocap_rate, self._on_mocap)
         self.every(1.0, self._publish_diagnostics)
 
-    def _on_cmd(self, i: int, msg: Twist) -> None:
-        v = twist_to_velocity(msg)
+    def _on_cmd(self, i: int, data: bytes) -> None:
+        try:
+            v = decode_twist(data)
+        except ValueError:
+            v = np.full(2, np.nan)
         if not np.all(np.isfinite(v)):
             self.rejected += 1
             return
@@ -84,27 +121,29 @@ class SimNode(TickingNode):
         while t < now:
             dt = min(self.physics_step, now - t)
             fresh = t - self.command_time <= self.cmd_timeout
-            velocities = np.where(fresh[:, None], self.commands, 0.0)
-            self.positions = single_integrator_step(self.positions, velocities, dt)
+            commands = np.where(fresh[:, None], self.commands, 0.0)
+            self.state = self.vehicle.step(self.state, commands, dt)
             t += dt
         self.last_physics = now
-        self.mocap.record(now, self.positions)
+
+    def _stamp(self, t: float) -> tuple[int, int]:
+        return divmod(int(round((t + self.clock_offset) * 1e9)), 1_000_000_000)
 
     def _on_mocap(self, now: float) -> None:
         self.advance(now)
-        frame = self.mocap.observe(now)
-        if frame is None:
-            return
-        capture, positions, visible = frame
+        self.mocap.capture(now, self.state.position)
+        sec, nanosec = self._stamp(now)
+        self.truth_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
+                                                 self.state.position))
         # Published as CDR bytes built with numpy (vtube_msgs_py.cdr): far cheaper than
         # building and serialising 21 message objects 120 times a second.
-        ns = int(round((capture + self.clock_offset) * 1e9))
-        sec, nanosec = divmod(ns, 1_000_000_000)
-        for i in np.flatnonzero(visible):
-            self.pose_pubs[i].publish(encode_pose_stamped(
-                sec, nanosec, self.frame_id, positions[i, 0], positions[i, 1]))
-        self.array_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
-                                                 positions[visible]))
+        for frame in self.mocap.deliver(now):
+            sec, nanosec = self._stamp(frame.capture)
+            for i in np.flatnonzero(frame.visible):
+                self.pose_pubs[i].publish(encode_pose_stamped(
+                    sec, nanosec, self.frame_id, frame.positions[i, 0], frame.positions[i, 1]))
+            self.array_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
+                                                     frame.positions[frame.visible]))
 
     def _publish_diagnostics(self, now: float) -> None:
         stale = time.monotonic() - self.command_time > self.cmd_timeout
@@ -120,7 +159,8 @@ class SimNode(TickingNode):
 
 def main(args=None) -> int:
     return spin_node(lambda opts: SimNode(), "vtube-sim", args,
-                     "Single-integrator agents published like a motion capture system.")
+                     "Vehicles published like a motion capture system.",
+                     errors=(ValueError, OSError, ScenarioError))
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ keeps the previous tube. Reports on ``/diagnostics`` at 1 Hz.
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
@@ -17,16 +18,28 @@ from visualization_msgs.msg import MarkerArray
 
 from vtube_msgs_py import qos
 from vtube_msgs_py.conversions import diagnostics, tube_to_markers, tube_to_polygon
-from vtube_msgs_py.node_support import Param, TickingNode, declare, spin_node
+from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
 from vtube_msgs_py.scenario import ScenarioError, load_tube
+from vtube_msgs_py.settings import Settings, setting
+from vtube_msgs_py.topics import DIAGNOSTICS_TOPIC, MARKERS_TOPIC, TUBE_TOPIC
 
-PARAMS = [
-    Param("tube_file", "", "scenario or tube YAML file holding the tube"),
-    Param("safety_radius", 0.0, "if > 0, also require Theorem 2 (iii) for this r_s [m]",
-          0.0, 100.0),
-    Param("avoidance_radius", 0.0, "r_a for the clearance check with safety_radius [m]",
-          0.0, 100.0),
-]
+
+@dataclass(frozen=True)
+class TubeServerParams(Settings):
+    SECTION = "parameter"
+
+    tube_file: str = setting("", "scenario or tube YAML file holding the tube")
+    safety_radius: float = setting(0.0, "if > 0, also require Theorem 2 (iii) for this r_s",
+                                   "m", 0.0, 100.0)
+    avoidance_radius: float = setting(0.0, "r_a for the clearance check with safety_radius",
+                                      "m", 0.0, 100.0)
+
+    def check(self):
+        if not self.tube_file:
+            raise ValueError("parameter tube_file: must name a scenario or tube YAML file")
+        if self.safety_radius > 0 and self.avoidance_radius <= self.safety_radius:
+            raise ValueError(f"parameter avoidance_radius: {self.avoidance_radius:g} m must be "
+                             f"greater than safety_radius {self.safety_radius:g} m")
 
 
 class TubeServer(TickingNode):
@@ -34,13 +47,11 @@ class TubeServer(TickingNode):
 
     def __init__(self, **kwargs):
         super().__init__("vtube_tube_server", **kwargs)
-        self.params = declare(self, PARAMS)
-        if not self.params["tube_file"]:
-            raise ValueError("parameter tube_file: must name a scenario or tube YAML file")
+        self.params = declare_settings(self, TubeServerParams)
         self.tube = self._load()  # an invalid tube at start-up is fatal
-        self.tube_pub = self.create_publisher(PolygonStamped, qos.TUBE_TOPIC, qos.TUBE_QOS)
-        self.marker_pub = self.create_publisher(MarkerArray, qos.MARKERS_TOPIC, qos.MARKERS_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+        self.tube_pub = self.create_publisher(PolygonStamped, TUBE_TOPIC, qos.TUBE_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, qos.MARKERS_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
         self.create_service(Trigger, "~/reload", self._on_reload)
         self.last_refusal = ""
@@ -49,13 +60,9 @@ class TubeServer(TickingNode):
         self.every(1.0, self._publish_diagnostics)
 
     def _load(self):
-        tube = load_tube(self.params["tube_file"])
-        r_s, r_a = self.params["safety_radius"], self.params["avoidance_radius"]
-        if r_s > 0:
-            if r_a <= r_s:
-                raise ValueError(f"parameter avoidance_radius: {r_a:g} m must be greater than "
-                                 f"safety_radius {r_s:g} m")
-            tube.check_clearance(r_s, r_a)
+        tube = load_tube(self.params.tube_file)
+        if self.params.safety_radius > 0:
+            tube.check_clearance(self.params.safety_radius, self.params.avoidance_radius)
         return tube
 
     def _publish(self) -> None:
@@ -76,7 +83,7 @@ class TubeServer(TickingNode):
         self._publish()
         response.success = True
         response.message = f"published {self.tube.n_quads} quadrangles from " \
-                           f"{self.params['tube_file']}"
+                           f"{self.params.tube_file}"
         return response
 
     def _publish_diagnostics(self, now: float) -> None:

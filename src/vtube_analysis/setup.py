@@ -1,0 +1,27 @@
+"""ament_python package vtube_analysis; also installs with pip (no ROS needed)."""
+
+from setuptools import setup
+
+PACKAGE = "vtube_analysis"
+
+setup(
+    name=PACKAGE,
+    version="0.2.0",
+    packages=[PACKAGE],
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ],
+    install_requires=["setuptools", "numpy", "scipy", "rosbags", "matplotlib",
+                      "vtube_msgs_py"],
+    zip_safe=True,
+    maintainer="vtube developers",
+    maintainer_email="dev@vtube.local",
+    description="vtube analysis: rosbag2 I/O through rosbags, run metrics, reports, figures",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "vtube-report = vtube_analysis.report:main",
+        ],
+    },
+)

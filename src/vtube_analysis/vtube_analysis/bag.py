@@ -1,0 +1,254 @@
+"""rosbag2 files through ``rosbags`` alone (no rclpy): an MCAP writer that Jazzy's
+``ros2 bag`` reads, and a reader for any rosbag2 (sqlite3 or MCAP) that holds a tube and
+pose topics.
+
+Room: I/O. Messages go in as CDR bytes (``vtube_msgs_py.cdr`` builds the ones vtube writes,
+byte for byte what rclpy would) and come out through the ``rosbags`` Jazzy typestore.
+
+Where a bag holds the simulator's ground truth (``/vtube/ground_truth`` with its names on
+``/vtube/agent_names``), trajectories are read from it: a live run is judged on where the
+agents really were, not on what the (late, noisy) motion capture told them.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from vtube_msgs_py.topics import (
+    AGENT_NAMES_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    GROUND_TRUTH_TOPIC,
+    TUBE_TOPIC,
+)
+from vtube_msgs_py.tube import Tube, TubeError
+
+POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+POSE_ARRAY_TYPE = "geometry_msgs/msg/PoseArray"
+TUBE_TYPE = "geometry_msgs/msg/PolygonStamped"
+#: Pose topics whose last-but-one component names the agent: /<name>/pose,
+#: /vrpn_mocap/<name>/pose, /<ns>/<name>/pose.
+POSE_TOPIC = re.compile(r"^(?:/.*)?/(?P<name>[A-Za-z][A-Za-z0-9_]*)/pose$")
+
+_INFINITE = QosTime(sec=9223372036, nsec=854775807)
+
+
+def natural_key(name: str):
+    """Sort key putting agent_2 before agent_10."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
+
+
+class BagError(ValueError):
+    """A bag that cannot be written or analysed; the message names the path or topic."""
+
+
+def typestore():
+    """The ROS 2 Jazzy message types, as ``rosbags`` knows them."""
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def qos_metadata(latched: bool, reliable: bool = True, depth: int = 1) -> Qos:
+    """The offered QoS recorded for a topic (``ros2 bag play`` replays latched topics
+    transient-local from it)."""
+    return Qos(
+        history=QosHistory.KEEP_LAST, depth=depth,
+        reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+        durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+        deadline=_INFINITE, lifespan=_INFINITE, liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=_INFINITE, avoid_ros_namespace_conventions=False)
+
+
+class BagWriter:
+    """A rosbag2 (MCAP storage, metadata version 9) writer; use as a context manager.
+
+    Args:
+        path: Bag directory to create; must not exist.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f"{self.path}: already exists; choose a new output directory")
+        self._typestore = typestore()
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._connections = {}
+
+    def __enter__(self) -> BagWriter:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Create the bag directory and start its MCAP file."""
+        self._writer.open()
+
+    def close(self) -> None:
+        """Finish the bag (writes the MCAP summary and metadata.yaml); idempotent."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def add_topic(self, topic: str, msgtype: str, qos: Qos | None = None) -> None:
+        """Declare a topic of type ``msgtype`` (e.g. ``geometry_msgs/msg/Twist``)."""
+        if topic not in self._connections:
+            self._connections[topic] = self._writer.add_connection(
+                topic, msgtype, typestore=self._typestore,
+                offered_qos_profiles=[qos or qos_metadata(latched=False)])
+
+    def write_raw(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        """Write serialised CDR bytes at ``stamp_ns`` [ns]."""
+        self._writer.write(self._connections[topic], stamp_ns, bytes(data))
+
+
+@dataclass
+class Trajectories:
+    """Poses read from a bag.
+
+    Attributes:
+        tube: The tube (first message on the tube topic).
+        names: Agent names, sorted.
+        times: Per agent, stamps ``(K_i,)`` [s] relative to ``t0``.
+        positions: Per agent, ``(K_i, 2)`` [m].
+        t0: Absolute time of the first pose [s].
+        source: ``ground truth`` or ``pose topics``.
+    """
+
+    tube: Tube
+    names: list[str]
+    times: dict = field(default_factory=dict)
+    positions: dict = field(default_factory=dict)
+    t0: float = 0.0
+    source: str = "pose topics"
+
+
+def _stamp_ns(msg, bag_ns: int) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec or bag_ns
+
+
+def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
+    """Read the tube and every agent's poses from a rosbag2: the ground truth if the bag
+    has it, else every ``PoseStamped`` topic named ``/<agent>/pose``.
+
+    Poses are timed by their header stamps (simulation or mocap time); a pose with a zero
+    stamp is timed by its bag receive time.
+
+    Raises:
+        BagError: unreadable bag, no tube, an invalid tube, no poses, or a pose in another
+            frame than the tube's.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"{path}: no such bag")
+    try:
+        with AnyReader([path], default_typestore=typestore()) as reader:
+            tube = _read_tube(reader, path, tube_topic)
+            truth = _read_ground_truth(reader, path, tube)
+            times, positions, source = truth if truth else (*_read_pose_topics(
+                reader, path, tube), "pose topics")
+    except (AnyReaderError, ReaderError, OSError) as exc:
+        raise BagError(f"{path}: not a readable rosbag2: {exc}") from None
+    names = sorted((n for n in times if times[n]), key=natural_key)
+    if not names:
+        raise BagError(f"{path}: no {POSE_TYPE} topics named /<agent>/pose")
+    t0_ns = min(times[n][0] for n in names)
+    traj = Trajectories(tube=tube, names=names, t0=t0_ns * 1e-9, source=source)
+    for n in names:
+        stamps = np.asarray(times[n], dtype=np.int64)
+        order = np.argsort(stamps, kind="stable")
+        traj.times[n] = (stamps[order] - t0_ns) * 1e-9
+        traj.positions[n] = np.asarray(positions[n], dtype=float)[order]
+    return traj
+
+
+def _read_tube(reader, path: Path, tube_topic: str) -> Tube:
+    conns = [c for c in reader.connections if c.topic == tube_topic]
+    if not conns or conns[0].msgtype != TUBE_TYPE:
+        raise BagError(f"{path}: no {TUBE_TYPE} topic {tube_topic!r} in the bag")
+    for conn, _, raw in reader.messages(connections=conns):
+        msg = reader.deserialize(raw, conn.msgtype)
+        try:
+            return Tube.from_outline([[p.x, p.y] for p in msg.polygon.points],
+                                     msg.header.frame_id)
+        except TubeError as exc:
+            raise BagError(f"{path}: {tube_topic}: {exc}") from None
+    raise BagError(f"{path}: topic {tube_topic!r} has no messages")
+
+
+def _check_frame(path, topic, msg, tube: Tube) -> None:
+    if msg.header.frame_id and msg.header.frame_id != tube.frame_id:
+        raise BagError(f"{path}: {topic}: pose frame {msg.header.frame_id!r} is not the tube "
+                       f"frame {tube.frame_id!r}")
+
+
+def _read_ground_truth(reader, path: Path, tube: Tube):
+    truth = [c for c in reader.connections
+             if c.topic == GROUND_TRUTH_TOPIC and c.msgtype == POSE_ARRAY_TYPE]
+    label = [c for c in reader.connections if c.topic == AGENT_NAMES_TOPIC]
+    if not truth or not label:
+        return None
+    names = None
+    for conn, _, raw in reader.messages(connections=label):
+        names = [n for n in reader.deserialize(raw, conn.msgtype).data.split(",") if n]
+    if not names:
+        return None
+    times = {n: [] for n in names}
+    positions = {n: [] for n in names}
+    for conn, bag_ns, raw in reader.messages(connections=truth):
+        msg = reader.deserialize(raw, conn.msgtype)
+        _check_frame(path, conn.topic, msg, tube)
+        if len(msg.poses) != len(names):
+            raise BagError(f"{path}: {GROUND_TRUTH_TOPIC}: {len(msg.poses)} poses for "
+                           f"{len(names)} names on {AGENT_NAMES_TOPIC}")
+        stamp = _stamp_ns(msg, bag_ns)
+        for name, pose in zip(names, msg.poses, strict=True):
+            times[name].append(stamp)
+            positions[name].append((pose.position.x, pose.position.y))
+    return times, positions, "ground truth"
+
+
+def _read_pose_topics(reader, path: Path, tube: Tube):
+    pose_conns = {}
+    for c in reader.connections:
+        match = POSE_TOPIC.match(c.topic)
+        if c.msgtype == POSE_TYPE and match:
+            pose_conns.setdefault(match["name"], []).append(c)
+    times = {name: [] for name in pose_conns}
+    positions = {name: [] for name in pose_conns}
+    name_of = {c.id: name for name, cs in pose_conns.items() for c in cs}
+    conns = [c for cs in pose_conns.values() for c in cs]
+    for conn, bag_ns, raw in reader.messages(connections=conns):
+        msg = reader.deserialize(raw, conn.msgtype)
+        _check_frame(path, conn.topic, msg, tube)
+        name = name_of[conn.id]
+        times[name].append(_stamp_ns(msg, bag_ns))
+        positions[name].append((msg.pose.position.x, msg.pose.position.y))
+    return times, positions
+
+
+def read_agent_diagnostics(path) -> dict:
+    """The last ``/diagnostics`` values each agent reported, from a bag:
+    ``{hardware_id: {key: value}}``."""
+    last = {}
+    with AnyReader([Path(path)], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == DIAGNOSTICS_TOPIC]
+        for conn, _, raw in reader.messages(connections=conns):
+            for status in reader.deserialize(raw, conn.msgtype).status:
+                if status.name.startswith("vtube_agent: "):
+                    last[status.hardware_id] = {kv.key: kv.value for kv in status.values}
+    return last

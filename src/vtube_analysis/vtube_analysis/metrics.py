@@ -1,0 +1,171 @@
+"""How a run is judged: arrival, pair and boundary distances, violation samples, passing
+efficiency (pure numpy and scipy, no ROS).
+
+Room: analysis. The one implementation of every metric: the batch simulator, the
+launcher's live monitor, ``vtube-report`` and the benchmarks all call these functions.
+Arrival is the tube's own rule (``Tube.locate``, Assumption 2).
+
+On a common time grid (zero-order hold of each agent's latest pose):
+
+* an agent has *passed* from the first grid time its position is past the finishing line;
+* ``min_pair_distance``: smallest distance between two agents that have not passed;
+* ``min_boundary_distance``: smallest signed distance of an agent that has not passed to
+  the tube's legs (negative outside).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vtube_msgs_py.tube import Tube
+
+#: Time a run goes on after every agent has passed [s] (batch and live).
+FINISH_MARGIN = 1.0
+#: Grid rate of the metrics [Hz].
+DEFAULT_RATE = 100.0
+
+
+def passed(tube: Tube, positions: np.ndarray, eps_0: float = 0.0) -> np.ndarray:
+    """Whether each position ``(M, 2)`` is past the finishing line (Assumption 2)."""
+    return tube.locate(positions, eps_0) > tube.n_quads
+
+
+def min_pair_distance(positions: np.ndarray) -> float:
+    """Smallest distance between two of the positions ``(K, 2)`` [m] (inf below two)."""
+    if len(positions) < 2:
+        return float("inf")
+    dist, _ = cKDTree(positions).query(positions, k=2)
+    return float(dist[:, 1].min())
+
+
+def min_boundary_distance(tube: Tube, positions: np.ndarray) -> float:
+    """Smallest signed distance of the positions ``(K, 2)`` to the legs [m] (inf if none)."""
+    if len(positions) == 0:
+        return float("inf")
+    return float(tube.boundary_distance(positions).min())
+
+
+@dataclass
+class Snapshot:
+    """One instant: who has passed, and the distances among those still in the tube."""
+
+    passed: np.ndarray
+    min_pair: float
+    min_boundary: float
+
+
+def snapshot(tube: Tube, positions: np.ndarray, already: np.ndarray | None = None) -> Snapshot:
+    """The metrics of one instant; ``already`` marks agents known to have passed."""
+    done = passed(tube, positions) | (False if already is None else already)
+    inside = positions[~done]
+    return Snapshot(done, min_pair_distance(inside), min_boundary_distance(tube, inside))
+
+
+@dataclass
+class RunMetrics:
+    """Metrics of a run.
+
+    Attributes:
+        names: Agent names ``(M,)``.
+        grid: Grid times ``(T,)`` [s].
+        positions: ``(T, M, 2)`` [m] (NaN before an agent's first pose).
+        in_tube: ``(T, M)`` agent has a pose and has not passed.
+        pass_times: ``(M,)`` [s], NaN for an agent that never passed.
+        min_pair: ``(T,)`` smallest pair distance among agents in the tube [m] (NaN if < 2).
+        min_boundary: ``(T,)`` smallest boundary distance among agents in the tube [m].
+    """
+
+    names: list
+    grid: np.ndarray
+    positions: np.ndarray
+    in_tube: np.ndarray
+    pass_times: np.ndarray
+    min_pair: np.ndarray
+    min_boundary: np.ndarray
+
+
+def compute_metrics(tube: Tube, names: list, times: dict, positions: dict,
+                    rate: float = DEFAULT_RATE) -> RunMetrics:
+    """Resample trajectories (per agent: times ``(K,)`` [s], positions ``(K, 2)`` [m]) on a
+    grid at ``rate`` [Hz] and compute the metrics."""
+    end = max(times[n][-1] for n in names)
+    grid = np.arange(0.0, end + 0.5 / rate, 1.0 / rate)
+    m = len(names)
+    pos = np.full((grid.size, m, 2), np.nan)
+    for a, n in enumerate(names):
+        idx = np.searchsorted(times[n], grid + 1e-9, side="right") - 1
+        ok = idx >= 0
+        pos[ok, a] = positions[n][idx[ok]]
+    valid = ~np.isnan(pos[..., 0])
+    flat = np.where(valid[..., None], pos, 0.0).reshape(-1, 2)
+    passed_now = passed(tube, flat).reshape(grid.size, m) & valid
+    ever = np.logical_or.accumulate(passed_now, axis=0)
+    first = np.where(ever.any(axis=0), ever.argmax(axis=0), -1)
+    pass_times = np.where(first >= 0, grid[np.maximum(first, 0)], np.nan)
+    in_tube = valid & ~ever
+    boundary = tube.boundary_distance(flat).reshape(grid.size, m)
+    min_boundary = np.where(in_tube, boundary, np.inf).min(axis=1)
+    min_boundary[~in_tube.any(axis=1)] = np.nan
+    min_pair = np.full(grid.size, np.nan)
+    for k in range(grid.size):
+        active = pos[k, in_tube[k]]
+        if len(active) >= 2:
+            min_pair[k] = min_pair_distance(active)
+    return RunMetrics(names=names, grid=grid, positions=pos, in_tube=in_tube,
+                      pass_times=pass_times, min_pair=min_pair, min_boundary=min_boundary)
+
+
+def _nanmin(values: np.ndarray):
+    finite = values[np.isfinite(values)]
+    return float(finite.min()) if finite.size else None
+
+
+def summarize(metrics: RunMetrics, safety_radius: float | None = None,
+              compute_time_per_step: float | None = None, extra: dict | None = None) -> dict:
+    """The ``summary.json`` content."""
+    done = ~np.isnan(metrics.pass_times)
+    all_passed = bool(done.all())
+    summary = {
+        "agents": len(metrics.names),
+        "names": list(metrics.names),
+        "passed": int(done.sum()),
+        "all_passed": all_passed,
+        "completion_time": float(np.nanmax(metrics.pass_times)) if all_passed else None,
+        "pass_times": {n: (None if np.isnan(t) else float(t))
+                       for n, t in zip(metrics.names, metrics.pass_times, strict=True)},
+        "min_pair_distance": _nanmin(metrics.min_pair),
+        "min_boundary_distance": _nanmin(metrics.min_boundary),
+        "safety_radius": safety_radius,
+        "compute_time_per_step": compute_time_per_step,
+        "duration": float(metrics.grid[-1]) if metrics.grid.size else 0.0,
+    }
+    if safety_radius is not None:
+        summary["pair_violation_samples"] = int(
+            (metrics.min_pair[np.isfinite(metrics.min_pair)] <= 2 * safety_radius).sum())
+        summary["boundary_violation_samples"] = int(
+            (metrics.min_boundary[np.isfinite(metrics.min_boundary)] <= safety_radius).sum())
+    summary.update(extra or {})
+    return summary
+
+
+def centreline_remaining(tube: Tube, point: np.ndarray) -> float:
+    """Length of the centreline (polyline of section midpoints) from the projection of
+    ``point`` to the finishing line [m]."""
+    mid = 0.5 * (tube.left + tube.right)
+    seg = np.diff(mid, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    lam = np.clip(((point - mid[:-1]) * seg).sum(axis=1) / (length * length), 0.0, 1.0)
+    foot = mid[:-1] + lam[:, None] * seg
+    k = int(np.argmin(np.linalg.norm(foot - point, axis=1)))
+    return float((1.0 - lam[k]) * length[k] + length[k + 1:].sum())
+
+
+def passing_efficiency(tube: Tube, starts: np.ndarray, max_speeds: np.ndarray,
+                       pass_times: np.ndarray) -> np.ndarray:
+    """Free-flight time along the centreline at max speed over the actual passing time,
+    per agent; NaN for an agent that never passed."""
+    free = np.array([centreline_remaining(tube, p) for p in starts]) / max_speeds
+    return np.where(np.isfinite(pass_times), free / pass_times, np.nan)

@@ -1,0 +1,151 @@
+"""Summary and figures of a run, computed from its rosbag2 alone (``vtube-report``).
+
+Room: analysis (no ROS needed). The batch simulator and the launcher call
+:func:`write_report` on the bag they recorded, so a simulated run, a live ROS run and a real
+flight recorded with ``ros2 bag record`` are judged by the same code
+(:mod:`vtube_analysis.metrics`), on the ground truth where the bag has it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from vtube_analysis.bag import BagError, Trajectories, read_trajectories
+from vtube_analysis.metrics import DEFAULT_RATE, RunMetrics, compute_metrics, summarize
+from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+
+
+def plot_snapshots(path, traj: Trajectories, metrics: RunMetrics,
+                   safety_radius: float | None = None, max_speeds: dict | None = None,
+                   count: int = 4) -> None:
+    """The paper's snapshot figure: tube and agents at ``count`` instants, coloured by max
+    speed, safety discs drawn."""
+    from matplotlib import colormaps
+    from matplotlib.collections import PatchCollection
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Polygon
+
+    tube = traj.tube
+    end = np.nanmax(metrics.pass_times) if np.isfinite(metrics.pass_times).any() else None
+    last = metrics.grid[-1] if end is None else min(end, metrics.grid[-1])
+    instants = np.linspace(0.0, last, count)
+    if max_speeds:
+        values = np.array([max_speeds.get(n, np.nan) for n in metrics.names])
+        label = "max speed [m/s]"
+    else:
+        values = np.arange(len(metrics.names), dtype=float)
+        label = "agent"
+    norm = Normalize(np.nanmin(values), max(np.nanmax(values), np.nanmin(values) + 1e-9))
+    cmap = colormaps["viridis"]
+    outline = tube.outline()
+    span = np.ptp(outline, axis=0)
+    fig = Figure(figsize=(10, count * (8.0 * span[1] / max(span[0], 1e-9) + 0.7)))
+    axes = fig.subplots(count, 1, squeeze=False)[:, 0]
+    radius = safety_radius if safety_radius else 0.02 * max(span)
+    for ax, t in zip(axes, instants, strict=True):
+        k = int(np.clip(np.searchsorted(metrics.grid, t), 0, metrics.grid.size - 1))
+        ax.add_patch(Polygon(outline, closed=True, facecolor="0.93", edgecolor="0.2"))
+        for left, right in zip(tube.left, tube.right, strict=True):
+            ax.plot(*np.stack([left, right]).T, color="0.6", lw=0.6)
+        shown = ~np.isnan(metrics.positions[k, :, 0])
+        p = metrics.positions[k, shown]
+        discs = PatchCollection([Circle(xy, radius) for xy in p], cmap=cmap, norm=norm,
+                                edgecolor="tab:red", linewidth=0.8)
+        discs.set_array(values[shown])
+        ax.add_collection(discs)
+        ax.set_title(f"t = {metrics.grid[k]:.1f} s", fontsize=9)
+        ax.set_aspect("equal")
+        pad = 1.5 * radius
+        ax.set_xlim(outline[:, 0].min() - pad, outline[:, 0].max() + pad)
+        ax.set_ylim(outline[:, 1].min() - pad, outline[:, 1].max() + pad)
+        ax.set_ylabel("y [m]")
+    axes[-1].set_xlabel("x [m]")
+    fig.colorbar(discs, ax=list(axes), label=label, shrink=0.8)
+    fig.savefig(path, dpi=110)
+
+
+def plot_distances(path, metrics: RunMetrics, safety_radius: float | None = None) -> None:
+    """The paper's second figure: minimum inter-agent distance (with 2 r_s) and minimum
+    boundary distance (with r_s) over time."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 5.5))
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    top.plot(metrics.grid, metrics.min_pair, color="tab:blue", label="min distance between agents")
+    bottom.plot(metrics.grid, metrics.min_boundary, color="tab:green",
+                label="min distance to tube boundary")
+    if safety_radius:
+        top.axhline(2 * safety_radius, color="tab:red", ls="--", label="2 r_s")
+        bottom.axhline(safety_radius, color="tab:red", ls="--", label="r_s")
+    top.set_ylabel("distance [m]")
+    bottom.set_ylabel("distance [m]")
+    bottom.set_xlabel("t [s]")
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
+                 compute_time_per_step: float | None = None, extra: dict | None = None,
+                 rate: float = DEFAULT_RATE) -> dict:
+    """Read ``bag``, write ``out/summary.json``, ``out/snapshots.png``, ``out/distances.png``.
+
+    Returns:
+        The summary.
+    """
+    traj = read_trajectories(bag)
+    metrics = compute_metrics(traj.tube, traj.names, traj.times, traj.positions, rate)
+    r_s = scenario.safety_radius if scenario else None
+    speeds = ({n: float(v) for n, v in zip(scenario.names, scenario.max_speeds, strict=True)}
+              if scenario else None)
+    summary = summarize(metrics, r_s, compute_time_per_step,
+                        {"judged_on": traj.source, **(extra or {})})
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    plot_snapshots(out / "snapshots.png", traj, metrics, r_s, speeds)
+    plot_distances(out / "distances.png", metrics, r_s)
+    return summary
+
+
+def main(argv=None) -> int:
+    """``vtube-report BAG --out DIR [--scenario FILE]``."""
+    parser = argparse.ArgumentParser(
+        prog="vtube-report",
+        description="Summary and figures of a run from any rosbag2 holding /vtube/tube and "
+                    "/<name>/pose topics.")
+    parser.add_argument("bag", type=Path, help="rosbag2 directory (sqlite3 or MCAP)")
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--scenario", type=Path, help="scenario file for r_s and max speeds")
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE,
+                        help=f"metrics grid rate [Hz] (default {DEFAULT_RATE:g})")
+    args = parser.parse_args(argv)
+    try:
+        if not args.rate > 0:
+            raise ValueError(f"--rate: must be > 0, got {args.rate}")
+        scenario = load_scenario(args.scenario) if args.scenario else None
+        summary = write_report(args.bag, args.out, scenario, rate=args.rate)
+    except (BagError, ScenarioError, ValueError) as exc:
+        print(f"vtube-report: error: {exc}", file=sys.stderr)
+        return 2
+    print(summary_line(summary, args.out))
+    return 0
+
+
+def summary_line(summary: dict, out: Path) -> str:
+    def fmt(x):
+        return "n/a" if x is None else f"{x:.3f}"
+    return (f"{summary['passed']}/{summary['agents']} passed, completion "
+            f"{fmt(summary['completion_time'])} s, min pair {fmt(summary['min_pair_distance'])} m,"
+            f" min boundary {fmt(summary['min_boundary_distance'])} m -> {out}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,20 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>vtube_baselines</name>
+  <version>0.2.0</version>
+  <description>vtube baselines: decentralised CBF-QP and ORCA as control laws, for comparison with the paper's</description>
+  <maintainer email="dev@vtube.local">vtube developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>vtube_agent</exec_depend>
+  <exec_depend>vtube_msgs_py</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <!-- quadprog and pyrvo have no rosdep keys; they are installed from PyPI. -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

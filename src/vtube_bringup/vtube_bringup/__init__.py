@@ -1,0 +1,2 @@
+"""vtube_bringup: running the graph: the launcher (``vtube-launch``) and the recorder
+(``vtube-record``)."""

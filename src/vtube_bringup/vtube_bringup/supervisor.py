@@ -1,0 +1,105 @@
+"""Child processes of a run: started with their logs, watched, stopped in order, and
+measured (CPU and peak memory from /proc). No ROS imports.
+
+Room: process supervision.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+#: How long a child may take to exit after SIGINT, and after SIGTERM [s].
+GRACE = 5.0
+
+
+def _set_pdeathsig() -> None:
+    """In the child: receive SIGTERM when the launcher dies (Linux), so nothing is orphaned."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    """A supervised process."""
+
+    name: str
+    process: subprocess.Popen
+    critical: bool  # its crash ends the run
+    stopping: bool = False
+
+    def crashed(self) -> bool:
+        code = self.process.poll()
+        return code is not None and not (self.stopping and code in (0, -signal.SIGINT,
+                                                                    -signal.SIGTERM))
+
+
+class Supervisor:
+    """Starts children with logs in ``logs``, and stops them in order."""
+
+    def __init__(self, env: dict, logs: Path):
+        self.env, self.logs = env, logs
+        self.children: list[Child] = []
+        logs.mkdir(parents=True, exist_ok=True)
+
+    def start(self, name: str, cmd: list[str], critical: bool = True) -> Child:
+        log = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 (kept open for the child)
+        process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                                   stdin=subprocess.DEVNULL, start_new_session=True,
+                                   preexec_fn=_set_pdeathsig)
+        log.close()
+        child = Child(name, process, critical)
+        self.children.append(child)
+        return child
+
+    def stop(self, children: list[Child]) -> None:
+        """SIGINT, wait, SIGTERM, wait, SIGKILL."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            alive = [c for c in children if c.process.poll() is None]
+            if not alive:
+                return
+            for c in alive:
+                c.stopping = True
+                c.process.send_signal(sig)
+            deadline = time.monotonic() + GRACE
+            while time.monotonic() < deadline and any(c.process.poll() is None for c in alive):
+                time.sleep(0.05)
+
+    def crashed(self) -> list[Child]:
+        return [c for c in self.children if c.crashed()]
+
+    def cpu_seconds(self) -> dict:
+        """CPU time used so far by each live child [s], from /proc."""
+        ticks = os.sysconf("SC_CLK_TCK")
+        out = {}
+        for c in self.children:
+            try:
+                fields = Path(f"/proc/{c.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            out[c.name] = (int(fields[11]) + int(fields[12])) / ticks
+        return out
+
+    def usage(self, since: dict, wall: float) -> dict:
+        """Per live child: CPU since the ``since`` snapshot as a share of one core over
+        ``wall`` seconds [%], and peak resident memory [MiB]."""
+        out = {}
+        for name, cpu in self.cpu_seconds().items():
+            child = next(c for c in self.children if c.name == name)
+            try:
+                status = Path(f"/proc/{child.process.pid}/status").read_text()
+            except OSError:
+                continue
+            hwm = next((int(line.split()[1]) for line in status.splitlines()
+                        if line.startswith("VmHWM:")), 0)
+            out[name] = {"cpu_percent": round(100.0 * (cpu - since.get(name, 0.0))
+                                              / max(wall, 1e-9), 2),
+                         "peak_rss_mib": round(hwm / 1024.0, 1)}
+        return out

@@ -1,0 +1,72 @@
+"""What a motion capture system reports of true positions (pure numpy, no ROS): frames at a
+fixed rate, each with Gaussian noise, per-body dropouts and a fixed latency.
+
+Room: layer 1 simulation models, shared by the batch simulator and the sim node. One random
+generator per model, seeded, so a batch run is the same for the same seed.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One motion capture frame.
+
+    Attributes:
+        capture: When it was captured [s].
+        arrival: When it reaches the agents, ``capture + latency`` [s].
+        positions: Measured positions ``(M, 2)`` [m] (true plus noise).
+        visible: ``(M,)`` bodies seen in this frame.
+    """
+
+    capture: float
+    arrival: float
+    positions: np.ndarray
+    visible: np.ndarray
+
+
+class MocapModel:
+    """Frames of true positions, delivered after a latency.
+
+    Args:
+        noise_std: Standard deviation of the position noise per axis [m].
+        latency: Capture to arrival [s].
+        dropout: Probability that a body is missing from one frame, in [0, 1).
+        seed: Random seed, or a ``numpy.random.Generator``.
+    """
+
+    def __init__(self, noise_std: float = 0.0, latency: float = 0.0, dropout: float = 0.0,
+                 seed=0):
+        for name, value, ok in (("noise_std", noise_std, noise_std >= 0),
+                                ("latency", latency, latency >= 0),
+                                ("dropout", dropout, 0 <= dropout < 1)):
+            if not (np.isfinite(value) and ok):
+                raise ValueError(f"sim.{name}: out of range, got {value!r}")
+        self.noise_std, self.latency, self.dropout = noise_std, latency, dropout
+        self.rng = seed if isinstance(seed, np.random.Generator) else \
+            np.random.default_rng(seed)
+        self.pending: deque[Frame] = deque()
+
+    def capture(self, t: float, positions: np.ndarray) -> Frame:
+        """Capture the true positions ``(M, 2)`` at time t [s]; the frame is queued and
+        :meth:`deliver` hands it out at ``t + latency``."""
+        positions = np.asarray(positions, dtype=float)
+        noisy = positions + self.rng.normal(0.0, self.noise_std, positions.shape) \
+            if self.noise_std > 0 else positions.copy()
+        visible = self.rng.random(len(positions)) >= self.dropout if self.dropout > 0 else \
+            np.ones(len(positions), bool)
+        frame = Frame(t, t + self.latency, noisy, visible)
+        self.pending.append(frame)
+        return frame
+
+    def deliver(self, t: float) -> list[Frame]:
+        """Every queued frame that has arrived by time t [s], oldest first."""
+        out = []
+        while self.pending and self.pending[0].arrival <= t + 1e-12:
+            out.append(self.pending.popleft())
+        return out
