@@ -10,6 +10,7 @@ read-only), reads it back with ``.value`` and builds the dataclass, which checks
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import signal
 import sys
@@ -17,7 +18,11 @@ import time
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.exceptions import (
+    InvalidHandle,
+    ParameterException,
+    ParameterUninitializedException,
+)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -76,8 +81,6 @@ def declare_settings(node, cls, defaults: dict | None = None, skip: tuple = ()):
 
 #: Longest sleep of the spin loop; bounds how long a shutdown request goes unnoticed [s].
 SPIN_TIMEOUT = 0.1
-#: Most callbacks one drain runs before periodic work gets its turn.
-MAX_DRAIN = 10000
 
 
 class TickingNode(Node):
@@ -90,29 +93,73 @@ class TickingNode(Node):
     until the next periodic job is due, runs every pending callback in one go, then the job:
     a handful of wake-ups per control period, whatever the message rates. Callbacks still
     only cache; jobs compute.
+
+    Messages of the subscriptions made with :meth:`subscribe` are taken directly (as the
+    executors do internally, ``handle.take_message``) until none is left: an
+    ``EventsExecutor.spin_once`` costs about 30 us of CPU even when idle, and handles one
+    message, so draining through it cost more than the messages' own work (measured with
+    py-spy on a live run). The executor still runs once per turn for everything else
+    (services, parameters).
     """
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.activity = 0
         self._jobs = []
+        self._direct = []  # subscriptions whose messages take_all takes
 
     def every(self, period: float, job) -> None:
         """Run ``job(now)`` every ``period`` seconds [s], monotonic clock."""
         self._jobs.append([period, job, time.monotonic() + period])
 
-    def subscribe(self, msg_type, topic: str, callback, qos_profile, **kwargs):
-        """``create_subscription`` whose callback also counts as activity (see drain)."""
-        def counted(msg):
-            self.activity += 1
-            callback(msg)
-        return self.create_subscription(msg_type, topic, counted, qos_profile, **kwargs)
+    def once(self, delay: float, job) -> None:
+        """Run ``job(now)`` once, ``delay`` seconds from now [s]."""
+        entry = [None, None, time.monotonic() + delay]
+
+        def run(now):
+            self._jobs.remove(entry)
+            job(now)
+        entry[0], entry[1] = 0.0, run
+        self._jobs.append(entry)
+
+    @property
+    def subscriptions(self):
+        """The subscriptions an executor handles: not those :meth:`take_all` takes (they
+        would queue an event per message in the ``EventsExecutor`` for nothing)."""
+        direct = {id(sub) for sub in self._direct}
+        yield from (sub for sub in super().subscriptions if id(sub) not in direct)
+
+    def subscribe(self, msg_type, topic: str, callback, qos_profile, with_info: bool = False,
+                  **kwargs):
+        """``create_subscription`` whose messages :meth:`take_all` takes directly. With
+        ``with_info`` the callback gets ``(msg, received)``, ``received`` the time the
+        middleware received it (wall clock [s]), not the later moment it is handled."""
+        sub = self.create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+        sub.vtube_with_info = with_info
+        self._direct.append(sub)
+        return sub
+
+    def take_all(self) -> int:
+        """Run the callback of every pending message of :meth:`subscribe`'s subscriptions;
+        returns how many there were."""
+        count = 0
+        for sub in list(self._direct):
+            try:
+                with sub.handle:
+                    while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                        if sub.vtube_with_info:
+                            sub.callback(taken[0], 1e-9 * taken[1]["received_timestamp"])
+                        else:
+                            sub.callback(taken[0])
+                        count += 1
+            except InvalidHandle:  # destroyed meanwhile
+                self._direct.remove(sub)
+        return count
 
     def next_due(self) -> float:
         return min((j[2] for j in self._jobs), default=math.inf)
 
     def run_due(self, now: float) -> None:
-        for job in self._jobs:
+        for job in list(self._jobs):
             if now >= job[2]:
                 job[1](now)
                 # Fell more than a period behind: skip ahead rather than burst.
@@ -128,16 +175,21 @@ def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT) -> None:
     wait = min(max(due - now, 0.0), max_wait)
     if wait > 0:
         time.sleep(wait)
-    idle = 0
-    for _ in range(MAX_DRAIN):
-        before = sum(n.activity for n in ticking)
-        executor.spin_once(timeout_sec=0.0)
-        idle = idle + 1 if sum(n.activity for n in ticking) == before else 0
-        if idle >= 2:
-            break
+    for n in ticking:
+        n.take_all()
+    executor.spin_once(timeout_sec=0.0)
     now = time.monotonic()
     for n in ticking:
         n.run_due(now)
+
+
+def freeze_heap() -> None:
+    """Move every object alive now (modules, compiled kernels, the node) out of the garbage
+    collector's reach: a full collection of a node's heap (numba, scipy, rclpy: about 130 000
+    objects) takes 30 ms on an idle machine and several times that on a loaded one, a stall
+    of the control loop; afterwards collections only see what the loop itself creates."""
+    gc.collect()
+    gc.freeze()
 
 
 def make_executor(kind: str):
@@ -186,6 +238,7 @@ def spin_node(factory, prog: str, args=None, description: str = "",
         executor = make_executor(opts.executor)
         for node in nodes:
             executor.add_node(node)
+        freeze_heap()
         # Not executor.spin(): EventsExecutor.spin() of these Jazzy wheels (rclpy 7.1.6)
         # never runs timers and ignores signals (test_nodes.py checks our loop instead).
         while not stop and rclpy.ok():

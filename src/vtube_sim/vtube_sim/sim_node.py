@@ -11,8 +11,9 @@ sensor-data QoS, stamped with the capture time) and the aggregated ``/vtube/pose
 ``/vtube/ground_truth`` (every body, in the order of the latched ``/vtube/agent_names``), so
 that a run is judged on where the agents really were. The physics step never publishes.
 
-The loop (``mocap_rate``, ``latency``, ``noise_std``, ``dropout``, ``response_time``,
-``seed``) defaults to the scenario file's ``sim`` section; parameters override it.
+The loop (``mocap_rate``, ``latency``, ``stamp_delay``, ``noise_std``, ``dropout``,
+``response_time``, ``seed``) defaults to the scenario file's ``sim`` section; parameters
+override it.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from vtube_msgs_py.topics import (
     cmd_topic,
     pose_topic,
 )
-from vtube_sim.mocap import MocapModel
+from vtube_sim.mocap import make_mocap
 from vtube_sim.vehicle import VehicleState, make_vehicle
 
 #: Motion capture rate when neither the scenario nor a parameter sets one [Hz].
@@ -84,10 +85,11 @@ class SimNode(TickingNode):
         m = len(self.names)
         self.commands = np.zeros((m, 2))
         self.command_time = np.full(m, -np.inf)
+        self.pending: list[tuple[float, int, np.ndarray]] = []  # (arrival, agent, command)
         self.rejected = 0
         self.cmd_timeout = p.cmd_timeout
         self.physics_step = 1.0 / p.physics_rate
-        self.mocap = MocapModel(loop.noise_std, loop.latency, loop.dropout, loop.seed)
+        self.mocap = make_mocap(loop)
         self.clock_offset = time.time() - time.monotonic()
         self.pose_pubs = [self.create_publisher(PoseStamped, pose_topic(n), qos.POSE_QOS)
                           for n in self.names]
@@ -98,13 +100,14 @@ class SimNode(TickingNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
         for i, name in enumerate(self.names):
-            self.subscribe(Twist, cmd_topic(name), lambda data, i=i: self._on_cmd(i, data),
-                           qos.CMD_QOS, raw=True)
+            self.subscribe(Twist, cmd_topic(name),
+                           lambda data, received, i=i: self._on_cmd(i, data, received),
+                           qos.CMD_QOS, raw=True, with_info=True)
         self.last_physics = time.monotonic()
         self.every(1.0 / mocap_rate, self._on_mocap)
         self.every(1.0, self._publish_diagnostics)
 
-    def _on_cmd(self, i: int, data: bytes) -> None:
+    def _on_cmd(self, i: int, data: bytes, received: float) -> None:
         try:
             v = decode_twist(data)
         except ValueError:
@@ -112,18 +115,27 @@ class SimNode(TickingNode):
         if not np.all(np.isfinite(v)):
             self.rejected += 1
             return
-        self.commands[i] = v
-        self.command_time[i] = time.monotonic()
+        # A command acts from when it arrived, not from when this loop got to it: if the
+        # loop stalls, the vehicles still followed each command in its turn.
+        self.pending.append((received - self.clock_offset, i, v))
 
     def advance(self, now: float) -> None:
-        """Physics: integrate from the last advance to ``now`` [s, monotonic]."""
+        """Physics: integrate from the last advance to ``now`` [s, monotonic], applying each
+        command from its arrival, in steps of at most ``physics_step``."""
+        events = sorted(self.pending, key=lambda e: e[0])
+        self.pending.clear()
         t = self.last_physics
-        while t < now:
-            dt = min(self.physics_step, now - t)
-            fresh = t - self.command_time <= self.cmd_timeout
-            commands = np.where(fresh[:, None], self.commands, 0.0)
-            self.state = self.vehicle.step(self.state, commands, dt)
-            t += dt
+        for at, i, v in [*events, (now, -1, None)]:
+            at = min(max(at, t), now)
+            while t < at:
+                dt = min(self.physics_step, at - t)
+                fresh = t - self.command_time <= self.cmd_timeout
+                commands = np.where(fresh[:, None], self.commands, 0.0)
+                self.state = self.vehicle.step(self.state, commands, dt)
+                t += dt
+            if i >= 0:
+                self.commands[i] = v
+                self.command_time[i] = at
         self.last_physics = now
 
     def _stamp(self, t: float) -> tuple[int, int]:
@@ -138,7 +150,7 @@ class SimNode(TickingNode):
         # Published as CDR bytes built with numpy (vtube_msgs_py.cdr): far cheaper than
         # building and serialising 21 message objects 120 times a second.
         for frame in self.mocap.deliver(now):
-            sec, nanosec = self._stamp(frame.capture)
+            sec, nanosec = self._stamp(frame.stamp)
             for i in np.flatnonzero(frame.visible):
                 self.pose_pubs[i].publish(encode_pose_stamped(
                     sec, nanosec, self.frame_id, frame.positions[i, 0], frame.positions[i, 1]))
