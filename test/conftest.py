@@ -1,10 +1,21 @@
 """Test session set-up: an isolated ROS domain with localhost-only discovery, chosen before
-any test initialises rclpy, so runs never see each other or the network."""
+any test initialises rclpy, so runs never see each other or the network; and the agents'
+compiled kernels built once, so that no test's first step waits on the compiler (on a
+fresh clone numba's cache is empty)."""
 
 import os
 
+import pytest
+
+from vtube_agent.agent_core import warm_up
 from vtube_bringup.environment import pick_domain_id
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
 os.environ.setdefault("ROS_DOMAIN_ID", str(pick_domain_id()))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    for law in ("modified", "panel"):
+        warm_up(law)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from vtube_agent.agent_core import ERROR, OK, REJECT_MEMORY, WARN, AgentCore
+from vtube_agent.guard import Guard
 from vtube_agent.laws import make_law, velocity_command
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.settings import AgentSettings
@@ -43,7 +44,7 @@ def test_stale_own_pose_means_hover():
 
 
 def test_stale_neighbours_are_dropped_and_self_is_excluded():
-    c = core(neighbour_timeout=0.5)
+    c = core(neighbour_timeout=0.5, guard=False)  # the law's own command: test_guard.py
     c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.0)
     # The array holds the agent itself (within r_s of its own pose) and one neighbour.
     c.on_pose_frame([[5.01, 0.0], [5.0 + 0.7, 0.1]], "world", 0.0, received=0.0)
@@ -56,6 +57,35 @@ def test_stale_neighbours_are_dropped_and_self_is_excluded():
     expected = velocity_command(LAW, [5.0, 0.0], 1.0, [[5.7, 0.1], [4.4, 0.0]])
     np.testing.assert_array_equal(s.velocity, expected)
     assert s.neighbours == 2
+
+
+def test_the_step_guards_the_laws_command_for_the_vehicles_hold():
+    """The command is the law's on the lead points, guarded for the longer of the control
+    period and command_timeout (how long the vehicle may hold it)."""
+    c = core(command_timeout=0.2)
+    c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    c.on_pose_frame([[5.0, 0.0], [5.95, 0.0]], "world", 0.0, received=0.0)
+    s = c.step(0.0)
+    law = velocity_command(LAW, [5.0, 0.0], 1.0, [[5.95, 0.0]])
+    guarded = Guard(TUBE.leg_segments, 0.3).apply(law[None], [[5.0, 0.0], [5.95, 0.0]],
+                                                   horizon=0.2)[0]
+    np.testing.assert_allclose(s.velocity, guarded)
+    # Beyond r_a + r_s the law flies on at 1 m/s; the gap is 0.95 - 0.6 = 0.35 m: at most
+    # half of it in the 0.2 s hold.
+    assert law[0] == pytest.approx(1.0)
+    assert s.velocity[0] == pytest.approx(0.35 / (2 * 0.2))
+    assert s.guarded == pytest.approx(np.hypot(*(law - guarded)))
+
+
+def test_frames_before_the_own_pose_are_not_tracked():
+    """Live, /vtube/poses can arrive before the agent's first own pose: then it cannot tell
+    which entry is itself, and a track of itself would repel it from its own position."""
+    c = core()
+    c.on_pose_frame([[5.0, 0.0], [5.7, 0.0]], "world", 0.0, received=0.0)
+    assert len(c.tracker) == 0
+    c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.01)
+    c.on_pose_frame([[5.0, 0.0], [5.7, 0.0]], "world", 0.0, received=0.01)
+    np.testing.assert_allclose(c.tracker.estimates(0.01).position, [[5.7, 0.0]])
 
 
 def test_non_finite_and_foreign_frame_poses_are_ignored_and_reported():

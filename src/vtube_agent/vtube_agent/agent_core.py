@@ -23,11 +23,17 @@ Failsafes (each reported in the returned :class:`Step`):
 * own position outside the tube: behind the start line between the legs, or beyond a leg by
   at most ``recover_distance``: fly back in (the keeping term points inwards); farther:
   hover, error.
+
+Operator gates (``/vtube/command``, ``/vtube/heartbeat``): with ``autostart`` false the agent
+hovers, "waiting for go", until ``go``; ``hold`` makes it hover where it is until the next
+``go``; with ``heartbeat_timeout`` set it holds while the operator's heartbeat is silent for
+longer than that; after ``go`` it waits ``start_delay`` before flying.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +42,7 @@ from vtube_agent.estimation import NeighbourTracker, OwnModel
 from vtube_agent.guard import Guard
 from vtube_agent.laws import Law, law_class
 from vtube_msgs_py.settings import AgentSettings
+from vtube_msgs_py.topics import GO, HOLD
 from vtube_msgs_py.tube import Tube, TubeError
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
@@ -45,6 +52,10 @@ REJECT_MEMORY = 2.0
 CLOCK_TOLERANCE = 0.05
 #: Neighbours farther than this many ``r_a + r_s`` from the agent are not tracked.
 TRACK_RANGE = 4.0
+#: The guard's horizon is the longest of the nominal control period and this quantile of
+#: the last PERIOD_WINDOW measured periods: on a loaded machine a period runs long, and the
+#: command is held that long.
+PERIOD_QUANTILE, PERIOD_WINDOW = 99.0, 250
 
 
 @dataclass
@@ -85,7 +96,8 @@ class AgentCore:
         settings: What the agent is told besides its law.
         law: Control law name.
         law_settings: The law's settings mapping.
-        control_period: Time between two steps, the guard's horizon [s].
+        control_period: Nominal time between two steps [s]; the guard's horizon is this or
+            the measured periods' 99th percentile, whichever is longer.
     """
 
     def __init__(self, name: str, max_speed: float, safety_radius: float,
@@ -111,7 +123,9 @@ class AgentCore:
         self.control_period = float(control_period)
         self.law: Law | None = None
         s = self.settings
-        self.own = OwnModel(s.response_time, s.jump_threshold, s.jump_confirm)
+        self.own = OwnModel(s.response_time, s.jump_threshold, s.jump_confirm,
+                            s.command_timeout, s.pose_timeout)
+        self.track_range = TRACK_RANGE * (self.avoidance_radius + self.safety_radius)
         self.tracker = NeighbourTracker(gate=min(s.jump_threshold, self.safety_radius),
                                         timeout=s.neighbour_timeout,
                                         response_time=s.response_time)
@@ -125,7 +139,14 @@ class AgentCore:
         self.clock_note: tuple[str | None, float] = (None, -math.inf)
         self.jump_note: tuple[str | None, float] = (None, -math.inf)
         self.tube_refusal: str | None = None
+        # Operator gates: the swarm command and when it came, the last heartbeat.
+        self.command = GO if self.settings.autostart else None
+        self.command_at: float | None = None  # autostart: the first step
+        self.heartbeat_at = -math.inf
         self.last_age = math.nan  # measured age of the newest own pose at arrival [s]
+        self._step_times: deque[float] = deque(maxlen=PERIOD_WINDOW + 1)
+        self.horizon = self.control_period
+        self.steps = 0
 
     # --------------------------------------------------------------------- inputs
     @property
@@ -148,6 +169,37 @@ class AgentCore:
         self.frame_id = tube.frame_id
         self.guard = Guard(tube.leg_segments, self.safety_radius)
         return True
+
+    def on_command(self, command: str, now: float) -> None:
+        """The swarm command (``go`` or ``hold``) arrived at ``now`` [s]."""
+        if command not in (GO, HOLD):
+            self.reject(f"swarm command: not go or hold: {command!r}", now)
+            return
+        if command != self.command:
+            self.command, self.command_at = command, now
+
+    def on_heartbeat(self, now: float) -> None:
+        """The operator's heartbeat arrived at ``now`` [s]."""
+        self.heartbeat_at = now
+
+    def _gate(self, now: float) -> Step | None:
+        """A hover while the operator has not let the agent fly, or None."""
+        s = self.settings
+        if self.command is None:
+            return self._hover(OK, "waiting for go", "waiting")
+        if self.command == HOLD:
+            return self._hover(OK, "holding: told to hold, until go", "holding")
+        if s.heartbeat_timeout is not None and now - self.heartbeat_at > s.heartbeat_timeout:
+            silent = "never heard" if self.heartbeat_at == -math.inf else \
+                f"silent for {now - self.heartbeat_at:.2f} s"
+            return self._hover(WARN, f"holding: operator heartbeat {silent} "
+                                     f"(heartbeat_timeout {s.heartbeat_timeout:g} s)", "holding")
+        if self.command_at is None:
+            self.command_at = now
+        wait = self.command_at + s.start_delay - now
+        if wait > 0:
+            return self._hover(OK, f"waiting: start_delay, flying in {wait:.2f} s", "waiting")
+        return None
 
     def reject(self, reason: str, now: float) -> None:
         """Count an input that could not be used (reported in the status)."""
@@ -193,33 +245,31 @@ class AgentCore:
             self.yaw = yaw
         elif verdict == "jump":
             self.yaw = yaw
-            self.jump_note = (f"own pose jumped by more than {self.settings.jump_threshold:g} "
-                              f"m and stayed: believed after "
-                              f"{self.settings.jump_confirm:g} s", received)
+            self.jump_note = (f"own pose jumped by {self.own.residual:.2f} m (more than "
+                              f"{self.settings.jump_threshold:g} m) and stayed: believed "
+                              f"after {self.settings.jump_confirm:g} s", received)
 
     def _own_at(self, capture: float) -> np.ndarray | None:
-        if not self.own.has_pose:
-            return None
-        return self.own.estimate(capture).position
+        return self.own.position_at(capture) if self.own.has_pose else None
 
     def on_pose_frame(self, positions, frame_id: str, age: float, received: float) -> None:
         """Every agent's position ``(K, 2)`` [m] in one anonymous frame (a ``PoseArray``);
         non-finite entries are dropped, the entry within ``r_s`` of the own predicted
         position is the agent itself."""
         positions = np.asarray(positions, dtype=float).reshape(-1, 2)
-        finite = np.all(np.isfinite(positions), axis=1)
-        if not finite.all():
-            self.reject(f"pose array: {int((~finite).sum())} non-finite entries", received)
-        if self._usable(np.zeros(2), frame_id, received, "pose array") is None:
+        if not np.isfinite(positions).all():
+            bad = int((~np.isfinite(positions).all(axis=1)).sum())
+            self.reject(f"pose array: {bad} non-finite entries", received)
+        if self.frame_id is not None and frame_id and frame_id != self.frame_id:
+            self.reject(f"pose array: frame {frame_id!r} is not the tube frame "
+                        f"{self.frame_id!r}", received)
             return
         capture = self._capture_time(age, received)
         own = self._own_at(capture)
-        positions = positions[finite]
-        if own is not None:
-            reach = TRACK_RANGE * (self.avoidance_radius + self.safety_radius)
-            positions = positions[np.hypot(*(positions - own).T) < reach]
+        if own is None:
+            return  # which entry is the agent itself is not known before its own pose
         self.tracker.observe_frame(capture, positions, exclude=own,
-                                   exclude_radius=self.safety_radius)
+                                   exclude_radius=self.safety_radius, reach=self.track_range)
 
     def on_neighbour_pose(self, key: str, position, frame_id: str, age: float,
                           received: float) -> None:
@@ -238,6 +288,12 @@ class AgentCore:
     def step(self, now: float) -> Step:
         """The command for this instant ``now`` [s, the receive clock]; it is remembered as
         sent (the own model integrates it)."""
+        self._step_times.append(now)
+        self.steps += 1
+        if self.steps % 10 == 0:
+            gaps = np.diff(self._step_times)
+            self.horizon = max(self.control_period,
+                               float(np.percentile(gaps, PERIOD_QUANTILE)))
         result = self._step(now)
         notes = [text for text, at in (self.last_reject, self.clock_note, self.jump_note)
                  if text is not None and now - at <= REJECT_MEMORY]
@@ -254,11 +310,17 @@ class AgentCore:
             return self._hover(WARN, "hovering: no tube received yet", "waiting")
         if not self.own.has_pose:
             return self._hover(WARN, "hovering: no own pose received yet", "waiting")
+        if (gated := self._gate(now)) is not None:
+            return gated
         s = self.settings
         age = now - self.own.last_capture
         if age > s.pose_timeout:
+            suspect = "" if self.own.suspect_since is None else \
+                f"; newer poses are suspect (more than {s.jump_threshold:g} m from the " \
+                f"prediction since {now - self.own.suspect_since:.2f} s)"
             return self._hover(WARN, f"hovering: own pose is {age:.3f} s old "
-                                     f"(pose_timeout {s.pose_timeout:g} s)", pose_age=age)
+                                     f"(pose_timeout {s.pose_timeout:g} s){suspect}",
+                               pose_age=age)
         law, tube = self.law, self.law.tube
         own = self.own.estimate(now)
         others = self.tracker.estimates(now)
@@ -270,8 +332,9 @@ class AgentCore:
             np.zeros(0, bool)
         info = {"pose_age": age, "neighbours": int((~gone).sum()), "quadrangle": q}
         if self.own.suspect_since is not None:
-            note = (f"own pose suspect for {now - self.own.suspect_since:.2f} s (more than "
-                    f"{s.jump_threshold:g} m from its prediction): flying on the model")
+            note = (f"own pose suspect for {now - self.own.suspect_since:.2f} s "
+                    f"({self.own.residual:.2f} m from its prediction, more than "
+                    f"{s.jump_threshold:g} m): flying on the model")
         else:
             note = ""
         if self.arrived:
@@ -303,7 +366,8 @@ class AgentCore:
         guarded = 0.0
         if s.guard:
             uncertainty = np.concatenate([[own.uncertainty], others.uncertainty[~gone]])
-            velocity = self.guard.apply(nominal, lead, current, self.control_period,
+            velocity = self.guard.apply(nominal, lead, current,
+                                        max(self.horizon, s.command_timeout),
                                         inside=np.array([inside]),
                                         uncertainty=uncertainty)[0]
             guarded = float(np.hypot(*(nominal[0] - velocity)))
@@ -330,3 +394,20 @@ class AgentCore:
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         body = output / self.settings.body_scale
         return np.array([c * body[0] - s * body[1], s * body[0] + c * body[1]])
+
+
+def warm_up(law: str = "modified", law_settings: dict | None = None) -> None:
+    """Run every compiled function of a flying step once (numba compiles, or loads from its
+    cache, on first call: seconds, which must not happen mid-flight). A node calls this
+    before it flies; the launcher before it starts the agents, so their cache is filled."""
+    tube = Tube([[0.0, 3.0], [20.0, 3.0]], [[0.0, -3.0], [20.0, -3.0]])
+    core = AgentCore("warm_up", 1.0, 0.3, 0.6, AgentSettings(response_time=0.1), law,
+                     law_settings)
+    core.set_tube(tube)
+    for k in range(6):
+        t = 0.01 * k
+        core.on_own_pose([2.0 + 0.01 * k, 0.0], 0.0, tube.frame_id, 0.0, t)
+        core.on_pose_frame([[2.0 + 0.01 * k, 0.0], [2.7, 0.1], [2.0, 0.7]], tube.frame_id,
+                           0.0, t)
+        core.on_neighbour_pose("/warm_up/pose", [3.0, -0.6], tube.frame_id, 0.0, t)
+        core.step(t)

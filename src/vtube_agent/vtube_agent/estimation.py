@@ -88,12 +88,19 @@ class OwnModel:
         response_time: ``T`` told to the agent [s].
         jump_threshold: A pose farther than this from the prediction is suspect [m].
         jump_confirm: A suspect pose that stays put this long is believed [s].
+        command_timeout: The vehicle stops following a command this old (its failsafe), and
+            so does the model [s].
+        pose_timeout: A pose after a gap longer than this is believed as it is: there is no
+            recent pose to doubt it against [s].
     """
 
-    def __init__(self, response_time: float, jump_threshold: float, jump_confirm: float):
+    def __init__(self, response_time: float, jump_threshold: float, jump_confirm: float,
+                 command_timeout: float = math.inf, pose_timeout: float = math.inf):
         self.response_time = float(response_time)
         self.jump_threshold = float(jump_threshold)
         self.jump_confirm = float(jump_confirm)
+        self.command_timeout = float(command_timeout)
+        self.pose_timeout = float(pose_timeout)
         # Command segments: start time, displacement and velocity there, command.
         self._t: list[float] = []
         self._seg: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -102,6 +109,7 @@ class OwnModel:
         self._suspect: list[tuple[float, np.ndarray]] = []
         self.jumps = 0  # poses believed after a jump
         self.suspect_since: float | None = None
+        self.residual = 0.0  # distance of the newest pose from the model's prediction [m]
 
     # ------------------------------------------------------------------------ model
     def displacement(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -110,7 +118,12 @@ class OwnModel:
         if k < 0:
             return np.zeros(2), np.zeros(2)
         phi, v, u = self._seg[k]
-        return lag_step(phi, v, u, t - self._t[k], self.response_time)
+        held = t - self._t[k]
+        if held <= self.command_timeout:
+            return lag_step(phi, v, u, held, self.response_time)
+        # The command went stale: the vehicle's failsafe commands zero from then on.
+        phi, v = lag_step(phi, v, u, self.command_timeout, self.response_time)
+        return lag_step(phi, v, np.zeros(2), held - self.command_timeout, self.response_time)
 
     def command(self, t: float, u) -> None:
         """The agent sent command ``u`` ``(2,)`` [m/s] at ``t``; it holds until the next."""
@@ -130,12 +143,14 @@ class OwnModel:
         """A pose captured at ``capture``. Returns ``"ok"``, ``"suspect"`` or ``"jump"``
         (a suspect position believed after ``jump_confirm``)."""
         offset = np.asarray(position, dtype=float) - self.displacement(capture)[0]
+        if self._poses and capture - self._poses[-1][0] > self.pose_timeout:
+            self._poses.clear()  # back after a gap: nothing recent to doubt it against
         if self._poses:
             # Against the newest believed pose carried by the model: a vehicle that does not
             # follow its commands drifts from the model slowly, a swapped body jumps.
             reference = self._poses[-1][1]
-            if math.hypot(offset[0] - reference[0], offset[1] - reference[1]) \
-                    > self.jump_threshold:
+            self.residual = math.hypot(offset[0] - reference[0], offset[1] - reference[1])
+            if self.residual > self.jump_threshold:
                 return self._on_suspect(capture, offset)
         self._suspect.clear()
         self.suspect_since = None
@@ -183,6 +198,10 @@ class OwnModel:
     def last_capture(self) -> float:
         """Capture time of the newest believed pose [s] (-inf before the first)."""
         return self._offset_stats()[2] if self._poses else -math.inf
+
+    def position_at(self, t: float) -> np.ndarray:
+        """The own position at ``t`` [m]; needs :attr:`has_pose`."""
+        return self._offset_stats()[0] + self.displacement(t)[0]
 
     def estimate(self, t: float) -> OwnEstimate:
         """The own state at ``t``; needs :attr:`has_pose`."""
@@ -277,28 +296,20 @@ class NeighbourTracker:
             self.keys = [k for k, ok in zip(self.keys, keep, strict=True) if ok]
 
     def observe_frame(self, capture: float, positions, exclude=None,
-                      exclude_radius: float = 0.0) -> None:
-        """A frame of anonymous positions ``(K, 2)`` captured at ``capture``; the one
+                      exclude_radius: float = 0.0, reach: float = math.inf) -> None:
+        """A frame of anonymous positions ``(K, 2)`` captured at ``capture``. The one
         nearest ``exclude`` (the agent's own predicted position) within ``exclude_radius``
-        is the agent itself and is left out."""
-        det = np.asarray(positions, dtype=float).reshape(-1, 2)
-        if exclude is not None and len(det):
-            d = np.hypot(*(det - exclude).T)
-            i = int(np.argmin(d))
-            if d[i] < exclude_radius:
-                det = np.delete(det, i, axis=0)
-        anonymous = np.array([k is None for k in self.keys], bool)
-        taken = np.zeros(len(det), bool)
-        if anonymous.any() and len(det):
-            rows = np.flatnonzero(anonymous)
-            track_rows, det_rows = _assign(det, np.ascontiguousarray(
-                self.predict(capture)[rows]), self.gate)
-            track_rows = rows[track_rows]
-            taken[det_rows] = True
-            if len(track_rows):
-                self._append(track_rows, capture, det[det_rows])
-        if (~taken).any():
-            self._add([None] * int((~taken).sum()), capture, det[~taken])
+        is the agent itself and is left out, and so is every one farther than ``reach``
+        from it. One compiled pass filters, associates and appends; new tracks are added
+        for what no track took."""
+        det = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
+        own = np.full(2, np.nan) if exclude is None else np.asarray(exclude, dtype=float)
+        anonymous = np.array([k is None for k in self.keys], np.bool_)
+        fresh = _observe_frame(self.times, self.pos, self.count, anonymous, det, capture,
+                               own, exclude_radius, reach, self.gate, TRACK_WINDOW,
+                               TRACK_MIN_SAMPLES, TRACK_MIN_SPAN)
+        if len(fresh):
+            self._add([None] * len(fresh), capture, fresh)
         self._fit = None
         self._drop_stale(capture)
 
@@ -420,3 +431,47 @@ def _assign(det, pred, gate):
             tracks[m], dets[m] = r, i
             m += 1
     return tracks[:m], dets[:m]
+
+
+@njit(cache=True)
+def _observe_frame(times, pos, count, anonymous, det, capture, own, exclude_radius, reach,
+                   gate, window, min_samples, min_span):
+    """Filter a frame (finite, within ``reach`` of ``own``, without the one nearest ``own``
+    within ``exclude_radius``), associate it with the anonymous tracks' predictions at
+    ``capture`` and append the matches in place. Returns the detections no track took."""
+    k = det.shape[0]
+    keep = np.zeros(k, np.bool_)
+    known = not np.isnan(own[0])
+    nearest, nearest_d = -1, exclude_radius
+    for i in range(k):
+        if not (np.isfinite(det[i, 0]) and np.isfinite(det[i, 1])):
+            continue
+        d = np.hypot(det[i, 0] - own[0], det[i, 1] - own[1]) if known else 0.0
+        if d >= reach:
+            continue
+        keep[i] = True
+        if known and d < nearest_d:
+            nearest, nearest_d = i, d
+    if nearest >= 0:
+        keep[nearest] = False
+    chosen = det[keep]
+    rows = np.flatnonzero(anonymous)
+    taken = np.zeros(chosen.shape[0], np.bool_)
+    if rows.shape[0] and chosen.shape[0]:
+        t_mean, p_mean, velocity = _fit_tracks(times[rows], pos[rows], window, min_samples,
+                                               min_span)[:3]
+        pred = np.empty((rows.shape[0], 2))
+        for r in range(rows.shape[0]):
+            pred[r, 0] = p_mean[r, 0] + velocity[r, 0] * (capture - t_mean[r])
+            pred[r, 1] = p_mean[r, 1] + velocity[r, 1] * (capture - t_mean[r])
+        tracks, dets = _assign(chosen, pred, gate)
+        cap = times.shape[1]
+        for m in range(tracks.shape[0]):
+            row = rows[tracks[m]]
+            slot = count[row] % cap
+            times[row, slot] = capture
+            pos[row, slot, 0] = chosen[dets[m], 0]
+            pos[row, slot, 1] = chosen[dets[m], 1]
+            count[row] += 1
+            taken[dets[m]] = True
+    return chosen[~taken]

@@ -26,7 +26,7 @@ from numba import njit
 from vtube_agent.neighbourhood import neighbour_pairs
 
 #: gamma: the fraction of a gap that one control period may close (see the module text).
-GAIN = 0.5
+GAIN = 1.0
 #: Rounds of cyclic projection before the final scaling.
 PROJECTION_ROUNDS = 20
 

@@ -4,8 +4,10 @@ Room: node. Callbacks decode messages into :class:`~vtube_agent.agent_core.Agent
 their receive time and measured age; the control job computes and publishes; a 1 Hz job
 publishes ``/diagnostics``. No maths here.
 
-Subscribes: the tube (latched), the own pose (``pose_topic``), and the neighbours through
-the chosen neighbour source (``vtube_agent.neighbours``: ``poses`` or ``topics``).
+Subscribes: the tube (latched), the own pose (``pose_topic``), the neighbours through the
+chosen neighbour source (``vtube_agent.neighbours``: ``poses`` or ``topics``), the swarm
+command ``/vtube/command`` (latched: ``go`` | ``hold``) and the operator's
+``/vtube/heartbeat``.
 Publishes ``cmd_topic`` (``geometry_msgs/Twist``) and ``/diagnostics``.
 
 Parameters, in this order: the node's own (:class:`AgentNodeParams`), what the agent is
@@ -23,16 +25,24 @@ from dataclasses import dataclass
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseStamped, Twist
+from std_msgs.msg import String
 
-from vtube_agent.agent_core import WARN, AgentCore
+from vtube_agent.agent_core import WARN, AgentCore, warm_up
 from vtube_agent.laws import law_class
 from vtube_agent.neighbours import source_class, stamp_age
 from vtube_msgs_py import qos
-from vtube_msgs_py.cdr import decode_pose_stamped, encode_twist
+from vtube_msgs_py.cdr import decode_pose_stamped, decode_string, encode_twist
 from vtube_msgs_py.conversions import diagnostics, polygon_to_tube
-from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
+from vtube_msgs_py.node_support import TickingNode, declare_settings, freeze_heap, spin_node
 from vtube_msgs_py.settings import AgentSettings, Settings, setting
-from vtube_msgs_py.topics import DIAGNOSTICS_TOPIC, TUBE_TOPIC, cmd_topic, pose_topic
+from vtube_msgs_py.topics import (
+    COMMAND_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    HEARTBEAT_TOPIC,
+    TUBE_TOPIC,
+    cmd_topic,
+    pose_topic,
+)
 from vtube_msgs_py.tube import TubeError
 
 #: How many control periods and latencies the diagnostics statistics cover.
@@ -87,6 +97,10 @@ class AgentNode(TickingNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
         self.subscribe(PolygonStamped, p.tube_topic, self._on_tube, qos.TUBE_QOS)
+        self.subscribe(String, COMMAND_TOPIC, self._on_command, qos.LATCHED_QOS, raw=True)
+        self.subscribe(String, HEARTBEAT_TOPIC,
+                       lambda data: self.core.on_heartbeat(time.monotonic()),
+                       qos.HEARTBEAT_QOS, raw=True)
         self.subscribe(PoseStamped, self.pose_topic, self._on_own_pose, qos.POSE_QOS,
                        raw=True)
         self.source = source(self, self.core, source_settings, self.pose_topic)
@@ -97,8 +111,18 @@ class AgentNode(TickingNode):
         self.last_tick = None
         self.last_step = None
         self.tube_error = None
-        self.every(1.0 / p.control_rate, self._on_control)
+        self.warm = False
+        # Compile (or load) the flight kernels first, before any command is sent: a first
+        # call mid-flight would stall the loop for seconds.
+        self.once(0.0, lambda now: self._warm_up(p.law, law_settings.as_dict(),
+                                                p.control_rate))
         self.every(1.0, self._publish_diagnostics)
+
+    def _warm_up(self, law: str, law_settings: dict, rate: float) -> None:
+        warm_up(law, law_settings)
+        freeze_heap()  # the compiled kernels too
+        self.warm = True
+        self.every(1.0 / rate, self._on_control)
 
     # ------------------------------------------------------------------ callbacks
     def _on_tube(self, msg: PolygonStamped) -> None:
@@ -109,6 +133,13 @@ class AgentNode(TickingNode):
             return
         self.tube_error = None
         self.core.set_tube(tube)  # refuses a tube too narrow for this agent, and says why
+
+    def _on_command(self, data: bytes) -> None:
+        now = time.monotonic()
+        try:
+            self.core.on_command(decode_string(data).strip(), now)
+        except ValueError as exc:
+            self.core.reject(f"swarm command: {exc}", now)
 
     # Poses arrive raw (CDR bytes) and are decoded with numpy: see vtube_msgs_py.cdr.
     def _on_own_pose(self, data: bytes) -> None:
@@ -144,6 +175,7 @@ class AgentNode(TickingNode):
             "rejected_inputs": self.core.rejected,
             "control_period_median_ms": _ms(self.periods, 50),
             "control_period_p99_ms": _ms(self.periods, 99),
+            "control_period_max_ms": _ms(self.periods, 100),
             "stamp_to_command_median_ms": _ms(self.latencies, 50),
             "stamp_to_command_p99_ms": _ms(self.latencies, 99),
             "measured_pose_age_ms": f"{self.core.last_age * 1e3:.3f}",

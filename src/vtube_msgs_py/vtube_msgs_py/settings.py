@@ -196,6 +196,10 @@ class AgentSettings(Settings):
                                   low_open=True)
     neighbour_timeout: float = setting(0.5, "neighbour tracks older than this are dropped",
                                        "s", 0.0, 60.0, low_open=True)
+    command_timeout: float = setting(
+        0.2, "the vehicle stops when its command is older than this (its failsafe; the sim's "
+        "cmd_timeout); the agent's model of itself does the same", "s", 0.0, 60.0,
+        low_open=True)
     jump_threshold: float = setting(
         0.3, "a pose farther than this from its prediction is suspect, not a teleport", "m",
         0.0, 100.0, low_open=True)
@@ -207,6 +211,13 @@ class AgentSettings(Settings):
         "m", 0.0, 100.0)
     guard: bool = setting(True, "limit each period's approach to what the remaining gap "
                           "allows (discrete-time guard)")
+    autostart: bool = setting(True, "fly as soon as there are a tube and a pose; false: hover "
+                              "until told go on /vtube/command")
+    start_delay: float = setting(0.0, "after go, wait this long before flying (a staggered "
+                                 "start)", "s", 0.0, 600.0)
+    heartbeat_timeout: float | None = setting(
+        None, "hold when the operator's heartbeat (/vtube/heartbeat) has been silent this "
+        "long (unset: no heartbeat needed)", "s", 0.0, 60.0, low_open=True, optional=True)
     cmd_mode: str = setting("world", "world: tube-frame m/s | body: rotated by the pose's "
                             "yaw, times body_scale, clipped to [-1, 1] (tello_ros)",
                             choices=("world", "body"))
@@ -238,6 +249,10 @@ class LoopSettings(Settings):
         "Hz", 0.0, 1e4, low_open=True, optional=True)
     latency: float = setting(0.0, "pose latency, capture to arrival at the agents", "s",
                              0.0, 10.0)
+    stamp_delay: float = setting(
+        0.0, "how late after capture poses are stamped, so their stamps do not show this "
+        "much of the latency (vrpn_mocap stamps on arrival at the ground host)", "s", 0.0,
+        10.0)
     noise_std: float = setting(0.0, "pose noise, standard deviation per axis", "m", 0.0,
                                10.0)
     dropout: float = setting(0.0, "probability that one pose sample of one body is lost",
@@ -249,6 +264,11 @@ class LoopSettings(Settings):
         0.0, "each agent starts at a random time in [0, start_spread]", "s", 0.0, 600.0)
     seed: int = setting(0, "random seed of noise, dropout, start times and control phases",
                         "", 0, 2**31 - 1)
+
+    def check(self) -> None:
+        if self.stamp_delay > self.latency:
+            raise ValueError(f"sim.stamp_delay: {self.stamp_delay:g} s must not exceed the "
+                             f"latency {self.latency:g} s")
 
     @property
     def ideal(self) -> bool:
