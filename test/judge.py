@@ -2,6 +2,7 @@
 and not from controller internals)."""
 
 import numpy as np
+
 from vtube_analysis.bag import read_trajectories
 
 

@@ -122,3 +122,34 @@ def test_lab_scenario_with_both_laws(tmp_path):
         assert s["all_passed"] and s["controller"] == law
         assert s["min_pair_distance"] > 2 * lab.safety_radius
         assert s["min_boundary_distance"] > lab.safety_radius
+
+
+NO_ROS = """
+import sys
+BLOCKED = ("rclpy", "rosidl", "rmw", "rcl_interfaces", "builtin_interfaces", "std_msgs",
+           "geometry_msgs", "diagnostic_msgs", "visualization_msgs", "std_srvs")
+class NoRos:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0].startswith(BLOCKED):
+            raise ImportError(f"no ROS here: {name}")
+sys.meta_path.insert(0, NoRos())
+try:
+    import rclpy  # noqa
+except ImportError:
+    pass
+else:
+    raise SystemExit("rclpy imported")
+from vtube_analysis.report import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_report_runs_where_ros_cannot_be_imported(paper_run, tmp_path):
+    out, summary = paper_run
+    res = subprocess.run([sys.executable, "-c", NO_ROS, str(out / "bag"), "--out",
+                          str(tmp_path), "--scenario", "config/paper_sim.yaml"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    again = json.loads((tmp_path / "summary.json").read_text())
+    assert again["min_pair_distance"] == summary["min_pair_distance"]
+    assert again["completion_time"] == summary["completion_time"]

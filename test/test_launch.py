@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from judge import judge_bag
+
 from vtube_analysis.bag import read_trajectories
 from vtube_bringup.environment import pick_domain_id, ros_environment
-
 from vtube_msgs_py.scenario import load_scenario
 
 LAB = load_scenario("config/paper_lab.yaml")
@@ -190,3 +190,39 @@ def test_colcon_builds_a_ros2_workspace(tmp_path):
         for exe in executables:
             path = prefix / "lib" / package / exe
             assert path.exists() and os.access(path, os.X_OK), path
+
+
+def test_lab_scenario_in_a_real_loop_through_dds_is_safe(tmp_path):
+    """The sim at 30 ms latency, 5 % dropout and a 0.15 s response, agents told: judged on
+    the sim's ground truth from the bag."""
+    out = tmp_path / "run"
+    loop = ["--set", "sim.latency=0.03", "--set", "sim.dropout=0.05",
+            "--set", "sim.response_time=0.15", "--set", "agents.latency_bound=0.03",
+            "--set", "agents.response_time=0.15"]
+    res = subprocess.run([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
+                          *loop], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
+    assert traj.source == "ground truth"
+    assert passed.all()
+    assert min_pair > 2 * LAB.safety_radius
+    assert min_boundary > LAB.safety_radius
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["loop"] == {"duration": 40.0, "latency": 0.03, "dropout": 0.05,
+                               "response_time": 0.15}
+    assert summary["agents_told"] == {"latency_bound": 0.03, "response_time": 0.15}
+
+
+@pytest.mark.parametrize("item, message", [
+    ("sim.latency=-1", "sim.latency: must be finite and >= 0, got -1"),
+    ("sim.warp=2", "sim: unknown key 'warp'"),
+    ("latency=0.1", "--set: expected sim.KEY=VALUE or agents.KEY=VALUE, got 'latency=0.1'"),
+    ("agents.response_time=fast", "agents.response_time: must be a number, got 'fast'"),
+])
+def test_launch_overrides_are_checked(tmp_path, item, message):
+    res = subprocess.run([*LAUNCH, "config/paper_lab.yaml", "--out", str(tmp_path / "x"),
+                          "--set", item], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in res.stderr
+    assert not (tmp_path / "x").exists()

@@ -307,3 +307,64 @@ def test_container_hosts_agents_with_their_own_parameters(tmp_path):
         if proc.poll() is None:
             proc.kill()
         harness.close()
+
+
+def test_a_tube_too_narrow_for_the_agent_is_refused_through_dds(harness):
+    harness.add(make_agent())
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+    assert harness.wait_for(lambda: harness.cmds and harness.last_cmd()[0] > 0.99,
+                            pose=(1.0, 0.0))
+    narrow = Tube([[0, 0.25], [10, 0.25]], [[0, -0.25], [10, -0.25]])  # half-width < r_s
+    harness.tube_pub.publish(tube_to_polygon(narrow))
+    assert harness.wait_for(lambda: any("refused a tube too narrow" in s.message
+                                        for s in harness.diags), timeout=5.0, pose=(1.0, 1.0))
+    # Still flying in the last good tube: at (1, 1) the narrow one would be outside.
+    assert harness.last_cmd()[0] > 0.9
+
+
+def test_a_jumping_own_pose_is_suspect_through_dds(harness):
+    harness.add(make_agent(jump_confirm=10.0, pose_timeout=3.0))
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+    assert harness.wait_for(lambda: harness.cmds and harness.last_cmd()[0] > 0.99,
+                            pose=(1.0, 0.0))
+    # A 2 m jump, outside the tube: believed, the agent would hover with an error.
+    assert harness.wait_for(lambda: any("suspect" in s.message for s in harness.diags),
+                            timeout=5.0, pose=(1.0, 2.5))
+    assert harness.last_cmd()[0] > 0.9, "it flies on its model, not on the jumped pose"
+    assert not any(s.level == b"\x02" for s in harness.diags)
+
+
+def test_the_sim_holds_an_agent_whose_commands_stop(harness, tmp_path):
+    """cmd_timeout: a vehicle whose last command is older than this stops (zero velocity)."""
+    from vtube_sim.sim_node import SimNode
+
+    scenario = tmp_path / "one.yaml"
+    scenario.write_text("tube: {left: [[0, 2], [10, 2]], right: [[0, -2], [10, -2]]}\n"
+                        "agents: {safety_radius: 0.3, avoidance_radius: 0.6, "
+                        "positions: [[1, 0]], max_speed: 1.0}\n")
+    poses = []
+    harness.node.create_subscription(PoseStamped, pose_topic("agent_0"), poses.append,
+                                     qos.POSE_QOS)
+    cmd = harness.node.create_publisher(Twist, cmd_topic("agent_0"), qos.CMD_QOS)
+    harness.add(SimNode(parameter_overrides=[
+        Parameter("scenario_file", value=str(scenario)), Parameter("cmd_timeout", value=0.3)]))
+
+    def x():
+        return poses[-1].pose.position.x if poses else None
+
+    assert harness.wait_for(lambda: poses, timeout=10.0)
+    start, sent = time.monotonic(), 0
+    while time.monotonic() - start < 1.0:
+        cmd.publish(cdr.encode_twist(1.0, 0.0))
+        sent += 1
+        harness.step()
+    moving = x()
+    assert moving > 1.5, "it followed the commands"
+    stop = time.monotonic()
+    assert harness.wait_for(lambda: time.monotonic() - stop > 1.0 and x() is not None,
+                            timeout=5.0)
+    held = x()
+    harness.spin(0.5)
+    assert x() == held, "no fresh command: it holds still"
+    # It stopped within cmd_timeout (0.3 s at 1 m/s) of the last command, plus delivery.
+    assert held - moving < 0.3 + 0.2

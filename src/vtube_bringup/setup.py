@@ -23,6 +23,7 @@ setup(
         "console_scripts": [
             "vtube-launch = vtube_bringup.launch:main",
             "vtube-record = vtube_bringup.recorder:main",
+            "vtube-ctl = vtube_bringup.ctl:main",
         ],
     },
 )

@@ -31,7 +31,9 @@ from rosbags.typesys import Stores, get_typestore
 
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
+    COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
+    GO,
     GROUND_TRUTH_TOPIC,
     TUBE_TOPIC,
 )
@@ -127,6 +129,8 @@ class Trajectories:
         positions: Per agent, ``(K_i, 2)`` [m].
         t0: Absolute time of the first pose [s].
         source: ``ground truth`` or ``pose topics``.
+        go: When the swarm was told ``go`` on ``/vtube/command``, relative to ``t0`` [s]
+            (None if the bag has no such command: the agents started on their own).
     """
 
     tube: Tube
@@ -135,6 +139,7 @@ class Trajectories:
     positions: dict = field(default_factory=dict)
     t0: float = 0.0
     source: str = "pose topics"
+    go: float | None = None
 
 
 def _stamp_ns(msg, bag_ns: int) -> int:
@@ -158,6 +163,7 @@ def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
     try:
         with AnyReader([path], default_typestore=typestore()) as reader:
             tube = _read_tube(reader, path, tube_topic)
+            go_ns = _read_go(reader)
             truth = _read_ground_truth(reader, path, tube)
             times, positions, source = truth if truth else (*_read_pose_topics(
                 reader, path, tube), "pose topics")
@@ -167,13 +173,20 @@ def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
     if not names:
         raise BagError(f"{path}: no {POSE_TYPE} topics named /<agent>/pose")
     t0_ns = min(times[n][0] for n in names)
-    traj = Trajectories(tube=tube, names=names, t0=t0_ns * 1e-9, source=source)
+    traj = Trajectories(tube=tube, names=names, t0=t0_ns * 1e-9, source=source,
+                        go=None if go_ns is None else (go_ns - t0_ns) * 1e-9)
     for n in names:
         stamps = np.asarray(times[n], dtype=np.int64)
         order = np.argsort(stamps, kind="stable")
         traj.times[n] = (stamps[order] - t0_ns) * 1e-9
         traj.positions[n] = np.asarray(positions[n], dtype=float)[order]
     return traj
+
+
+def _messages(reader, connections):
+    """The messages of these connections (none for none: ``rosbags`` reads every message
+    when given an empty list)."""
+    return reader.messages(connections=connections) if connections else iter(())
 
 
 def _read_tube(reader, path: Path, tube_topic: str) -> Tube:
@@ -188,6 +201,15 @@ def _read_tube(reader, path: Path, tube_topic: str) -> Tube:
         except TubeError as exc:
             raise BagError(f"{path}: {tube_topic}: {exc}") from None
     raise BagError(f"{path}: topic {tube_topic!r} has no messages")
+
+
+def _read_go(reader) -> int | None:
+    """Receive time of the first ``go`` on ``/vtube/command`` [ns], or None."""
+    conns = [c for c in reader.connections if c.topic == COMMAND_TOPIC]
+    for conn, bag_ns, raw in _messages(reader, conns):
+        if reader.deserialize(raw, conn.msgtype).data.strip() == GO:
+            return bag_ns
+    return None
 
 
 def _check_frame(path, topic, msg, tube: Tube) -> None:
@@ -232,7 +254,7 @@ def _read_pose_topics(reader, path: Path, tube: Tube):
     positions = {name: [] for name in pose_conns}
     name_of = {c.id: name for name, cs in pose_conns.items() for c in cs}
     conns = [c for cs in pose_conns.values() for c in cs]
-    for conn, bag_ns, raw in reader.messages(connections=conns):
+    for conn, bag_ns, raw in _messages(reader, conns):
         msg = reader.deserialize(raw, conn.msgtype)
         _check_frame(path, conn.topic, msg, tube)
         name = name_of[conn.id]
@@ -247,7 +269,7 @@ def read_agent_diagnostics(path) -> dict:
     last = {}
     with AnyReader([Path(path)], default_typestore=typestore()) as reader:
         conns = [c for c in reader.connections if c.topic == DIAGNOSTICS_TOPIC]
-        for conn, _, raw in reader.messages(connections=conns):
+        for conn, _, raw in _messages(reader, conns):
             for status in reader.deserialize(raw, conn.msgtype).status:
                 if status.name.startswith("vtube_agent: "):
                     last[status.hardware_id] = {kv.key: kv.value for kv in status.values}

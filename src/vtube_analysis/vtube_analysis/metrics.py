@@ -124,18 +124,21 @@ def _nanmin(values: np.ndarray):
 
 
 def summarize(metrics: RunMetrics, safety_radius: float | None = None,
-              compute_time_per_step: float | None = None, extra: dict | None = None) -> dict:
-    """The ``summary.json`` content."""
+              compute_time_per_step: float | None = None, extra: dict | None = None,
+              origin: float = 0.0) -> dict:
+    """The ``summary.json`` content; pass and completion times count from ``origin`` [s on
+    the metrics' grid] (the swarm's ``go``, where there was one)."""
     done = ~np.isnan(metrics.pass_times)
     all_passed = bool(done.all())
+    passes = metrics.pass_times - origin
     summary = {
         "agents": len(metrics.names),
         "names": list(metrics.names),
         "passed": int(done.sum()),
         "all_passed": all_passed,
-        "completion_time": float(np.nanmax(metrics.pass_times)) if all_passed else None,
+        "completion_time": float(np.nanmax(passes)) if all_passed else None,
         "pass_times": {n: (None if np.isnan(t) else float(t))
-                       for n, t in zip(metrics.names, metrics.pass_times, strict=True)},
+                       for n, t in zip(metrics.names, passes, strict=True)},
         "min_pair_distance": _nanmin(metrics.min_pair),
         "min_boundary_distance": _nanmin(metrics.min_boundary),
         "safety_radius": safety_radius,

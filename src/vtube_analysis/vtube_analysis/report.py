@@ -107,7 +107,8 @@ def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
     speeds = ({n: float(v) for n, v in zip(scenario.names, scenario.max_speeds, strict=True)}
               if scenario else None)
     summary = summarize(metrics, r_s, compute_time_per_step,
-                        {"judged_on": traj.source, **(extra or {})})
+                        {"judged_on": traj.source, "go_time": traj.go, **(extra or {})},
+                        origin=traj.go or 0.0)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot_snapshots(out / "snapshots.png", traj, metrics, r_s, speeds)

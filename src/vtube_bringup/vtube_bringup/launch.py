@@ -25,28 +25,32 @@ import numpy as np
 import rclpy
 import yaml
 from rclpy.signals import SignalHandlerOptions
+
+from vtube_agent.agent_core import AgentCore, warm_up
+from vtube_agent.laws import law_for
 from vtube_analysis.bag import read_agent_diagnostics
 from vtube_analysis.metrics import FINISH_MARGIN
 from vtube_analysis.report import summary_line, write_report
-
-from vtube_agent.agent_core import AgentCore
-from vtube_agent.laws import law_for
 from vtube_bringup.environment import pick_domain_id, ros_environment
 from vtube_bringup.monitor import Monitor
 from vtube_bringup.supervisor import Supervisor
 from vtube_msgs_py.node_support import make_executor, step_nodes
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.settings import AgentSettings, LoopSettings
+from vtube_msgs_py.topics import GO
 from vtube_msgs_py.tube import TubeError
 
 #: CPU use is reported from this long after the start on (start-up excluded) [s].
 STEADY_AFTER = 10.0
 #: Time given to the recorder to discover the graph before the others start [s].
 RECORDER_HEAD_START = 1.5
+#: How long agents may take to come up (tube, pose, compiled kernels) before go [s].
+STARTUP_TIMEOUT = 60.0
 #: Agents' control rate when neither the scenario nor the command line sets one [Hz].
 DEFAULT_CONTROL_RATE = 50.0
 #: Keys of the sim section that the sim node takes as parameters.
-SIM_NODE_KEYS = ("mocap_rate", "latency", "noise_std", "dropout", "response_time", "seed")
+SIM_NODE_KEYS = ("mocap_rate", "latency", "stamp_delay", "noise_std", "dropout",
+                 "response_time", "seed")
 
 
 def _param(value) -> str:
@@ -84,6 +88,7 @@ class Options:
     agents_per_process: int = 1
     progress: bool = True
     overrides: tuple[str, ...] = ()  # "sim.KEY=VALUE" / "agents.KEY=VALUE"
+    autostart: bool = True  # the launcher says go once every agent is ready
 
 
 def apply_overrides(scenario: Scenario, overrides) -> Scenario:
@@ -107,14 +112,17 @@ def apply_overrides(scenario: Scenario, overrides) -> Scenario:
     return replace(scenario, sim=out["sim"], agent=out["agents"])
 
 
-def agent_parameters(scenario: Scenario, i: int, control_rate: float) -> dict:
-    """The ``vtube-agent`` parameters of agent i of a scenario."""
+def agent_parameters(scenario: Scenario, i: int, control_rate: float,
+                     start_delay: float = 0.0) -> dict:
+    """The ``vtube-agent`` parameters of agent i of a scenario. Agents wait for ``go``: the
+    launcher (or the operator) says it once every agent is up."""
     params = {"name": scenario.names[i], "safety_radius": scenario.safety_radius,
               "avoidance_radius": scenario.avoidance_radius,
               "max_speed": float(scenario.max_speeds[i]), "control_rate": control_rate,
               "law": scenario.law}
     params.update({k: float(v) for k, v in scenario.controller.items()})
     params.update({k: v for k, v in scenario.agent.changed().items()})
+    params.update(autostart=False, start_delay=start_delay)
     return params
 
 
@@ -125,7 +133,6 @@ class Process:
     name: str
     cmd: list[str]
     critical: bool
-    start_at: float = 0.0  # after the sim [s]
 
 
 def plan(scenario_path: Path, scenario: Scenario, out: Path, opts: Options,
@@ -143,32 +150,33 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path, opts: Options,
                                                {"tube_file": str(scenario_path)}, ex), True),
             Process("sim", ros_command("vtube_sim.sim_node", "vtube_sim", sim_params, ex), True)]
     m, size = scenario.n_agents, opts.agents_per_process
+    # start_spread: each agent flies at a random time after go, as nodes come up unevenly.
+    delays = rng.uniform(0.0, scenario.sim.start_spread, m) if scenario.sim.start_spread \
+        else np.zeros(m)
     for group in [list(range(i, min(i + size, m))) for i in range(0, m, size)]:
         names = [scenario.names[i] for i in group]
         params_file = out / "params" / f"{names[0]}.yaml"
-        write_params_file(params_file, {scenario.names[i]: agent_parameters(scenario, i, rate)
-                                        for i in group})
+        write_params_file(params_file, {scenario.names[i]: agent_parameters(
+            scenario, i, rate, float(delays[i])) for i in group})
         tail = ["--ros-args", "--params-file", str(params_file)]
         if len(names) == 1:
             cmd = [sys.executable, "-m", "vtube_agent.node", *ex, *tail, "-r",
                    f"__node:={names[0]}"]
         else:
             cmd = [sys.executable, "-m", "vtube_agent.container", "--names", *names, *ex, *tail]
-        start_at = float(rng.uniform(0.0, scenario.sim.start_spread)) \
-            if scenario.sim.start_spread else 0.0
         rest.append(Process("+".join(names) if len(names) < 4 else f"{names[0]}..{names[-1]}",
-                            cmd, critical=False, start_at=start_at))
+                            cmd, critical=False))
     return recorder, rest
 
 
 def validate(scenario: Scenario) -> None:
     """Everything the agents would refuse, before any process starts; also compiles (or
-    loads) the controller kernel once, so that the agents find it cached."""
-    law = law_for(scenario)
+    loads) the agents' kernels once, so that they find them cached."""
+    law_for(scenario)
     for i, name in enumerate(scenario.names):
         AgentCore(name, float(scenario.max_speeds[i]), scenario.safety_radius,
                   scenario.avoidance_radius, scenario.agent, scenario.law, scenario.controller)
-    law.commands(scenario.positions, scenario.max_speeds)
+    warm_up(scenario.law, scenario.controller)
 
 
 def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[int, dict | None]:
@@ -203,33 +211,51 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         monitor = Monitor(scenario)
         spinner = make_executor(opts.executor)
         spinner.add_node(monitor)
-        start, done_at, last_print = time.monotonic(), None, 0.0
-        pending = sorted(rest, key=lambda p: p.start_at)
+        for p in rest:
+            sup.start(p.name, p.cmd, p.critical)
+        start, done_at, last_print, go_at = time.monotonic(), None, 0.0, None
         snapshot, snapshot_at = {}, start
         tty = opts.progress and sys.stderr.isatty()
         print(f"vtube-launch: ROS_DOMAIN_ID={domain}, {scenario.n_agents} agents, logs in "
               f"{out / 'logs'}", file=sys.stderr)
+        if not opts.autostart:
+            print(f"vtube-launch: agents wait for go; to start them type:\n"
+                  f"  ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "
+                  f"vtube-ctl go", file=sys.stderr, flush=True)
         while not interrupted:
-            elapsed = time.monotonic() - start
-            while pending and pending[0].start_at <= elapsed:
-                p = pending.pop(0)
-                sup.start(p.name, p.cmd, p.critical)
+            now = time.monotonic()
             step_nodes(spinner, [monitor], max_wait=0.05)
-            if not snapshot and elapsed >= STEADY_AFTER:
+            if go_at is None:
+                if opts.autostart and monitor.ready() and monitor.command != GO:
+                    monitor.request(GO)
+                    print(f"vtube-launch: all {scenario.n_agents} agents ready after "
+                          f"{now - start:.1f} s: go", file=sys.stderr)
+                if monitor.command == GO:
+                    go_at = now
+                elif now - start > STARTUP_TIMEOUT and opts.autostart:
+                    late = sorted(n for n in scenario.names
+                                  if monitor.states.get(n) != "waiting")
+                    print(f"vtube-launch: agents not ready after {STARTUP_TIMEOUT:g} s: "
+                          f"{late}", file=sys.stderr)
+                    break
+            elapsed = now - (go_at if go_at is not None else now)
+            if not snapshot and go_at is not None and elapsed >= STEADY_AFTER:
                 snapshot, snapshot_at = sup.cpu_seconds(), time.monotonic()
             if done_at is None and monitor.all_passed:
                 done_at = elapsed
-            if (done_at is not None and elapsed >= done_at + FINISH_MARGIN) \
-                    or elapsed >= duration:
+            if go_at is not None and ((done_at is not None
+                                       and elapsed >= done_at + FINISH_MARGIN)
+                                      or elapsed >= duration):
                 break
             if any(c.critical for c in sup.crashed()):
                 break
-            if opts.progress and (elapsed - last_print >= (0.5 if tty else 5.0)):
+            if opts.progress and go_at is not None and \
+                    (elapsed - last_print >= (0.5 if tty else 5.0)):
                 last_print = elapsed
                 print(monitor.line(elapsed), end="\r" if tty else "\n", file=sys.stderr,
                       flush=True)
         if opts.progress:
-            print(monitor.line(time.monotonic() - start), file=sys.stderr)
+            print(monitor.line(time.monotonic() - (go_at or start)), file=sys.stderr)
         crashed = sup.crashed()
         usage = sup.usage(snapshot, time.monotonic() - snapshot_at)
         sup.stop([c for c in sup.children if c is not recorder])
@@ -287,6 +313,9 @@ def main(argv=None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override a key of the scenario's sim or agents section, e.g. "
                              "--set sim.latency=0.03 --set agents.latency_bound=0.03")
+    parser.add_argument("--no-autostart", action="store_true",
+                        help="agents wait for go: print the vtube-ctl line to type instead of "
+                             "saying go when every agent is ready")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     # This process joins the run's domain for its monitor: localhost discovery only.
@@ -295,7 +324,7 @@ def main(argv=None) -> int:
         code, summary = run(args.scenario, args.out, Options(
             duration=args.duration, control_rate=args.control_rate, executor=args.executor,
             agents_per_process=args.agents_per_process, progress=not args.quiet,
-            overrides=tuple(args.set)))
+            overrides=tuple(args.set), autostart=not args.no_autostart))
     except (ScenarioError, TubeError, ValueError, RuntimeError) as exc:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2

@@ -1,5 +1,6 @@
 """The launcher's live monitor: a node that watches the simulator's ground truth and keeps
-the progress line (who has passed, the smallest distances so far).
+the progress line (who has passed, the smallest distances so far), which agents are ready
+(their diagnostics), and the swarm command.
 
 Room: node (in the launcher's process). The latest frame is cached; a 10 Hz job evaluates
 it with the one metrics module (``vtube_analysis.metrics``).
@@ -8,14 +9,21 @@ it with the one metrics module (``vtube_analysis.metrics``).
 from __future__ import annotations
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
-from vtube_analysis.metrics import snapshot
+from std_msgs.msg import String
 
+from vtube_analysis.metrics import snapshot
 from vtube_msgs_py import qos
-from vtube_msgs_py.cdr import decode_pose_array
+from vtube_msgs_py.cdr import decode_pose_array, decode_string, encode_string
 from vtube_msgs_py.node_support import TickingNode
 from vtube_msgs_py.scenario import Scenario
-from vtube_msgs_py.topics import GROUND_TRUTH_TOPIC
+from vtube_msgs_py.topics import (
+    COMMAND_REQUEST_TOPIC,
+    COMMAND_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    GROUND_TRUTH_TOPIC,
+)
 
 
 class Monitor(TickingNode):
@@ -28,9 +36,37 @@ class Monitor(TickingNode):
         self.passed = np.zeros(scenario.n_agents, bool)
         self.first_positions = None
         self.min_pair, self.min_boundary = np.inf, np.inf
+        self.states = {}  # agent: state from its last diagnostics
+        self.recorded_truth = 0  # ground truth messages the recorder has
+        self.command = None
+        self.request_pub = self.create_publisher(String, COMMAND_REQUEST_TOPIC,
+                                                 qos.COMMAND_REQUEST_QOS)
         self.subscribe(PoseArray, GROUND_TRUTH_TOPIC, lambda data: setattr(self, "latest", data),
                        qos.POSE_QOS, raw=True)
+        self.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                       qos.DIAGNOSTICS_QOS)
+        self.subscribe(String, COMMAND_TOPIC,
+                       lambda data: setattr(self, "command", decode_string(data)),
+                       qos.LATCHED_QOS, raw=True)
         self.every(0.1, self._update)
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if status.name.startswith("vtube_agent: "):
+                self.states[status.hardware_id] = values.get("state", "")
+            elif status.name == "vtube_recorder":
+                self.recorded_truth = int(values.get("ground_truth_messages", 0))
+
+    def ready(self) -> bool:
+        """Whether every agent reports that it waits for go (it has its tube and pose) and
+        the recorder is recording the ground truth."""
+        return self.recorded_truth > 0 and all(self.states.get(n) == "waiting"
+                                               for n in self.scenario.names)
+
+    def request(self, command: str) -> None:
+        """Ask the tube server to set the swarm command."""
+        self.request_pub.publish(encode_string(command))
 
     def _update(self, now: float) -> None:
         if self.latest is None:

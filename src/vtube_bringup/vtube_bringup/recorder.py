@@ -14,10 +14,12 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from vtube_analysis.bag import BagError, BagWriter, qos_metadata
 
+from vtube_analysis.bag import BagError, BagWriter, qos_metadata
 from vtube_msgs_py import qos
+from vtube_msgs_py.conversions import diagnostics
 from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
 from vtube_msgs_py.settings import Settings, setting
 from vtube_msgs_py.topics import (
@@ -103,6 +105,18 @@ class Recorder(TickingNode):
         self.every(p.discovery_period, self._discover)
         # Callbacks are drained at this rate; messages wait in their DDS queues meanwhile.
         self.every(1.0 / DRAIN_RATE, lambda now: None)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
+                                              qos.DIAGNOSTICS_QOS)
+        self.every(1.0, self._publish_diagnostics)
+
+    def _publish_diagnostics(self, now: float) -> None:
+        """What is being recorded: the launcher waits for the poses before it says go."""
+        values = {"topics": len(self.counts), "messages": sum(self.counts.values()),
+                  "ground_truth_messages": self.counts.get(GROUND_TRUTH_TOPIC, 0),
+                  "poses_messages": self.counts.get(POSES_TOPIC, 0)}
+        self.diag_pub.publish(diagnostics(self.get_clock().now().to_msg(), "vtube_recorder",
+                                          "recorder", 0, f"recording {values['topics']} topics",
+                                          values))
 
     def _record(self, topic: str, msgtype: str) -> None:
         sub_qos, bag_qos = _profiles(topic)

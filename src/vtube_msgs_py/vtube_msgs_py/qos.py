@@ -52,3 +52,19 @@ LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+#: Requests to change the swarm command: reliable, so a ``go`` or ``hold`` is never lost,
+#: and kept until the tube server has it.
+COMMAND_REQUEST_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: The operator's heartbeat: best effort and depth 1, only its freshness matters (a best
+#: effort subscriber also matches a reliable publisher).
+HEARTBEAT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)

@@ -16,10 +16,16 @@ GROUND_TRUTH_TOPIC = "/vtube/ground_truth"
 #: ``std_msgs/String``, latched: the agent names of :data:`GROUND_TRUTH_TOPIC`,
 #: comma-separated, in its order.
 AGENT_NAMES_TOPIC = "/vtube/agent_names"
-#: Swarm commands, ``std_msgs/String`` (``go`` | ``hold``), latched.
+#: The swarm command, ``std_msgs/String`` (``go`` | ``hold``), latched by the tube server
+#: so that an agent that joins late gets it.
 COMMAND_TOPIC = "/vtube/command"
-#: The operator's heartbeat, ``std_msgs/String``.
+#: Requests to change the swarm command (``vtube-ctl``), ``std_msgs/String``; the tube
+#: server republishes each one on :data:`COMMAND_TOPIC`.
+COMMAND_REQUEST_TOPIC = "/vtube/command_request"
+#: The operator's heartbeat, ``std_msgs/String`` (any text).
 HEARTBEAT_TOPIC = "/vtube/heartbeat"
+#: The swarm commands.
+GO, HOLD = "go", "hold"
 #: ``diagnostic_msgs/DiagnosticArray``.
 DIAGNOSTICS_TOPIC = "/diagnostics"
 

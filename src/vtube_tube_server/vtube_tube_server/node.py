@@ -1,9 +1,12 @@
-"""``vtube-tube-server``: loads the tube, validates it and publishes it latched with markers.
+"""``vtube-tube-server``: the ground station's latched state: the tube and the swarm command.
 
-Room: node. Publishes ``/vtube/tube`` (``PolygonStamped``, transient local) and
-``/vtube/tube_markers`` (``MarkerArray``, transient local); serves ``~/reload``
-(``std_srvs/Trigger``): re-reads ``tube_file`` and republishes, or refuses with the reason and
-keeps the previous tube. Reports on ``/diagnostics`` at 1 Hz.
+Room: node. Loads the tube, validates it and publishes ``/vtube/tube`` (``PolygonStamped``,
+transient local) and ``/vtube/tube_markers`` (``MarkerArray``, transient local); serves
+``~/reload`` (``std_srvs/Trigger``): re-reads ``tube_file`` and republishes, or refuses with the
+reason and keeps the previous tube. Holds the swarm command: every request on
+``/vtube/command_request`` (``go`` | ``hold``, from ``vtube-ctl``) is republished latched on
+``/vtube/command``, so that an agent that starts late gets the last one (a command line tool
+that exits cannot keep a latched sample). Reports on ``/diagnostics`` at 1 Hz.
 """
 
 from __future__ import annotations
@@ -13,15 +16,25 @@ from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from vtube_msgs_py import qos
+from vtube_msgs_py.cdr import decode_string, encode_string
 from vtube_msgs_py.conversions import diagnostics, tube_to_markers, tube_to_polygon
 from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
 from vtube_msgs_py.scenario import ScenarioError, load_tube
 from vtube_msgs_py.settings import Settings, setting
-from vtube_msgs_py.topics import DIAGNOSTICS_TOPIC, MARKERS_TOPIC, TUBE_TOPIC
+from vtube_msgs_py.topics import (
+    COMMAND_REQUEST_TOPIC,
+    COMMAND_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    GO,
+    HOLD,
+    MARKERS_TOPIC,
+    TUBE_TOPIC,
+)
 
 
 @dataclass(frozen=True)
@@ -54,6 +67,10 @@ class TubeServer(TickingNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
         self.create_service(Trigger, "~/reload", self._on_reload)
+        self.command_pub = self.create_publisher(String, COMMAND_TOPIC, qos.LATCHED_QOS)
+        self.command = None
+        self.subscribe(String, COMMAND_REQUEST_TOPIC, self._on_command_request,
+                       qos.COMMAND_REQUEST_QOS, raw=True)
         self.last_refusal = ""
         self.reloads = 0
         self._publish()
@@ -86,6 +103,18 @@ class TubeServer(TickingNode):
                            f"{self.params.tube_file}"
         return response
 
+    def _on_command_request(self, data: bytes) -> None:
+        try:
+            command = decode_string(data).strip()
+        except ValueError:
+            return
+        if command not in (GO, HOLD):
+            self.get_logger().error(f"swarm command request refused: not go or hold: "
+                                    f"{command!r}")
+            return
+        self.command = command
+        self.command_pub.publish(encode_string(command))
+
     def _publish_diagnostics(self, now: float) -> None:
         if self.last_refusal:
             level, message = 1, f"last reload refused: {self.last_refusal}"
@@ -94,7 +123,7 @@ class TubeServer(TickingNode):
         self.diag_pub.publish(diagnostics(
             self.get_clock().now().to_msg(), "vtube_tube_server", "tube", level, message,
             {"quadrangles": self.tube.n_quads, "frame_id": self.tube.frame_id,
-             "reloads": self.reloads}))
+             "reloads": self.reloads, "swarm_command": self.command or "none"}))
 
 
 def main(args=None) -> int:
