@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+
 from vtube_analysis.metrics import centreline_remaining, passing_efficiency
 from vtube_baselines._solvers import CbfQp, Orca, nominal_velocities
-
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.tube import Tube
 from vtube_sim.batch import simulate

@@ -12,8 +12,8 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "tqdm", "vtube_msgs_py", "vtube_agent",
-                      "vtube_analysis"],
+    install_requires=["setuptools", "numpy", "pyyaml", "matplotlib", "tqdm", "vtube_msgs_py",
+                      "vtube_agent", "vtube_analysis"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",
@@ -25,6 +25,7 @@ setup(
             "vtube-batch = vtube_sim.batch:main",
             "vtube-sim = vtube_sim.sim_node:main",
             "vtube-bench = vtube_sim.bench:main",
+            "vtube-campaign = vtube_sim.campaign:main",
         ],
     },
 )

@@ -31,19 +31,19 @@ from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
-from vtube_analysis.bag import BagError, BagWriter, qos_metadata
-from vtube_analysis.metrics import FINISH_MARGIN, passed
-from vtube_analysis.report import summary_line, write_report
 
 from vtube_agent.agent_core import AgentCore
 from vtube_agent.guard import Guard
 from vtube_agent.laws import Law, available_laws, law_for
+from vtube_analysis.bag import BagError, BagWriter, qos_metadata
+from vtube_analysis.metrics import FINISH_MARGIN, passed
+from vtube_analysis.report import summary_line, write_report
 from vtube_msgs_py import cdr
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.settings import LoopSettings
 from vtube_msgs_py.topics import TUBE_TOPIC, cmd_topic, pose_topic
 from vtube_msgs_py.tube import TubeError
-from vtube_sim.mocap import MocapModel
+from vtube_sim.mocap import make_mocap
 from vtube_sim.vehicle import VehicleState, make_vehicle
 
 #: Rate at which poses and commands are recorded [Hz].
@@ -141,7 +141,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
     frame_period = 1.0 / loop.mocap_rate if loop.mocap_rate else loop.dt
     start = start_rng.uniform(0.0, loop.start_spread, m) if loop.start_spread else np.zeros(m)
     phase = phase_rng.uniform(0.0, period, m) if loop.control_rate else np.zeros(m)
-    mocap = MocapModel(loop.noise_std, loop.latency, loop.dropout, mocap_rng)
+    mocap = make_mocap(loop, mocap_rng)
     vehicle = make_vehicle(loop)
     cores = [AgentCore(name, float(vm), scenario.safety_radius, scenario.avoidance_radius,
                        scenario.agent, scenario.law, scenario.controller, period)
@@ -165,7 +165,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
             mocap.capture(t, state.position)
             frames += 1
         for frame in mocap.deliver(t):
-            age = t - frame.capture
+            age = t - frame.stamp
             seen = frame.positions[frame.visible]
             for i in np.flatnonzero(start <= t + EPSILON):
                 if frame.visible[i]:

@@ -23,10 +23,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from vtube_analysis.bag import read_trajectories
-from vtube_analysis.metrics import passing_efficiency
 
 from vtube_agent.laws import available_laws, make_law
+from vtube_analysis.bag import read_trajectories
+from vtube_analysis.metrics import passing_efficiency
 from vtube_msgs_py.scenario import ScenarioError, load_scenario
 from vtube_msgs_py.tube import Tube
 from vtube_sim.batch import simulate

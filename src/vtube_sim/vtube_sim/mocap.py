@@ -19,12 +19,14 @@ class Frame:
 
     Attributes:
         capture: When it was captured [s].
+        stamp: Its header stamp, ``capture + stamp_delay`` [s].
         arrival: When it reaches the agents, ``capture + latency`` [s].
         positions: Measured positions ``(M, 2)`` [m] (true plus noise).
         visible: ``(M,)`` bodies seen in this frame.
     """
 
     capture: float
+    stamp: float
     arrival: float
     positions: np.ndarray
     visible: np.ndarray
@@ -38,16 +40,19 @@ class MocapModel:
         latency: Capture to arrival [s].
         dropout: Probability that a body is missing from one frame, in [0, 1).
         seed: Random seed, or a ``numpy.random.Generator``.
+        stamp_delay: Frames are stamped this long after capture (at most ``latency``) [s].
     """
 
     def __init__(self, noise_std: float = 0.0, latency: float = 0.0, dropout: float = 0.0,
-                 seed=0):
+                 seed=0, stamp_delay: float = 0.0):
         for name, value, ok in (("noise_std", noise_std, noise_std >= 0),
                                 ("latency", latency, latency >= 0),
-                                ("dropout", dropout, 0 <= dropout < 1)):
+                                ("dropout", dropout, 0 <= dropout < 1),
+                                ("stamp_delay", stamp_delay, 0 <= stamp_delay <= latency)):
             if not (np.isfinite(value) and ok):
                 raise ValueError(f"sim.{name}: out of range, got {value!r}")
         self.noise_std, self.latency, self.dropout = noise_std, latency, dropout
+        self.stamp_delay = stamp_delay
         self.rng = seed if isinstance(seed, np.random.Generator) else \
             np.random.default_rng(seed)
         self.pending: deque[Frame] = deque()
@@ -60,7 +65,7 @@ class MocapModel:
             if self.noise_std > 0 else positions.copy()
         visible = self.rng.random(len(positions)) >= self.dropout if self.dropout > 0 else \
             np.ones(len(positions), bool)
-        frame = Frame(t, t + self.latency, noisy, visible)
+        frame = Frame(t, t + self.stamp_delay, t + self.latency, noisy, visible)
         self.pending.append(frame)
         return frame
 
@@ -70,3 +75,10 @@ class MocapModel:
         while self.pending and self.pending[0].arrival <= t + 1e-12:
             out.append(self.pending.popleft())
         return out
+
+
+def make_mocap(loop, seed=None) -> MocapModel:
+    """The motion capture model of a scenario's ``sim`` settings (``seed`` overrides the
+    loop's, e.g. with a spawned generator)."""
+    return MocapModel(loop.noise_std, loop.latency, loop.dropout,
+                      loop.seed if seed is None else seed, loop.stamp_delay)

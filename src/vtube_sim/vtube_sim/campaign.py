@@ -1,0 +1,268 @@
+"""``vtube-campaign``: every scenario under a matrix of real loops, judged from the bags.
+
+Room: benchmark. Each cell is one batch run (``vtube_sim.batch``: the agents are the same
+``AgentCore`` as the agent node, fed by the motion capture model) whose bag is judged by
+``vtube_analysis`` on the true positions. Agents are told the true bounds of their loop
+(``latency_bound`` = the latency, ``response_time`` = the vehicles'). Prints a table (min
+pair / ``2 r_s``, min boundary / ``r_s``, completion against the ideal run, violation
+samples), writes ``OUT/campaign.json`` and draws ``OUT/campaign.png``.
+
+The mismatch study flies scenarios with agents told 20 ms and 0.1 s while the truth is
+worse, with stamps that show none of the latency (``stamp_delay`` = latency, as when the
+motion capture is stamped on arrival): how much margin is lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from vtube_msgs_py.scenario import ScenarioError, load_scenario
+
+#: The loops of the campaign, by name: ``sim`` keys over the scenario's own.
+LOOPS = {
+    "ideal": {},
+    "50 Hz": {"control_rate": 50.0, "mocap_rate": 120.0},
+    "50 Hz + 20 ms": {"control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.02},
+    "50 Hz + 50 ms + 0.1 s": {"control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.05,
+                              "response_time": 0.1},
+    "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s": {
+        "control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.03, "response_time": 0.25,
+        "noise_std": 0.005, "dropout": 0.1, "start_spread": 1.0},
+}
+#: What the agents are told in the mismatch study, and the truths it flies.
+TOLD = {"latency_bound": 0.02, "response_time": 0.1}
+MISMATCH_LATENCY = (0.02, 0.05, 0.08, 0.12, 0.2, 0.3)
+MISMATCH_RESPONSE = (0.1, 0.2, 0.3, 0.5, 0.8)
+#: Targets of the campaign (issue 7): no sample inside, every agent passes, and at most
+#: this much slower than the ideal run.
+COMPLETION_TARGET = 1.3
+
+
+def _told(loop: dict) -> dict:
+    """What agents are told about a loop: its true bounds."""
+    return {"latency_bound": loop.get("latency", 0.0),
+            "response_time": loop.get("response_time", 0.0)}
+
+
+def run_cell(path: str, name: str, loop: dict, told: dict, out: str) -> dict:
+    """One batch run; its figures, judged from its bag."""
+    from vtube_sim.batch import simulate
+
+    scenario = load_scenario(path)
+    scenario = replace(scenario, agent=replace(scenario.agent, **told))
+    begin = time.perf_counter()
+    s = simulate(scenario, Path(out), progress=False, loop=replace(scenario.sim, **loop))
+    r_s = scenario.safety_radius
+    return {
+        "scenario": Path(path).stem, "loop": name, "sim": loop, "told": told,
+        "agents": s["agents"], "passed": s["passed"], "completion_time": s["completion_time"],
+        "min_pair_ratio": s["min_pair_distance"] / (2 * r_s),
+        "min_boundary_ratio": s["min_boundary_distance"] / r_s,
+        "pair_violation_samples": s["pair_violation_samples"],
+        "boundary_violation_samples": s["boundary_violation_samples"],
+        "judged_on": s["judged_on"], "wall_time": time.perf_counter() - begin,
+    }
+
+
+def scenario_files(folder: Path) -> list[Path]:
+    """Every file of a folder that is a whole scenario (tube-only files are left out)."""
+    out = []
+    for path in sorted(folder.glob("*.yaml")):
+        data = yaml.safe_load(path.read_text())
+        if isinstance(data, dict) and "agents" in data:
+            out.append(path)
+    return out
+
+
+def campaign_jobs(paths, loops) -> list[tuple]:
+    return [(str(p), name, LOOPS[name], _told(LOOPS[name])) for p in paths for name in loops]
+
+
+def mismatch_jobs(path: Path) -> list[tuple]:
+    """Told 20 ms and 0.1 s; the truth worse in one bound at a time; stamps blind."""
+    base = {"control_rate": 50.0, "mocap_rate": 120.0}
+    jobs = []
+    for latency in MISMATCH_LATENCY:
+        loop = {**base, "latency": latency, "stamp_delay": latency,
+                "response_time": TOLD["response_time"]}
+        jobs.append((str(path), f"latency {latency * 1e3:g} ms", loop, TOLD))
+    for response in MISMATCH_RESPONSE:
+        loop = {**base, "latency": TOLD["latency_bound"],
+                "stamp_delay": TOLD["latency_bound"], "response_time": response}
+        jobs.append((str(path), f"response {response:g} s", loop, TOLD))
+    return jobs
+
+
+def run_all(jobs: list[tuple], workers: int, tmp: Path) -> list[dict]:
+    outs = [str(tmp / f"run{k}") for k in range(len(jobs))]
+    if workers <= 1:
+        return [run_cell(*job, out) for job, out in zip(jobs, outs, strict=True)]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(run_cell, *job, out) for job, out in zip(jobs, outs, strict=True)]
+        return [f.result() for f in futures]
+
+
+def add_ratios(rows: list[dict]) -> None:
+    """Each row's completion over its scenario's ideal run."""
+    ideal = {r["scenario"]: r["completion_time"] for r in rows if r["loop"] == "ideal"}
+    for r in rows:
+        base = ideal.get(r["scenario"])
+        r["completion_ratio"] = (r["completion_time"] / base
+                                 if base and r["completion_time"] is not None else None)
+
+
+def _f(x, digits=3):
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def print_table(rows: list[dict]) -> None:
+    print(f"{'scenario':11} {'loop':44} {'pair/2r_s':>9} {'bnd/r_s':>8} {'done [s]':>9} "
+          f"{'x ideal':>8} {'viol p/b':>9} {'passed':>7}")
+    for r in rows:
+        print(f"{r['scenario']:11} {r['loop']:44} {_f(r['min_pair_ratio']):>9} "
+              f"{_f(r['min_boundary_ratio']):>8} {_f(r['completion_time'], 2):>9} "
+              f"{_f(r.get('completion_ratio'), 2):>8} "
+              f"{r['pair_violation_samples']:>4}/{r['boundary_violation_samples']:<4} "
+              f"{r['passed']:>3}/{r['agents']:<3}")
+
+
+def verdict(rows: list[dict]) -> str:
+    bad = [r for r in rows if r["pair_violation_samples"] or r["boundary_violation_samples"]
+           or r["passed"] < r["agents"] or (r.get("completion_ratio") or 0) > COMPLETION_TARGET]
+    worst_pair = min(rows, key=lambda r: r["min_pair_ratio"])
+    worst_bnd = min(rows, key=lambda r: r["min_boundary_ratio"])
+    slowest = max((r for r in rows if r.get("completion_ratio")),
+                  key=lambda r: r["completion_ratio"])
+    lines = [f"worst min pair {worst_pair['min_pair_ratio']:.3f} x 2 r_s "
+             f"({worst_pair['scenario']}, {worst_pair['loop']}); worst min boundary "
+             f"{worst_bnd['min_boundary_ratio']:.3f} x r_s ({worst_bnd['scenario']}, "
+             f"{worst_bnd['loop']}); slowest {slowest['completion_ratio']:.2f} x ideal "
+             f"({slowest['scenario']}, {slowest['loop']})"]
+    if bad:
+        lines += [f"TARGET MISSED: {r['scenario']}, {r['loop']}" for r in bad]
+    else:
+        lines.append(f"all {len(rows)} cells: no sample inside 2 r_s or r_s, every agent "
+                     f"passed, completion at most {COMPLETION_TARGET} x ideal")
+    return "\n".join(lines)
+
+
+def plot(path: Path, rows: list[dict], mismatch: list[dict]) -> None:
+    from matplotlib.figure import Figure
+
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    loops = list(dict.fromkeys(r["loop"] for r in rows))
+    fig = Figure(figsize=(12, 8.5 if mismatch else 5.5))
+    grid = fig.add_gridspec(2 if mismatch else 1, 2)
+    width = 0.8 / len(loops)
+    for col, (key, label) in enumerate((("min_pair_ratio", "min pair / 2 r_s"),
+                                        ("min_boundary_ratio", "min boundary / r_s"))):
+        ax = fig.add_subplot(grid[0, col])
+        for k, loop in enumerate(loops):
+            vals = [next((r[key] for r in rows if r["scenario"] == s and r["loop"] == loop),
+                         np.nan) for s in scenarios]
+            ax.bar(np.arange(len(scenarios)) + k * width, vals, width, label=loop)
+        ax.axhline(1.0, color="tab:red", ls="--", lw=1)
+        ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios, rotation=20)
+        ax.set_ylabel(label)
+        ax.set_ylim(0.8, None)
+        if col == 0:
+            ax.legend(fontsize=7, loc="lower left")
+    if mismatch:
+        for col, (prefix, unit, scale) in enumerate((("latency", "true latency [ms]", 1e3),
+                                                     ("response", "true response time [s]",
+                                                      1.0))):
+            ax = fig.add_subplot(grid[1, col])
+            for name in dict.fromkeys(r["scenario"] for r in mismatch):
+                sel = [r for r in mismatch if r["loop"].startswith(prefix)
+                       and r["scenario"] == name]
+                x = [(r["sim"]["latency"] if prefix == "latency"
+                      else r["sim"]["response_time"]) * scale for r in sel]
+                ax.plot(x, [r["min_pair_ratio"] for r in sel], "o-",
+                        label=f"{name}: min pair / 2 r_s")
+                ax.plot(x, [r["min_boundary_ratio"] for r in sel], "s--",
+                        label=f"{name}: min boundary / r_s")
+            ax.axhline(1.0, color="tab:red", ls="--", lw=1)
+            told = TOLD["latency_bound"] * 1e3 if prefix == "latency" else \
+                TOLD["response_time"]
+            ax.axvline(told, color="0.5", ls=":", lw=1, label="told")
+            ax.set_xlabel(unit)
+            ax.set_title("agents told 20 ms and 0.1 s; stamps show no latency", fontsize=9)
+            ax.legend(fontsize=7)
+            ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="vtube-campaign", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("runs/campaign"),
+                        help="output directory (default runs/campaign)")
+    parser.add_argument("--config", type=Path, default=Path("config"),
+                        help="folder of the scenarios (default config)")
+    parser.add_argument("--scenarios", nargs="+", help="scenario names or paths (default: "
+                        "every scenario of --config)")
+    parser.add_argument("--loops", nargs="+", choices=list(LOOPS), default=list(LOOPS),
+                        help="loops to fly (default: all)")
+    parser.add_argument("--mismatch", nargs="+", default=["paper_sim", "crowd"],
+                        help="scenarios of the mismatch study ('none': skip it)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                        help="runs in parallel (default: one per core)")
+    args = parser.parse_args(argv)
+    try:
+        paths = ([Path(s) if s.endswith(".yaml") else args.config / f"{s}.yaml"
+                  for s in args.scenarios] if args.scenarios else scenario_files(args.config))
+        for path in paths:
+            load_scenario(path)  # bad input fails before the long runs
+        mismatch_paths = [] if args.mismatch == ["none"] else [
+            Path(m) if m.endswith(".yaml") else args.config / f"{m}.yaml"
+            for m in args.mismatch]
+        for path in mismatch_paths:
+            load_scenario(path)
+        if args.jobs < 1:
+            raise ValueError(f"--jobs: must be >= 1, got {args.jobs}")
+    except (ScenarioError, ValueError, OSError) as exc:
+        print(f"vtube-campaign: error: {exc}", file=sys.stderr)
+        return 2
+    begin = time.perf_counter()
+    jobs = campaign_jobs(paths, args.loops)
+    extra = [job for path in mismatch_paths for job in mismatch_jobs(path)]
+    print(f"vtube-campaign: {len(jobs)} cells and {len(extra)} mismatch runs on "
+          f"{args.jobs} worker(s) ...", file=sys.stderr)
+    with tempfile.TemporaryDirectory() as tmp:
+        results = run_all(jobs + extra, args.jobs, Path(tmp))
+    rows, mismatch = results[:len(jobs)], results[len(jobs):]
+    add_ratios(rows)
+    print_table(rows)
+    print()
+    print(verdict(rows))
+    if mismatch:
+        print("\nmismatch: agents told latency_bound 20 ms, response_time 0.1 s; stamps "
+              "show none of the latency")
+        for r in mismatch:
+            print(f"  {r['scenario']:10} {r['loop']:16} min pair {_f(r['min_pair_ratio'])} x "
+                  f"2 r_s, min boundary {_f(r['min_boundary_ratio'])} x r_s, violations "
+                  f"{r['pair_violation_samples']}/{r['boundary_violation_samples']}, passed "
+                  f"{r['passed']}/{r['agents']}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "campaign.json").write_text(json.dumps(
+        {"cells": rows, "mismatch": mismatch, "told_in_mismatch": TOLD,
+         "wall_time": time.perf_counter() - begin}, indent=2) + "\n")
+    plot(args.out / "campaign.png", rows, mismatch)
+    print(f"\nwrote {args.out / 'campaign.json'} and {args.out / 'campaign.png'} "
+          f"({time.perf_counter() - begin:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

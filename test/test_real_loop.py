@@ -1,0 +1,50 @@
+"""Campaign cells in the batch simulator: the agents (the node's AgentCore) in real loops,
+told the true bounds, judged from the bag by this suite's own distances."""
+
+from dataclasses import replace
+
+import pytest
+from judge import judge_bag
+
+from vtube_msgs_py.scenario import load_scenario
+from vtube_sim.batch import simulate
+from vtube_sim.campaign import LOOPS
+
+LAB = load_scenario("config/paper_lab.yaml")
+PAPER = load_scenario("config/paper_sim.yaml")
+HARSH = "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"
+
+
+def _fly(scenario, loop, out):
+    told = replace(scenario.agent, latency_bound=loop.get("latency", 0.0),
+                   response_time=loop.get("response_time", 0.0))
+    summary = simulate(replace(scenario, agent=told), out, progress=False,
+                       loop=replace(scenario.sim, **loop))
+    return summary, judge_bag(out / "bag")
+
+
+@pytest.mark.parametrize("name", [n for n in LOOPS if n != "ideal"])
+def test_lab_scenario_is_safe_and_complete_in_every_loop(tmp_path, name):
+    summary, (traj, passed, min_pair, min_boundary) = _fly(LAB, LOOPS[name], tmp_path)
+    assert passed.all()
+    assert min_pair > 2 * LAB.safety_radius
+    assert min_boundary > LAB.safety_radius
+    assert summary["pair_violation_samples"] == 0 == summary["boundary_violation_samples"]
+
+
+def test_paper_scenario_is_safe_and_complete_in_the_harshest_loop(tmp_path):
+    summary, (traj, passed, min_pair, min_boundary) = _fly(PAPER, LOOPS[HARSH], tmp_path)
+    assert passed.all()
+    assert min_pair > 2 * PAPER.safety_radius
+    assert min_boundary > PAPER.safety_radius
+    assert summary["completion_time"] < 1.3 * 42.53
+
+
+def test_the_same_loop_without_compensation_is_not_safe(tmp_path):
+    """The reason for the compensation: agents told nothing and unguarded, in the harsh
+    loop, come inside r_s of the zigzag's legs (judged the same way)."""
+    zigzag = load_scenario("config/zigzag.yaml")
+    naive = replace(zigzag, agent=replace(zigzag.agent, guard=False))
+    simulate(naive, tmp_path, progress=False, loop=replace(zigzag.sim, **LOOPS[HARSH]))
+    _, passed, min_pair, min_boundary = judge_bag(tmp_path / "bag")
+    assert min_boundary < zigzag.safety_radius
