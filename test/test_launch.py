@@ -226,3 +226,45 @@ def test_launch_overrides_are_checked(tmp_path, item, message):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in res.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_no_autostart_waits_for_the_operators_go(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
+                             "--no-autostart"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        while "vtube-ctl go" not in line:
+            line = proc.stderr.readline()
+            assert line, "the launcher ended before printing the vtube-ctl line"
+        env_part = line.split("vtube-ctl")[0].split()
+        env = dict(os.environ, **dict(item.split("=", 1) for item in env_part))
+        ctl = [sys.executable, "-m", "vtube_bringup.ctl"]
+        ready = False
+        for _ in range(60):  # every agent waiting for go
+            res = subprocess.run([*ctl, "status", "--timeout", "2"], env=env,
+                                 capture_output=True, text=True, timeout=60)
+            rows = [x for x in res.stdout.splitlines() if x.startswith("agent_")]
+            if len(rows) == LAB.n_agents and all("waiting for go" in x for x in rows):
+                ready = True
+                break
+        assert ready, res.stdout
+        time.sleep(2.0)  # waiting a while: nobody may move
+        res = subprocess.run([*ctl, "go"], env=env, capture_output=True, text=True,
+                             timeout=60)
+        assert res.returncode == 0, res.stderr
+        _, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
+    assert traj.go is not None and traj.go > 2.0
+    # The go is timed by the recorder's receive clock, which may log it a few ms after the
+    # agents acted on it (it drains at 100 Hz): nobody moved until 50 ms before that.
+    for n in traj.names:
+        before = traj.positions[n][traj.times[n] < traj.go - 0.05]
+        assert len(before) > 100 and np.ptp(before, axis=0).max() == 0.0, n
+    assert passed.all()
+    assert min_pair > 2 * LAB.safety_radius and min_boundary > LAB.safety_radius

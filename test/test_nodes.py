@@ -13,13 +13,23 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
 from rclpy.parameter import Parameter
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from vtube_agent.node import AgentNode
+from vtube_bringup.environment import pick_domain_id, ros_environment
 from vtube_msgs_py import cdr, qos
 from vtube_msgs_py.conversions import polygon_to_tube, tube_to_polygon
 from vtube_msgs_py.node_support import make_executor, step_nodes
-from vtube_msgs_py.topics import DIAGNOSTICS_TOPIC, POSES_TOPIC, TUBE_TOPIC, cmd_topic, pose_topic
+from vtube_msgs_py.topics import (
+    COMMAND_REQUEST_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    HEARTBEAT_TOPIC,
+    POSES_TOPIC,
+    TUBE_TOPIC,
+    cmd_topic,
+    pose_topic,
+)
 from vtube_msgs_py.tube import Tube
 from vtube_tube_server.node import TubeServer
 
@@ -368,3 +378,93 @@ def test_the_sim_holds_an_agent_whose_commands_stop(harness, tmp_path):
     assert x() == held, "no fresh command: it holds still"
     # It stopped within cmd_timeout (0.3 s at 1 m/s) of the last command, plus delivery.
     assert held - moving < 0.3 + 0.2
+
+
+def _tube_server(harness, tmp_path):
+    path = tmp_path / "t.yaml"
+    path.write_text("left: [[0, 2], [10, 2]]\nright: [[0, -2], [10, -2]]\n")
+    return harness.add(TubeServer(parameter_overrides=[Parameter("tube_file", value=str(path))]))
+
+
+def _request(harness, command):
+    pub = harness.node.create_publisher(String, COMMAND_REQUEST_TOPIC, qos.COMMAND_REQUEST_QOS)
+    pub.publish(cdr.encode_string(command))
+
+
+def test_agents_wait_for_go_then_hold_then_go_again(harness, tmp_path):
+    _tube_server(harness, tmp_path)
+    harness.add(make_agent(autostart=False, pose_timeout=2.0))
+    assert harness.wait_for(lambda: any("waiting for go" in s.message for s in harness.diags),
+                            timeout=10.0, pose=(1.0, 0.0))
+    assert harness.cmds and not harness.last_cmd().any(), "waiting: zero command"
+    assert all(s.level == b"\x00" for s in harness.diags if "waiting for go" in s.message)
+    _request(harness, "go")
+    assert harness.wait_for(lambda: harness.last_cmd()[0] > 0.99, timeout=5.0, pose=(1.0, 0.0))
+    _request(harness, "hold")
+    assert harness.wait_for(lambda: not harness.last_cmd().any(), timeout=5.0,
+                            pose=(1.0, 0.0))
+    assert harness.wait_for(lambda: any("told to hold" in s.message for s in harness.diags),
+                            timeout=5.0, pose=(1.0, 0.0))
+    _request(harness, "go")
+    assert harness.wait_for(lambda: harness.last_cmd()[0] > 0.99, timeout=5.0, pose=(1.0, 0.0))
+
+
+def test_a_late_agent_gets_the_latched_go(harness, tmp_path):
+    server = _tube_server(harness, tmp_path)
+    _request(harness, "go")
+    assert harness.wait_for(lambda: server.command == "go", timeout=5.0)
+    harness.add(make_agent(autostart=False))  # joins after the go was said
+    assert harness.wait_for(lambda: harness.cmds and harness.last_cmd()[0] > 0.99,
+                            timeout=10.0, pose=(1.0, 0.0))
+
+
+def test_a_silent_heartbeat_holds_the_agent(harness, tmp_path):
+    _tube_server(harness, tmp_path)
+    harness.add(make_agent(heartbeat_timeout=0.3))
+    beat = harness.node.create_publisher(String, HEARTBEAT_TOPIC, qos.HEARTBEAT_QOS)
+
+    def beating():
+        beat.publish(cdr.encode_string("alive"))
+        return harness.cmds and harness.last_cmd()[0] > 0.99
+    assert harness.wait_for(beating, timeout=10.0, pose=(1.0, 0.0))
+    # The operator goes quiet: within heartbeat_timeout the agent holds.
+    assert harness.wait_for(lambda: not harness.last_cmd().any(), timeout=3.0,
+                            pose=(1.0, 0.0))
+    assert harness.wait_for(lambda: any("heartbeat silent" in s.message and s.level == b"\x01"
+                                        for s in harness.diags), timeout=3.0, pose=(1.0, 0.0))
+    assert harness.wait_for(beating, timeout=5.0, pose=(1.0, 0.0)), "back with the heartbeat"
+
+
+def test_vtube_ctl_go_status_and_errors(tmp_path):
+    """vtube-ctl through DDS: go confirmed by the tube server, status lists the agent."""
+    env = ros_environment(pick_domain_id())
+    tube = tmp_path / "t.yaml"
+    tube.write_text("left: [[0, 2], [10, 2]]\nright: [[0, -2], [10, -2]]\n")
+    ctl = [sys.executable, "-m", "vtube_bringup.ctl"]
+    res = subprocess.run([*ctl, "go", "--timeout", "2"], env=env, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 1 and "no vtube-tube-server holds the swarm command" in res.stderr
+    server = subprocess.Popen([sys.executable, "-m", "vtube_tube_server.node", "--ros-args",
+                               "-p", f"tube_file:={tube}"], env=env)
+    agent = subprocess.Popen([sys.executable, "-m", "vtube_agent.node", "--ros-args", "-p",
+                              "name:=agent_5", "-p", "autostart:=false"], env=env)
+    try:
+        res = subprocess.run([*ctl, "go", "--timeout", "20"], env=env, capture_output=True,
+                             text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+        assert "go: confirmed on /vtube/command" in res.stdout
+        found = False
+        for _ in range(10):
+            res = subprocess.run([*ctl, "status", "--timeout", "2.5"], env=env,
+                                 capture_output=True, text=True, timeout=60)
+            if res.returncode == 0 and "agent_5" in res.stdout:
+                found = True
+                break
+        assert found, res.stdout + res.stderr
+        assert "swarm command: go" in res.stdout
+        line = next(x for x in res.stdout.splitlines() if x.startswith("agent_5"))
+        assert "no own pose" in line  # nobody plays mocap here: it hovers and says why
+    finally:
+        for p in (agent, server):
+            p.send_signal(signal.SIGINT)
+            p.wait(timeout=30)

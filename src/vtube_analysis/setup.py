@@ -12,7 +12,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "rosbags", "matplotlib",
+    install_requires=["setuptools", "numpy", "scipy", "pyyaml", "rosbags", "matplotlib",
                       "vtube_msgs_py"],
     zip_safe=True,
     maintainer="vtube developers",
@@ -22,6 +22,7 @@ setup(
     entry_points={
         "console_scripts": [
             "vtube-report = vtube_analysis.report:main",
+            "vtube-tube = vtube_analysis.tube_check:main",
         ],
     },
 )

@@ -12,8 +12,8 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "pyyaml", "vtube_msgs_py", "vtube_agent",
-                      "vtube_analysis"],
+    install_requires=["setuptools", "numpy", "pyyaml", "rosbags", "foxglove-sdk",
+                      "vtube_msgs_py", "vtube_agent", "vtube_analysis"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",
@@ -24,6 +24,7 @@ setup(
             "vtube-launch = vtube_bringup.launch:main",
             "vtube-record = vtube_bringup.recorder:main",
             "vtube-ctl = vtube_bringup.ctl:main",
+            "vtube-foxglove = vtube_bringup.foxglove_bridge:main",
         ],
     },
 )

@@ -170,6 +170,8 @@ class AgentNode(TickingNode):
             level, message = max(level, WARN), f"{message}; {self.tube_error}"
         values = {
             "state": step.state if step else "starting",
+            "pose_topic": self.pose_topic,
+            "safety_radius": self.core.safety_radius,
             "quadrangle": step.quadrangle if step else 0,
             "neighbours": step.neighbours if step else 0,
             "rejected_inputs": self.core.rejected,

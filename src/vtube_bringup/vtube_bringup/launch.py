@@ -89,6 +89,7 @@ class Options:
     progress: bool = True
     overrides: tuple[str, ...] = ()  # "sim.KEY=VALUE" / "agents.KEY=VALUE"
     autostart: bool = True  # the launcher says go once every agent is ready
+    foxglove: int | None = None  # port of a live view (vtube-foxglove), if any
 
 
 def apply_overrides(scenario: Scenario, overrides) -> Scenario:
@@ -149,6 +150,10 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path, opts: Options,
     rest = [Process("tube_server", ros_command("vtube_tube_server.node", "vtube_tube_server",
                                                {"tube_file": str(scenario_path)}, ex), True),
             Process("sim", ros_command("vtube_sim.sim_node", "vtube_sim", sim_params, ex), True)]
+    if opts.foxglove is not None:
+        rest.append(Process("foxglove", ros_command(
+            "vtube_bringup.foxglove_bridge", "vtube_foxglove", {"port": opts.foxglove}, ex),
+            critical=False))
     m, size = scenario.n_agents, opts.agents_per_process
     # start_spread: each agent flies at a random time after go, as nodes come up unevenly.
     delays = rng.uniform(0.0, scenario.sim.start_spread, m) if scenario.sim.start_spread \
@@ -316,6 +321,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-autostart", action="store_true",
                         help="agents wait for go: print the vtube-ctl line to type instead of "
                              "saying go when every agent is ready")
+    parser.add_argument("--foxglove", type=int, metavar="PORT",
+                        help="also serve a live view in Foxglove on ws://127.0.0.1:PORT")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     # This process joins the run's domain for its monitor: localhost discovery only.
@@ -324,7 +331,8 @@ def main(argv=None) -> int:
         code, summary = run(args.scenario, args.out, Options(
             duration=args.duration, control_rate=args.control_rate, executor=args.executor,
             agents_per_process=args.agents_per_process, progress=not args.quiet,
-            overrides=tuple(args.set), autostart=not args.no_autostart))
+            overrides=tuple(args.set), autostart=not args.no_autostart,
+            foxglove=args.foxglove))
     except (ScenarioError, TubeError, ValueError, RuntimeError) as exc:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2

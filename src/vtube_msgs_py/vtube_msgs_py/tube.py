@@ -95,6 +95,32 @@ class Trapezoid:
         return ok
 
 
+@dataclass(frozen=True)
+class Clearance:
+    """One quadrangle against the agents' safety radius (all [m]).
+
+    Attributes:
+        quadrangle: q (1..N).
+        revised_radius: ``r'_s,q`` (Proposition 1, on ``T_Qq,c``).
+        needed: ``max(r'_s,q-1, r'_s,q, r'_s,q+1)``, what Theorem 2 (iii) asks of r_t.
+        half_width: ``r_t`` of ``T_Qq,c``, the narrower of its bases.
+        bottom_margin: The margin used on ``T_Qq,b`` (None where it is empty).
+        bottom_half_width: ``T_Qq,b``'s narrower half-width (None where it is empty).
+    """
+
+    quadrangle: int
+    revised_radius: float
+    needed: float
+    half_width: float
+    bottom_margin: float | None
+    bottom_half_width: float | None
+
+    @property
+    def margin(self) -> float:
+        """``r_t - needed``: how much room Theorem 2 (iii) has left [m]."""
+        return self.half_width - self.needed
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
@@ -323,6 +349,23 @@ class Tube:
         ])
         return np.maximum(r[1:-1], r[2:]), np.maximum(np.maximum(r[:-2], r[1:-1]), exact)
 
+    def clearance(self, safety_radius: float) -> list[Clearance]:
+        """Each quadrangle's figures for Theorem 2 (iii) and the switching margins: what
+        :meth:`check_clearance` checks and ``vtube-tube`` prints."""
+        r = np.concatenate([[0.0], self.revised_safety_radii(safety_radius), [0.0]])
+        _, bottom = self.switching_margins(safety_radius)
+        rows = []
+        for q in range(1, self.n_quads + 1):
+            trapezoid = self.bottom_trapezoid(q)
+            rows.append(Clearance(
+                quadrangle=q, revised_radius=float(r[q]),
+                needed=float(max(r[q - 1], r[q], r[q + 1])),
+                half_width=float(min(self.circumscribed_trapezoid(q).half_width_range())),
+                bottom_margin=None if trapezoid is None else float(bottom[q - 1]),
+                bottom_half_width=None if trapezoid is None else float(
+                    min(trapezoid.half_width_range()))))
+        return rows
+
     def check_clearance(self, safety_radius: float, avoidance_radius: float) -> None:
         """Theorem 2 (iii), the bottom trapezoids' width, and the knots of ``sigma_t``.
 
@@ -331,25 +374,22 @@ class Tube:
                 non-empty ``T_Qq,b`` no wider than its margin, or ``r'_s,q >= r_a``
                 (``sigma_t = sigma(x, r'_s, r_a)`` needs ``r'_s < r_a``).
         """
-        r = np.concatenate([[0.0], self.revised_safety_radii(safety_radius), [0.0]])
-        _, bottom = self.switching_margins(safety_radius)
-        for q in range(1, self.n_quads + 1):
-            if r[q] >= avoidance_radius:
+        for c in self.clearance(safety_radius):
+            q = c.quadrangle
+            if c.revised_radius >= avoidance_radius:
                 raise TubeError(
-                    f"quadrangle {q}: revised safety radius r'_s = {r[q]:.6g} m is not below "
-                    f"the avoidance radius r_a = {avoidance_radius:.6g} m (legs too steep)")
-            need = float(max(r[q - 1], r[q], r[q + 1]))
-            width = min(self.circumscribed_trapezoid(q).half_width_range())
-            if width <= need:
+                    f"quadrangle {q}: revised safety radius r'_s = {c.revised_radius:.6g} m is "
+                    f"not below the avoidance radius r_a = {avoidance_radius:.6g} m (legs too "
+                    f"steep)")
+            if c.margin <= 0:
                 raise TubeError(
-                    f"quadrangle {q}: half-width r_t = {width:.6g} m is not above the revised "
-                    f"safety radius {need:.6g} m (Theorem 2 (iii), r_s = {safety_radius:.6g} m)")
-            trapezoid = self.bottom_trapezoid(q)
-            if trapezoid is not None and min(trapezoid.half_width_range()) <= bottom[q - 1]:
+                    f"quadrangle {q}: half-width r_t = {c.half_width:.6g} m is not above the "
+                    f"revised safety radius {c.needed:.6g} m (Theorem 2 (iii), r_s = "
+                    f"{safety_radius:.6g} m)")
+            if c.bottom_half_width is not None and c.bottom_half_width <= c.bottom_margin:
                 raise TubeError(
-                    f"quadrangle {q}: bottom trapezoid half-width "
-                    f"{min(trapezoid.half_width_range()):.6g} m is not above its revised "
-                    f"safety radius {bottom[q - 1]:.6g} m")
+                    f"quadrangle {q}: bottom trapezoid half-width {c.bottom_half_width:.6g} m "
+                    f"is not above its revised safety radius {c.bottom_margin:.6g} m")
 
     # ------------------------------------------------------------------------ queries
     @cached_property

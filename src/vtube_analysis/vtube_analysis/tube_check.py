@@ -1,0 +1,122 @@
+"""``vtube-tube SCENARIO --out DIR``: check a scenario's tube for its agents' radii.
+
+Room: analysis (no ROS needed). Prints each quadrangle's revised safety radius and its
+margin against Theorem 2 (iii) (the same figures ``Tube.check_clearance`` judges), writes
+the tube's vertex form to ``DIR/tube.yaml`` (from a tube given by sections too) and draws
+``DIR/tube.png``: the quadrangles, the inscribed and bottom trapezoids of the switching
+logic, and the start positions with their safety discs. Errors are the scenario loader's
+one-line errors, exit code 2; a tube that fails the check exits 1 after printing why.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from vtube_msgs_py.tube import TubeError
+
+
+def clearance_lines(scenario: Scenario) -> list[str]:
+    """The table ``vtube-tube`` prints."""
+    rows = scenario.tube.clearance(scenario.safety_radius)
+    lines = [f"tube of {scenario.source}: {scenario.tube.n_quads} quadrangles, r_s = "
+             f"{scenario.safety_radius:g} m, r_a = {scenario.avoidance_radius:g} m",
+             f"{'Q':>3} {'r_s prime':>10} {'needed':>8} {'r_t':>8} {'margin':>8} "
+             f"{'bottom r_t':>11} {'its margin':>11}"]
+    for c in rows:
+        bottom = "-" if c.bottom_half_width is None else f"{c.bottom_half_width:.3f}"
+        its = "-" if c.bottom_margin is None else f"{c.bottom_half_width - c.bottom_margin:.3f}"
+        lines.append(f"{c.quadrangle:>3} {c.revised_radius:>10.3f} {c.needed:>8.3f} "
+                     f"{c.half_width:>8.3f} {c.margin:>8.3f} {bottom:>11} {its:>11}")
+    return lines
+
+
+def vertex_form(scenario: Scenario) -> dict:
+    """The tube as ``{tube: {frame_id, left, right}}`` (what the tube server reads)."""
+    tube = scenario.tube
+    return {"tube": {"frame_id": tube.frame_id,
+                     "left": [[round(float(x), 9) for x in p] for p in tube.left],
+                     "right": [[round(float(x), 9) for x in p] for p in tube.right]}}
+
+
+def plot_tube(path: Path, scenario: Scenario) -> None:
+    """Quadrangles, inscribed (blue) and bottom (orange) trapezoids, safety discs."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Polygon
+
+    tube = scenario.tube
+    outline = tube.outline()
+    span = np.ptp(outline, axis=0)
+    fig = Figure(figsize=(10, max(3.0, 10 * span[1] / max(span[0], 1e-9)) + 0.8))
+    ax = fig.add_subplot()
+    ax.add_patch(Polygon(outline, closed=True, facecolor="0.95", edgecolor="0.1", lw=1.5))
+    for q in range(1, tube.n_quads + 1):
+        ins = tube.inscribed_trapezoid(q)
+        ax.add_patch(Polygon([ins.sl, ins.sr, ins.fr, ins.fl], closed=True, facecolor="tab:blue",
+                             alpha=0.15, edgecolor="tab:blue", lw=0.8,
+                             label="inscribed trapezoids" if q == 1 else None))
+        bottom = tube.bottom_trapezoid(q)
+        if bottom is not None:
+            ax.add_patch(Polygon([bottom.sl, bottom.sr, bottom.fr, bottom.fl], closed=True,
+                                 facecolor="tab:orange", alpha=0.35, edgecolor="tab:orange",
+                                 lw=0.8, label="bottom trapezoids"
+                                 if not any(t.get_label() == "bottom trapezoids"
+                                            for t in ax.patches) else None))
+        centre = tube.quadrangle(q).mean(axis=0)
+        ax.text(*centre, f"Q{q}", ha="center", va="center", fontsize=9, color="0.3")
+    for left, right in zip(tube.left, tube.right, strict=True):
+        ax.plot(*np.stack([left, right]).T, color="0.5", lw=0.8)
+    ax.add_collection(PatchCollection(
+        [Circle(p, scenario.safety_radius) for p in scenario.positions], facecolor="tab:red",
+        alpha=0.35, edgecolor="tab:red"))
+    pad = 2 * scenario.safety_radius
+    ax.set_xlim(outline[:, 0].min() - pad, outline[:, 0].max() + pad)
+    ax.set_ylim(outline[:, 1].min() - pad, outline[:, 1].max() + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{Path(scenario.source).name}: {tube.n_quads} quadrangles, "
+                 f"{scenario.n_agents} agents (r_s = {scenario.safety_radius:g} m)", fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="vtube-tube", description=__doc__.split("\n")[0])
+    parser.add_argument("scenario", type=Path, help="scenario YAML file")
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(f"vtube-tube: error: {exc}", file=sys.stderr)
+        return 2
+    for line in clearance_lines(scenario):
+        print(line)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "tube.yaml").write_text(yaml.safe_dump(vertex_form(scenario),
+                                                           sort_keys=False))
+        plot_tube(args.out / "tube.png", scenario)
+    except OSError as exc:
+        print(f"vtube-tube: error: {args.out}: {exc.strerror}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out / 'tube.yaml'} and {args.out / 'tube.png'}")
+    try:
+        scenario.tube.check_clearance(scenario.safety_radius, scenario.avoidance_radius)
+    except TubeError as exc:
+        print(f"vtube-tube: the tube does not suit these agents: {exc}", file=sys.stderr)
+        return 1
+    print("the tube suits these agents (Theorem 2 (iii) and the revised radii hold)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
