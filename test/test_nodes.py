@@ -457,11 +457,13 @@ def test_vtube_ctl_go_status_and_errors(tmp_path):
         for _ in range(10):
             res = subprocess.run([*ctl, "status", "--timeout", "2.5"], env=env,
                                  capture_output=True, text=True, timeout=60)
-            if res.returncode == 0 and "agent_5" in res.stdout:
+            # Polls: discovery of the agent's diagnostics and of the server's latched
+            # command by this new process can take a few seconds on a loaded machine.
+            if res.returncode == 0 and "agent_5" in res.stdout and \
+                    "swarm command: go" in res.stdout:
                 found = True
                 break
         assert found, res.stdout + res.stderr
-        assert "swarm command: go" in res.stdout
         line = next(x for x in res.stdout.splitlines() if x.startswith("agent_5"))
         assert "no own pose" in line  # nobody plays mocap here: it hovers and says why
     finally:
