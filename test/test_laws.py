@@ -64,7 +64,8 @@ def test_keeping_term_pushes_back_towards_the_centre():
     near_right = velocity_command(law, [5.0, -0.75], 1.0, [])
     assert near_left[1] < 0 < near_right[1]
     assert near_left[0] > 0 and near_right[0] > 0
-    # Outside the tube (NOTES item 5) the keeping term dominates and points back inside.
+    # Outside the tube (docs/paper-notes.md, item 5) the keeping term dominates and points
+    # back inside.
     outside = velocity_command(law, [5.0, 1.3], 1.0, [])
     assert outside[1] < -0.99 and np.linalg.norm(outside) == pytest.approx(1.0)
 

@@ -14,8 +14,11 @@
   <exec_depend>vtube_tube_server</exec_depend>
   <exec_depend>vtube_sim</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- rosbags and foxglove-sdk have no rosdep keys; they are installed from PyPI. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -7,7 +7,6 @@
   <maintainer email="dev@vtube.local">vtube developers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rclpy</exec_depend>
   <exec_depend>vtube_msgs_py</exec_depend>
   <exec_depend>vtube_agent</exec_depend>
   <exec_depend>vtube_analysis</exec_depend>
@@ -16,6 +15,8 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

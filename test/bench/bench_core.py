@@ -1,8 +1,10 @@
 """Core speed benchmark (run with `make bench`; prints figures, asserts nothing).
 
-* microseconds per ``swarm_velocities`` call at M = 20 (the paper's start), 100, 1000 and
-  5000 agents on a jittered grid in a long, wide tube, and the fitted growth exponent;
-* microseconds per ``velocity_command`` call with 20 neighbours in range;
+* microseconds per swarm call of the paper's law (``law.commands`` for every agent) at
+  M = 20 (the paper's start), 100, 1000 and 5000 agents on a jittered grid in a long, wide
+  tube, and the fitted growth exponent;
+* microseconds per single-agent call (``velocity_command``) with 20 neighbours in range,
+  and per ``AgentCore`` step and pose frame (what a node does each period);
 * wall time of the batch simulator on the paper scenario (bag and report included).
 """
 
@@ -14,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vtube_agent.controller import ControllerParams, swarm_velocities, velocity_command
+from vtube_agent.agent_core import AgentCore
+from vtube_agent.laws import make_law, velocity_command
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.batch import simulate
 from vtube_sim.bench import wide_swarm
@@ -32,16 +35,16 @@ def _per_call(fn, min_time=1.0):
 
 
 def main() -> None:
-    params = ControllerParams(0.5, 0.8)
     paper = load_scenario(ROOT / "config/paper_sim.yaml")
-    print("swarm_velocities per call (one simulation step for all agents):")
-    t20 = _per_call(lambda: swarm_velocities(paper.tube, params, paper.positions,
-                                             paper.max_speeds))
+    law = make_law("modified", paper.tube, 0.5, 0.8)
+    print("law.commands per call (one simulation step for all agents):")
+    t20 = _per_call(lambda: law.commands(paper.positions, paper.max_speeds))
     print(f"  M =    20 (paper start): {t20 * 1e6:9.1f} us")
     sizes, costs = [], []
     for m in (20, 100, 1000, 5000):
         tube, pos, vm = wide_swarm(m)
-        cost = _per_call(lambda tube=tube, pos=pos, vm=vm: swarm_velocities(tube, params, pos, vm))
+        wide = make_law("modified", tube, 0.5, 0.8)
+        cost = _per_call(lambda wide=wide, pos=pos, vm=vm: wide.commands(pos, vm))
         sizes.append(m)
         costs.append(cost)
         print(f"  M = {m:5d} (wide tube):   {cost * 1e6:9.1f} us  ({cost / m * 1e6:.2f} us/agent)")
@@ -52,8 +55,22 @@ def main() -> None:
     near = pos[np.argsort(np.linalg.norm(pos - centre, axis=1))[1:21]]
     near = centre + 0.9 * (near - centre) / np.linalg.norm(near - centre, axis=1)[:, None] * \
         np.linspace(1.0, 1.4, 20)[:, None]
-    tvc = _per_call(lambda: velocity_command(tube, params, centre, 1.0, near))
+    wide = make_law("modified", tube, 0.5, 0.8)
+    tvc = _per_call(lambda: velocity_command(wide, centre, 1.0, near))
     print(f"velocity_command with 20 neighbours: {tvc * 1e6:.1f} us")
+    core = AgentCore("agent_0", 3.0, 0.5, 0.8)
+    core.set_tube(paper.tube)
+    clock = [0.0]
+
+    def frame():
+        clock[0] += 1 / 120
+        core.on_own_pose(paper.positions[0], 0.0, "world", 0.0, clock[0])
+        core.on_pose_frame(paper.positions, "world", 0.0, clock[0])
+
+    tf = _per_call(frame)
+    ts = _per_call(lambda: (frame(), core.step(clock[0])))
+    print(f"AgentCore: own pose and a 20-pose frame {tf * 1e6:.1f} us, plus a step "
+          f"{(ts - tf) * 1e6:.1f} us")
     with tempfile.TemporaryDirectory() as tmp:
         begin = time.perf_counter()
         summary = simulate(paper, Path(tmp) / "run", progress=False)

@@ -2,7 +2,8 @@
 
 Room: layer 1, pure maths. Each function takes and returns plain floats and is compiled
 with numba (``cache=True``) so that the controller kernel can call it; it is callable from
-Python as well. Every function is finite for every finite input (NOTES items 4 and 5).
+Python as well. Every function is finite for every finite input (docs/paper-notes.md,
+items 4 and 5).
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ from numba import njit
 
 _SQRT2 = math.sqrt(2.0)
 
-#: Distances are clamped to at least this before dividing by them [m] (NOTES item 5).
+#: Distances are clamped to at least this before dividing by them [m]
+#: (docs/paper-notes.md, item 5).
 MIN_DISTANCE = 1e-9
 
 
@@ -76,7 +78,7 @@ def barrier(x: float, radius: float, outer: float, gain: float, eps: float,
 
     ``V_m,ij = barrier(|p_i - p_j|, 2 r_s, r_a + r_s, k2, eps_m, eps_s)`` and
     ``V_t,i = barrier(d_t,i, r'_s, r_a, k3, eps_t, eps_s)``. The denominator is positive for
-    every ``x > 0`` (NOTES item 4); x is clamped to ``MIN_DISTANCE`` first (item 5).
+    every ``x > 0`` (docs/paper-notes.md, item 4); x is clamped to ``MIN_DISTANCE`` first (item 5).
 
     Args:
         x: Distance [m].

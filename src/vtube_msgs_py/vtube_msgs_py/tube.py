@@ -2,7 +2,7 @@
 
 Room: layer 1, pure maths. Nothing here imports rclpy or message packages.
 
-Conventions (see ``shared/NOTES.md``):
+Conventions (see ``docs/paper-notes.md``):
 
 * A tube is N+1 cross-sections ``[p_fl,q, p_fr,q]``, q = 0..N; section 0 is the start line,
   section N the finishing line; left/right as seen travelling from 0 to N.
@@ -301,7 +301,8 @@ class Tube:
 
     def bottom_trapezoid(self, q: int) -> Trapezoid | None:
         """``T_Qq,b``: bases parallel to section q-1, one through ``p'_sl,q`` and one through
-        ``p'_sr,q``, on the legs of ``Q_q``; it moves along ``t_c,q-1`` (NOTES item 6).
+        ``p'_sr,q``, on the legs of ``Q_q``; it moves along ``t_c,q-1``
+        (docs/paper-notes.md, item 6).
 
         Returns ``None`` when it is empty (Proposition 2: a straight joint).
         """
@@ -334,9 +335,9 @@ class Tube:
         ``T_Qq,i`` uses the paper's ``max(r'_s,q, r'_s,q+1)``. ``T_Qq,b`` moves along
         ``t_c,q-1`` on the legs of ``Q_q``; the paper gives it ``max(r'_s,q-1, r'_s,q)``, but
         its legs measured against ``t_c,q-1`` need ``r'_s,b = r_s / min(cos)`` of its own,
-        which is larger at sharp turns (NOTES item 6). The larger of the two is used: a
-        smaller margin lets an agent's disc touch the leg (for the paper's tube, by 4 cm in
-        ``T_Q2,b``). ``r'_s,0 = r'_s,N+1 = 0``.
+        which is larger at sharp turns (docs/paper-notes.md, item 6). The larger of the two
+        is used: a smaller margin lets an agent's disc touch the leg (for the paper's tube, by
+        4 cm in ``T_Q2,b``). ``r'_s,0 = r'_s,N+1 = 0``.
 
         Returns:
             ``(inscribed, bottom)``, each ``(N,)`` [m].

@@ -7,7 +7,7 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
 
 * **The ideal loop** (the ``sim`` defaults: the paper's setting): every integration step,
   all commands at once from exact positions (``law.commands`` on the whole swarm), forward
-  Euler, as the paper's MATLAB does.
+  Euler, as the paper's MATLAB does: the law alone.
 * **A real loop** (any of ``control_rate``, ``mocap_rate``, ``latency``, ``noise_std``,
   ``dropout``, ``response_time``, ``start_spread`` set): every agent is its own
   :class:`~vtube_agent.agent_core.AgentCore`, the same class as in the agent node, fed by
@@ -33,7 +33,6 @@ import numpy as np
 from tqdm import tqdm
 
 from vtube_agent.agent_core import AgentCore
-from vtube_agent.guard import Guard
 from vtube_agent.laws import Law, available_laws, law_for
 from vtube_analysis.bag import BagError, BagWriter, qos_metadata
 from vtube_analysis.metrics import FINISH_MARGIN, passed
@@ -102,9 +101,11 @@ class _Run:
         return self.done_at is not None and t >= self.done_at + FINISH_MARGIN - EPSILON
 
 
-def _ideal(scenario: Scenario, law: Law, loop: LoopSettings, rec: Recording, run: _Run,
-           guard: Guard | None) -> int:
-    """Every step: all commands from exact positions, forward Euler. Returns the step count."""
+def _ideal(scenario: Scenario, law: Law, loop: LoopSettings, rec: Recording,
+           run: _Run) -> int:
+    """Every step: all commands from exact positions, forward Euler: the paper's law alone,
+    as in the paper (the guard, for held commands, has nothing to do at a 1 ms step).
+    Returns the step count."""
     dt = loop.dt
     vehicle = make_vehicle(loop)
     speeds = scenario.max_speeds
@@ -116,10 +117,8 @@ def _ideal(scenario: Scenario, law: Law, loop: LoopSettings, rec: Recording, run
     for step in range(steps + 1):
         t = step * dt
         begin = time.perf_counter()
-        out = law.commands(state.position, speeds, arrived=run.arrived, velocities=v, dt=dt)
-        v = out.velocity
-        if guard is not None:
-            v = guard.apply(v, state.position, horizon=dt, active=~(run.arrived | out.arrived))
+        v = law.commands(state.position, speeds, arrived=run.arrived, velocities=v,
+                         dt=dt).velocity
         run.step_times.append((time.perf_counter() - begin) / scenario.n_agents)
         if step % record_every == 0 or step == steps:
             rec.write(t, state.position, v)
@@ -212,15 +211,13 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
     # The agents of the real loop build the same law from the scenario.
     scenario = replace(scenario, law=built.name, sim=loop,
                        controller=built.settings.changed())
-    guard = Guard(scenario.tube.leg_segments, scenario.safety_radius) \
-        if scenario.agent.guard else None
     out.mkdir(parents=True, exist_ok=True)
     bag_path = out / "bag"
     epoch_ns = int(time.time()) * 1_000_000_000
     run = _Run(scenario, loop.duration, progress)
     with BagWriter(bag_path) as bag:
         rec = Recording(bag, scenario, epoch_ns)
-        steps = _ideal(scenario, built, loop, rec, run, guard) if loop.ideal else \
+        steps = _ideal(scenario, built, loop, rec, run) if loop.ideal else \
             _real(scenario, loop, rec, run)
     run.bar.close()
     per_agent = np.array(run.step_times)

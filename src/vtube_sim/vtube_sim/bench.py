@@ -19,7 +19,6 @@ import sys
 import tempfile
 import time
 import tracemalloc
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,16 +32,13 @@ from vtube_sim.batch import simulate
 
 SCENARIOS = ("paper_sim", "paper_lab", "zigzag", "neck", "sharp_turn")
 CONTROLLERS = ("modified", "cbf", "orca")
-#: The paper's laws fly with the agents' guard; the baselines fly as published.
-GUARDED = ("modified", "panel")
+
 SCALE_SIZES = (20, 100, 500, 2000)
 
 
 def run_one(scenario_path: Path, controller: str, out: Path, dt: float | None) -> dict:
     """One batch run and its benchmark metrics."""
     scenario = load_scenario(scenario_path)
-    if controller not in GUARDED:
-        scenario = replace(scenario, agent=replace(scenario.agent, guard=False))
     begin = time.perf_counter()
     summary = simulate(scenario, out, dt=dt, law=controller, progress=False)
     wall = time.perf_counter() - begin
