@@ -20,6 +20,7 @@ THIRD_PARTY = {
     "tqdm": ("tqdm", "python3-tqdm"),
     "numba": ("numba", None),
     "rosbags": ("rosbags", None),
+    "mcap": ("mcap", None),
     "quadprog": ("quadprog", None),
     "pyrvo": ("pyrvo", None),
     "foxglove": ("foxglove-sdk", None),

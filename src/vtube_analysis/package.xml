@@ -12,7 +12,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- rosbags has no rosdep key; it is installed from PyPI (requirements.txt). -->
+  <!-- rosbags and mcap have no rosdep keys; they are installed from PyPI (requirements.txt). -->
 
   <test_depend>python3-pytest</test_depend>
 

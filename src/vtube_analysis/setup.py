@@ -12,8 +12,8 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "pyyaml", "rosbags", "matplotlib",
-                      "vtube_msgs_py"],
+    install_requires=["setuptools", "numpy", "scipy", "pyyaml", "rosbags", "mcap",
+                      "matplotlib", "vtube_msgs_py"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",
@@ -23,6 +23,7 @@ setup(
         "console_scripts": [
             "vtube-report = vtube_analysis.report:main",
             "vtube-tube = vtube_analysis.tube_check:main",
+            "vtube-bag = vtube_analysis.bag_tool:main",
         ],
     },
 )

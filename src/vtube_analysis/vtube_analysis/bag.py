@@ -8,11 +8,20 @@ byte for byte what rclpy would) and come out through the ``rosbags`` Jazzy types
 Where a bag holds the simulator's ground truth (``/vtube/ground_truth`` with its names on
 ``/vtube/agent_names``), trajectories are read from it: a live run is judged on where the
 agents really were, not on what the (late, noisy) motion capture told them.
+
+A bag survives the crash of its writer: :meth:`BagWriter.flush` closes the MCAP chunk
+being filled and syncs it to disk (the recorder does so every second), and MCAP chunks are
+self-contained. A bag whose writer never closed it (no ``metadata.yaml``, no MCAP summary,
+perhaps a half-written last chunk) is read by :func:`recover`, which scans the file record
+by record with the ``mcap`` library up to the first damaged one and writes a complete copy.
 """
 
 from __future__ import annotations
 
+import os
 import re
+import struct
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,6 +126,16 @@ class BagWriter:
         """Write serialised CDR bytes at ``stamp_ns`` [ns]."""
         self._writer.write(self._connections[topic], stamp_ns, bytes(data))
 
+    def flush(self) -> None:
+        """Close the chunk being filled and sync the file: a crash from now on loses nothing
+        written so far. (``rosbags`` closes a chunk only at 1 MiB; a short flight was then
+        entirely in memory, 0 bytes on disk after a SIGKILL.)"""
+        storage = self._writer.storage
+        if storage.chunk.bio.tell():
+            storage.close_chunk()
+        storage.bio.flush()
+        os.fsync(storage.bio.fileno())
+
 
 @dataclass
 class Trajectories:
@@ -131,6 +150,7 @@ class Trajectories:
         source: ``ground truth`` or ``pose topics``.
         go: When the swarm was told ``go`` on ``/vtube/command``, relative to ``t0`` [s]
             (None if the bag has no such command: the agents started on their own).
+        recovered: How the bag was recovered, if its writer never closed it (else None).
     """
 
     tube: Tube
@@ -140,6 +160,7 @@ class Trajectories:
     t0: float = 0.0
     source: str = "pose topics"
     go: float | None = None
+    recovered: str | None = None
 
 
 def _stamp_ns(msg, bag_ns: int) -> int:
@@ -160,6 +181,12 @@ def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
     path = Path(path)
     if not path.exists():
         raise BagError(f"{path}: no such bag")
+    if not is_complete(path):
+        with tempfile.TemporaryDirectory() as tmp:
+            note = recover(path, Path(tmp) / "bag")
+            traj = read_trajectories(Path(tmp) / "bag", tube_topic)
+        traj.recovered = note.line(path)
+        return traj
     try:
         with AnyReader([path], default_typestore=typestore()) as reader:
             tube = _read_tube(reader, path, tube_topic)
@@ -274,3 +301,108 @@ def read_agent_diagnostics(path) -> dict:
                 if status.name.startswith("vtube_agent: "):
                     last[status.hardware_id] = {kv.key: kv.value for kv in status.values}
     return last
+
+
+# ------------------------------------------------------------------------------ recovery
+
+
+@dataclass
+class Recovery:
+    """What :func:`recover` found."""
+
+    messages: int
+    topics: int
+    lost_bytes: int  # after the last complete record
+    reason: str  # why reading stopped ("" if the file was whole)
+    skipped: list = field(default_factory=list)  # topics whose type is unknown
+
+    def line(self, path) -> str:
+        lost = f", {self.lost_bytes} bytes at the end unreadable ({self.reason})" \
+            if self.lost_bytes else ""
+        skipped = f"; not recovered (unknown types): {self.skipped}" if self.skipped else ""
+        return (f"{path} was not closed by its writer: recovered {self.messages} messages on "
+                f"{self.topics} topics{lost}{skipped}")
+
+
+def mcap_file(path: Path) -> Path:
+    """The MCAP file of a bag directory (or the file itself)."""
+    if path.is_file():
+        return path
+    files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise BagError(f"{path}: no .mcap file in the bag directory")
+    return files[0]
+
+
+def is_complete(path: Path) -> bool:
+    """Whether a bag was closed by its writer: it has ``metadata.yaml`` (and, for MCAP, the
+    file ends with the MCAP magic). sqlite3 bags are taken as complete."""
+    path = Path(path)
+    if path.is_dir() and not (path / "metadata.yaml").exists() and not any(
+            path.glob("*.mcap")):
+        return True  # not a bag vtube writes: let the reader say what it is
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        return False
+    for mcap in (path.glob("*.mcap") if path.is_dir() else []):
+        with mcap.open("rb") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() < 8:
+                return False
+            f.seek(-8, os.SEEK_END)
+            if f.read(8) != b"\x89MCAP0\r\n":
+                return False
+    return True
+
+
+def recover(path, out) -> Recovery:
+    """Read an unclosed bag's MCAP record by record up to the first damaged record, and
+    write everything read as a complete bag at ``out`` (metadata included).
+
+    Raises:
+        BagError: no MCAP file, or ``out`` exists.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    source = mcap_file(Path(path))
+    size = source.stat().st_size
+    schemas, channels, messages = {}, {}, []
+    reason, good = "", 0
+    with source.open("rb") as f:
+        reader = StreamReader(f, validate_crcs=True)
+        try:
+            for record in reader.records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    messages.append(record)
+                good = f.tell()
+        except (McapError, ValueError, EOFError, OSError, struct.error) as exc:
+            # The mcap reader meets the cut as a short read (struct.error) or a bad record.
+            reason = str(exc) or type(exc).__name__
+    lost = size - good if reason else 0
+    store = typestore()
+    skipped = []
+    with BagWriter(out) as bag:
+        known = {}
+        for cid, ch in channels.items():
+            schema = schemas.get(ch.schema_id)
+            msgtype = schema.name if schema else ""
+            if msgtype not in store.types:
+                skipped.append(ch.topic)
+                continue
+            offered = ch.metadata.get("offered_qos_profiles", "")
+            bag.add_topic(ch.topic, msgtype, qos_metadata(
+                latched="transient_local" in offered, reliable="best_effort" not in offered,
+                depth=1))
+            known[cid] = ch.topic
+        count = 0
+        for msg in messages:
+            if msg.channel_id in known:
+                bag.write_raw(known[msg.channel_id], msg.log_time, msg.data)
+                count += 1
+    return Recovery(messages=count, topics=len(known), lost_bytes=lost, reason=reason,
+                    skipped=skipped)

@@ -107,7 +107,8 @@ def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
     speeds = ({n: float(v) for n, v in zip(scenario.names, scenario.max_speeds, strict=True)}
               if scenario else None)
     summary = summarize(metrics, r_s, compute_time_per_step,
-                        {"judged_on": traj.source, "go_time": traj.go, **(extra or {})},
+                        {"judged_on": traj.source, "go_time": traj.go,
+                         "recovered": traj.recovered, **(extra or {})},
                         origin=traj.go or 0.0)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -136,6 +137,9 @@ def main(argv=None) -> int:
     except (BagError, ScenarioError, ValueError) as exc:
         print(f"vtube-report: error: {exc}", file=sys.stderr)
         return 2
+    if summary["recovered"]:
+        print(f"vtube-report: {summary['recovered']} (vtube-bag recover writes a complete "
+              f"copy)", file=sys.stderr)
     print(summary_line(summary, args.out))
     return 0
 

@@ -1,9 +1,13 @@
 """``vtube-record``: writes vtube's topics, serialized as received, into a rosbag2 (MCAP).
 
 Room: node and I/O. Subscribes (raw, no deserialisation) to the tube, the markers, the
-aggregated poses, ``/diagnostics``, ``/<name>/pose`` and ``/<name>/cmd_vel`` of the named
-agents, and every other topic that discovery finds matching ``patterns``. Each message is
-written with its receive time. On SIGINT or SIGTERM the bag is closed, so it is complete.
+aggregated poses, the ground truth and its names, the swarm command and heartbeat,
+``/diagnostics``, ``/<name>/pose`` and ``/<name>/cmd_vel`` of the named agents, and every
+other topic that discovery finds matching ``patterns``. Each message is written with its
+receive time. Every ``flush_period`` the MCAP chunk being filled is closed and synced, so a
+crash of this process (SIGKILL, out of memory, power) loses at most that much; on SIGINT or
+SIGTERM the bag is closed, so it is complete. A full disk stops the recording with an
+error on ``/diagnostics``; what was written stays readable (``vtube-bag recover``).
 """
 
 from __future__ import annotations
@@ -46,6 +50,9 @@ class RecorderParams(Settings):
     patterns: tuple = setting(("/*/pose", "/*/cmd_vel", "/vtube/*", "/diagnostics"),
                               "globs of further topics to record when discovery finds them")
     discovery_period: float = setting(0.5, "how often to look for new topics", "s", 0.05, 60.0)
+    flush_period: float = setting(1.0, "how often the bag is written through to disk: a crash "
+                                  "loses at most this much", "s", 0.05, 60.0)
+
 
 #: How often pending messages are written [Hz]; queues are deep enough for several periods.
 DRAIN_RATE = 100.0
@@ -77,6 +84,9 @@ def _profiles(topic: str):
     """(subscription QoS, QoS recorded in the bag) for a topic."""
     if topic in LATCHED:
         return LATCHED[topic], qos_metadata(latched=True)
+    if topic == HEARTBEAT_TOPIC:  # best effort, as the operator publishes it
+        return (QoSProfile(depth=RECORD_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT),
+                qos_metadata(latched=False, reliable=False, depth=1))
     if topic.endswith("/pose") or topic in (POSES_TOPIC, GROUND_TRUTH_TOPIC):
         return (QoSProfile(depth=RECORD_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT),
                 qos_metadata(latched=False, reliable=False, depth=5))
@@ -107,29 +117,45 @@ class Recorder(TickingNode):
         self.every(1.0 / DRAIN_RATE, lambda now: None)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
+        self.failure = None  # why recording stopped (a full disk)
+        self.path = Path(p.out)
+        self.every(p.flush_period, lambda now: self._guarded(lambda: self.bag.flush()))
         self.every(1.0, self._publish_diagnostics)
+
+    def _guarded(self, write) -> None:
+        """Run a bag write; on a write error (a full disk) stop recording, say so, and keep
+        what is on disk readable (``vtube-bag recover``)."""
+        if self.bag is None:
+            return
+        try:
+            write()
+        except OSError as exc:
+            self.failure = (f"recording stopped: cannot write {self.path}: {exc.strerror}; "
+                            f"what was written until now is readable with vtube-bag recover")
+            self.get_logger().error(self.failure)
+            self.bag = None  # nothing more is written, and close() is not attempted
 
     def _publish_diagnostics(self, now: float) -> None:
         """What is being recorded: the launcher waits for the poses before it says go."""
         values = {"topics": len(self.counts), "messages": sum(self.counts.values()),
                   "ground_truth_messages": self.counts.get(GROUND_TRUTH_TOPIC, 0),
                   "poses_messages": self.counts.get(POSES_TOPIC, 0)}
+        level, message = (2, self.failure) if self.failure else \
+            (0, f"recording {values['topics']} topics")
         self.diag_pub.publish(diagnostics(self.get_clock().now().to_msg(), "vtube_recorder",
-                                          "recorder", 0, f"recording {values['topics']} topics",
-                                          values))
+                                          "recorder", level, message, values))
 
     def _record(self, topic: str, msgtype: str) -> None:
         sub_qos, bag_qos = _profiles(topic)
-        self.bag.add_topic(topic, msgtype, bag_qos)
+        self._guarded(lambda: self.bag.add_topic(topic, msgtype, bag_qos))
         self.counts[topic] = 0
         self.subs[topic] = self.subscribe(
             get_message(msgtype), topic, lambda data, t=topic: self._write(t, data), sub_qos,
             raw=True)
 
     def _write(self, topic: str, data: bytes) -> None:
-        if self.bag is None:
-            return
-        self.bag.write_raw(topic, self.get_clock().now().nanoseconds, data)
+        stamp = self.get_clock().now().nanoseconds
+        self._guarded(lambda: self.bag.write_raw(topic, stamp, data))
         self.counts[topic] += 1
 
     def _discover(self, now: float) -> None:
@@ -140,9 +166,8 @@ class Recorder(TickingNode):
                 self._record(topic, types[0])
 
     def destroy_node(self):
-        if self.bag is not None:
-            self.bag.close()
-            self.bag = None
+        self._guarded(self.bag.close if self.bag is not None else lambda: None)
+        self.bag = None
         return super().destroy_node()
 
 

@@ -167,12 +167,22 @@ def value_range(f: dataclasses.Field) -> str:
 
 def table(cls, prefix: str = "") -> str:
     """A Markdown table of a settings class: name, default, unit, range, description."""
+    def cell(text) -> str:
+        return str(text).replace("|", "\\|")
+
     lines = ["| parameter | default | unit | range | what |", "|---|---|---|---|---|"]
     for f in fields(cls):
         meta = _meta(f)
-        default = "unset" if f.default is None else repr(f.default).strip("'")
-        lines.append(f"| `{prefix}{f.name}` | {default} | {meta['unit']} | "
-                     f"{value_range(f)} | {meta['description']} |")
+        if f.default is None:
+            default = "unset"
+        elif isinstance(f.default, bool):
+            default = "true" if f.default else "false"
+        elif isinstance(f.default, tuple):
+            default = "[" + ", ".join(f.default) + "]"
+        else:
+            default = str(f.default) or '""'
+        lines.append(f"| `{prefix}{f.name}` | {cell(default)} | {meta['unit']} | "
+                     f"{cell(value_range(f))} | {cell(meta['description'])} |")
     return "\n".join(lines)
 
 
@@ -209,8 +219,9 @@ class AgentSettings(Settings):
     recover_distance: float = setting(
         0.5, "outside the tube by at most this: fly back in; farther: hover with an error",
         "m", 0.0, 100.0)
-    guard: bool = setting(True, "limit each period's approach to what the remaining gap "
-                          "allows (discrete-time guard)")
+    guard: bool = setting(True, "limit each command's approach to a neighbour or a leg to what "
+                          "the gap allows while the vehicle may hold it (the discrete-time "
+                          "guard)")
     autostart: bool = setting(True, "fly as soon as there are a tube and a pose; false: hover "
                               "until told go on /vtube/command")
     start_delay: float = setting(0.0, "after go, wait this long before flying (a staggered "

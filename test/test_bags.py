@@ -1,0 +1,158 @@
+"""Flight records that survive a crash: chunks flushed as they are written, a bag truncated
+anywhere recovers to what was flushed before, a recorder killed mid-flight leaves a bag
+that vtube-report reads, and a full disk stops the recording but keeps what was written."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from judge import judge_bag
+
+from vtube_analysis.bag import BagWriter, is_complete, qos_metadata, read_trajectories, recover
+from vtube_msgs_py import cdr
+from vtube_msgs_py.scenario import load_scenario
+
+LAB = load_scenario("config/paper_lab.yaml")
+LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
+
+
+def _write_flushed_bag(path: Path, messages: int, flush_every: int):
+    """A bag of poses, flushed every ``flush_every`` messages; returns the file sizes after
+    each flush and the payloads in order."""
+    sizes, payloads = [], []
+    bag = BagWriter(path)
+    bag.open()
+    bag.add_topic("/vtube/tube", "geometry_msgs/msg/PolygonStamped", qos_metadata(True))
+    bag.write_raw("/vtube/tube", 1, cdr.encode_polygon_stamped(0, 0, "world",
+                                                               LAB.tube.outline()))
+    bag.add_topic("/agent_0/pose", "geometry_msgs/msg/PoseStamped", qos_metadata(False))
+    for k in range(messages):
+        data = cdr.encode_pose_stamped(k // 100, (k % 100) * 10_000_000, "world", 0.01 * k - 2,
+                                       0.0)
+        bag.write_raw("/agent_0/pose", 10 + k, data)
+        payloads.append(data)
+        if (k + 1) % flush_every == 0:
+            bag.flush()
+            sizes.append(((k + 1), (path / "bag.mcap").stat().st_size))
+    return bag, sizes, payloads
+
+
+def test_flushed_chunks_survive_and_a_truncated_bag_recovers_a_prefix(tmp_path):
+    bag, sizes, payloads = _write_flushed_bag(tmp_path / "bag", 3000, 250)
+    # Never closed: no metadata.yaml, no MCAP summary (as after a SIGKILL).
+    source = (tmp_path / "bag" / "bag.mcap").read_bytes()
+    assert not is_complete(tmp_path / "bag")
+    rng = np.random.default_rng(0)
+    for cut in [len(source), *rng.integers(200, len(source), 12)]:
+        trial = tmp_path / f"cut{cut}"
+        trial.mkdir()
+        (trial / "bag.mcap").write_bytes(source[:cut])
+        note = recover(trial, tmp_path / f"rec{cut}")
+        flushed = max([n for n, size in sizes if size <= cut], default=0)
+        if not flushed:  # cut inside the first chunk: nothing had reached the disk yet
+            assert note.messages == 0 and note.lost_bytes > 0
+            continue
+        traj = read_trajectories(tmp_path / f"rec{cut}")
+        got = len(traj.times["agent_0"])
+        assert got >= flushed, (cut, got, flushed)  # everything flushed before the cut
+        assert got <= len(payloads)
+        x = traj.positions["agent_0"][:, 0]
+        np.testing.assert_allclose(x, 0.01 * np.arange(got) - 2)  # a prefix, in order
+        assert note.messages == got + 1  # and the tube
+        assert is_complete(tmp_path / f"rec{cut}")
+
+
+def test_report_reads_an_unclosed_bag_and_says_so(tmp_path):
+    _write_flushed_bag(tmp_path / "bag", 1000, 100)
+    res = subprocess.run([sys.executable, "-m", "vtube_analysis.report", str(tmp_path / "bag"),
+                          "--out", str(tmp_path / "r")], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "was not closed by its writer: recovered 1001 messages" in res.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["recovered"].startswith(str(tmp_path / "bag"))
+    res = subprocess.run([sys.executable, "-m", "vtube_analysis.bag_tool", "recover",
+                          str(tmp_path / "bag")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and (tmp_path / "bag.recovered" / "metadata.yaml").exists()
+    res = subprocess.run([sys.executable, "-m", "vtube_analysis.bag_tool", "recover",
+                          str(tmp_path / "bag")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "already exists" in res.stderr, "never overwrites"
+
+
+def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        while ": go" not in line:  # the launcher says go once everyone is ready
+            line = proc.stderr.readline()
+            assert line, "the launcher ended before go"
+        go = time.monotonic()
+        time.sleep(8.0)
+        recorder = next(int(p) for p in os.listdir("/proc") if p.isdigit()
+                        and "vtube_bringup.recorder" in Path(f"/proc/{p}/cmdline").read_bytes()
+                        .decode(errors="replace") and str(out) in Path(
+                            f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
+        os.kill(recorder, signal.SIGKILL)
+        killed = time.monotonic() - go
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1 and "recorder crashed" in err
+    assert (out / "bag" / "bag.mcap").stat().st_size > 0
+    traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
+    assert traj.recovered is not None and traj.source == "ground truth"
+    recorded = max(traj.times[n][-1] for n in traj.names) - traj.go
+    assert recorded > killed - 1.5, "at most about a second (one flush) is lost"
+    assert min_pair > 2 * LAB.safety_radius and min_boundary > LAB.safety_radius
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("mount") is None,
+                    reason="mounting a small tmpfs needs root")
+def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(tmp_path):
+    from vtube_bringup.environment import pick_domain_id, ros_environment
+
+    disk = tmp_path / "small"
+    disk.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)], check=True)
+    env = ros_environment(pick_domain_id())
+    procs = []
+    try:
+        rec = subprocess.Popen([sys.executable, "-m", "vtube_bringup.recorder", "--ros-args",
+                                "-p", f"out:={disk / 'bag'}", "-p",
+                                "agents:=[agent_0,agent_1,agent_2,agent_3]"], env=env,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs = [rec,
+                 subprocess.Popen([sys.executable, "-m", "vtube_sim.sim_node", "--ros-args",
+                                   "-p", "scenario_file:=config/paper_lab.yaml"], env=env),
+                 subprocess.Popen([sys.executable, "-m", "vtube_tube_server.node",
+                                   "--ros-args", "-p", "tube_file:=config/paper_lab.yaml"],
+                                  env=env)]
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and shutil.disk_usage(disk).free > 16_384:
+            time.sleep(0.5)
+        time.sleep(3.0)
+        assert rec.poll() is None, "the recorder stays up"
+        rec.send_signal(signal.SIGINT)
+        log, _ = rec.communicate(timeout=30)
+        assert "recording stopped: cannot write" in log and "No space left" in log
+        assert "vtube-bag recover" in log
+        note = recover(disk / "bag", tmp_path / "recovered")
+        assert note.messages > 100
+        traj = read_trajectories(tmp_path / "recovered")
+        assert traj.names == list(LAB.names)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(timeout=30)
+        subprocess.run(["umount", str(disk)], check=False)
