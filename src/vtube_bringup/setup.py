@@ -25,6 +25,7 @@ setup(
             "vtube-record = vtube_bringup.recorder:main",
             "vtube-ctl = vtube_bringup.ctl:main",
             "vtube-foxglove = vtube_bringup.foxglove_bridge:main",
+            "vtube-discovery-server = vtube_bringup.discovery:main",
         ],
     },
 )

@@ -38,6 +38,8 @@ from vtube_msgs_py.topics import (
     HOLD,
 )
 
+#: Period at which a command request is sent again until confirmed [s].
+REQUEST_PERIOD = 0.5
 #: Default heartbeat rate [Hz].
 HEARTBEAT_RATE = 5.0
 LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
@@ -144,7 +146,12 @@ def _run(args, node: Ctl, executor, stop) -> int:
               f"subscribes to {COMMAND_REQUEST_TOPIC} within {args.timeout:g} s)",
               file=sys.stderr)
         return 1
-    node.request_pub.publish(encode_string(command))
+    # Sent again until confirmed: the relay can be seen (its subscription discovered) before
+    # it has matched this publisher, and a volatile request sent in that gap is lost; across
+    # hosts that gap is seconds. Repeating a command is harmless.
+    request = encode_string(command)
+    node.request_pub.publish(request)
+    node.every(REQUEST_PERIOD, lambda now: node.request_pub.publish(request))
     if not _spin_until(node, executor, stop, lambda: node.command == command, args.timeout):
         print(f"vtube-ctl: error: the tube server did not confirm {command!r} within "
               f"{args.timeout:g} s", file=sys.stderr)

@@ -29,6 +29,16 @@ def domain_is_free(domain: int) -> bool:
     return True
 
 
+def udp_port_is_free(port: int) -> bool:
+    """Whether nobody on this host holds UDP ``port`` on any interface."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return False
+    return True
+
+
 def pick_domain_id(rng: random.Random | None = None) -> int:
     """A free ROS_DOMAIN_ID in 1..100, tried in random order."""
     candidates = list(range(1, 101))

@@ -8,6 +8,8 @@ shows a live progress line (``monitor``), stops when every agent has passed (plu
 or at ``--duration``, shuts every child down (SIGINT, then SIGTERM, then SIGKILL; children
 also die with the launcher through ``PR_SET_PDEATHSIG``), and writes the report of the
 recorded bag, judged on the simulator's ground truth.
+With ``--discovery-server PORT`` it first starts ``vtube-discovery-server`` and has every
+process discover through it (``ROS_DISCOVERY_SERVER``), as a lab on Wi-Fi does.
 Exit code: 0, or 1 if a child crashed, 2 for bad input, 130 after Ctrl-C.
 """
 
@@ -31,7 +33,7 @@ from vtube_agent.laws import law_for
 from vtube_analysis.bag import read_agent_diagnostics
 from vtube_analysis.metrics import FINISH_MARGIN
 from vtube_analysis.report import summary_line, write_report
-from vtube_bringup.environment import pick_domain_id, ros_environment
+from vtube_bringup.environment import pick_domain_id, ros_environment, udp_port_is_free
 from vtube_bringup.monitor import Monitor
 from vtube_bringup.supervisor import Supervisor
 from vtube_msgs_py.node_support import make_executor, step_nodes
@@ -90,6 +92,7 @@ class Options:
     overrides: tuple[str, ...] = ()  # "sim.KEY=VALUE" / "agents.KEY=VALUE"
     autostart: bool = True  # the launcher says go once every agent is ready
     foxglove: int | None = None  # port of a live view (vtube-foxglove), if any
+    discovery_server: int | None = None  # UDP port of a discovery server to start and use
 
 
 def apply_overrides(scenario: Scenario, overrides) -> Scenario:
@@ -199,6 +202,12 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         raise ValueError(f"{bag}: already exists; choose a new output directory")
     domain = pick_domain_id()
     env = ros_environment(domain)
+    if opts.discovery_server is not None:
+        port = opts.discovery_server
+        if not (0 < port < 65536 and udp_port_is_free(port)):
+            raise ValueError(f"--discovery-server: port {port} is not a free UDP port")
+        # Every child and this process's monitor discover through it, unicast only.
+        env["ROS_DISCOVERY_SERVER"] = os.environ["ROS_DISCOVERY_SERVER"] = f"127.0.0.1:{port}"
     if opts.overrides:
         scenario_path = out / "scenario.yaml"  # the children read the overridden scenario
         _write_scenario(Path(scenario.source), scenario, scenario_path)
@@ -210,6 +219,9 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
                 for s in (signal.SIGINT, signal.SIGTERM)}
     monitor, crashed, usage = None, [], {}
     try:
+        if opts.discovery_server is not None:
+            sup.start("discovery_server", [sys.executable, "-m", "vtube_bringup.discovery",
+                                           "--port", str(opts.discovery_server)])
         recorder = sup.start(recorder_plan.name, recorder_plan.cmd)
         time.sleep(RECORDER_HEAD_START)
         rclpy.init(args=[], domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
@@ -224,8 +236,10 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         print(f"vtube-launch: ROS_DOMAIN_ID={domain}, {scenario.n_agents} agents, logs in "
               f"{out / 'logs'}", file=sys.stderr)
         if not opts.autostart:
+            via = f" ROS_DISCOVERY_SERVER={env['ROS_DISCOVERY_SERVER']}" \
+                if "ROS_DISCOVERY_SERVER" in env else ""
             print(f"vtube-launch: agents wait for go; to start them type:\n"
-                  f"  ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "
+                  f"  ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST{via} "
                   f"vtube-ctl go", file=sys.stderr, flush=True)
         while not interrupted:
             now = time.monotonic()
@@ -323,6 +337,9 @@ def main(argv=None) -> int:
                              "saying go when every agent is ready")
     parser.add_argument("--foxglove", type=int, metavar="PORT",
                         help="also serve a live view in Foxglove on ws://127.0.0.1:PORT")
+    parser.add_argument("--discovery-server", type=int, metavar="PORT",
+                        help="start a Fast DDS discovery server on this UDP port and have "
+                             "every process discover through it (no multicast)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     # This process joins the run's domain for its monitor: localhost discovery only.
@@ -332,7 +349,7 @@ def main(argv=None) -> int:
             duration=args.duration, control_rate=args.control_rate, executor=args.executor,
             agents_per_process=args.agents_per_process, progress=not args.quiet,
             overrides=tuple(args.set), autostart=not args.no_autostart,
-            foxglove=args.foxglove))
+            foxglove=args.foxglove, discovery_server=args.discovery_server))
     except (ScenarioError, TubeError, ValueError, RuntimeError) as exc:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2
