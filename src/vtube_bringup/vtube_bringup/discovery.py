@@ -76,14 +76,25 @@ def main(argv=None) -> int:
         os.environ.pop("ROS_DISCOVERY_SERVER", None)
         os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
         os.environ["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+        # Fast DDS as the profile says: LOCALHOST or OFF would make rmw_fastrtps replace the
+        # profile's transports, and the server could not open its port.
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
         import rclpy
+        from rclpy._rclpy_pybind11 import RCLError
         from rclpy.signals import SignalHandlerOptions
 
         rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
         stop = []
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, lambda *_: stop.append(True))
-        node = rclpy.create_node("vtube_discovery_server")
+        try:
+            node = rclpy.create_node("vtube_discovery_server")
+        except RCLError:
+            print(f"vtube-discovery-server: error: cannot listen on {args.address}:"
+                  f"{args.port} (port in use, or not an address of this host)",
+                  file=sys.stderr)
+            rclpy.try_shutdown()
+            return 1
         print(f"vtube-discovery-server: serving discovery on {args.address}:{args.port}; "
               f"set ROS_DISCOVERY_SERVER=<this host>:{args.port} on every machine",
               file=sys.stderr, flush=True)

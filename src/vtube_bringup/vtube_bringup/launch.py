@@ -221,6 +221,7 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
     try:
         if opts.discovery_server is not None:
             sup.start("discovery_server", [sys.executable, "-m", "vtube_bringup.discovery",
+                                           "--address", "127.0.0.1",
                                            "--port", str(opts.discovery_server)])
         recorder = sup.start(recorder_plan.name, recorder_plan.cmd)
         time.sleep(RECORDER_HEAD_START)
