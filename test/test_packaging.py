@@ -17,6 +17,7 @@ THIRD_PARTY = {
     "scipy": ("scipy", "python3-scipy"),
     "yaml": ("pyyaml", "python3-yaml"),
     "matplotlib": ("matplotlib", "python3-matplotlib"),
+    "PIL": ("pillow", "python3-pil"),
     "tqdm": ("tqdm", "python3-tqdm"),
     "numba": ("numba", None),
     "rosbags": ("rosbags", None),

@@ -13,17 +13,18 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "rosbags", "mcap",
-                      "matplotlib", "vtube_msgs_py"],
+                      "matplotlib", "pillow", "vtube_msgs_py"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",
-    description="vtube analysis: rosbag2 I/O through rosbags, run metrics, reports, figures",
+    description="vtube analysis: rosbag2 I/O, run metrics, reports, figures, tube planning",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "vtube-report = vtube_analysis.report:main",
             "vtube-tube = vtube_analysis.tube_check:main",
             "vtube-bag = vtube_analysis.bag_tool:main",
+            "vtube-plan = vtube_analysis.planner:main",
         ],
     },
 )

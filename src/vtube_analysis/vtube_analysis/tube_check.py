@@ -46,16 +46,35 @@ def vertex_form(scenario: Scenario) -> dict:
 
 def plot_tube(path: Path, scenario: Scenario) -> None:
     """Quadrangles, inscribed (blue) and bottom (orange) trapezoids, safety discs."""
-    from matplotlib.collections import PatchCollection
     from matplotlib.figure import Figure
+
+    outline = scenario.tube.outline()
+    span = np.ptp(outline, axis=0)
+    fig = Figure(figsize=(10, max(3.0, 10 * span[1] / max(span[0], 1e-9)) + 0.8))
+    ax = fig.add_subplot()
+    draw_tube(ax, scenario)
+    pad = 2 * scenario.safety_radius
+    ax.set_xlim(outline[:, 0].min() - pad, outline[:, 0].max() + pad)
+    ax.set_ylim(outline[:, 1].min() - pad, outline[:, 1].max() + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{Path(scenario.source).name}: {scenario.tube.n_quads} quadrangles, "
+                 f"{scenario.n_agents} agents (r_s = {scenario.safety_radius:g} m)", fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def draw_tube(ax, scenario: Scenario) -> None:
+    """Draw the tube, its trapezoids and the start discs on a matplotlib axis."""
+    from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle, Polygon
 
     tube = scenario.tube
     outline = tube.outline()
-    span = np.ptp(outline, axis=0)
-    fig = Figure(figsize=(10, max(3.0, 10 * span[1] / max(span[0], 1e-9)) + 0.8))
-    ax = fig.add_subplot()
-    ax.add_patch(Polygon(outline, closed=True, facecolor="0.95", edgecolor="0.1", lw=1.5))
+    ax.add_patch(Polygon(outline, closed=True, facecolor="0.95", edgecolor="0.1", lw=1.5,
+                         alpha=0.8))
     for q in range(1, tube.n_quads + 1):
         ins = tube.inscribed_trapezoid(q)
         ax.add_patch(Polygon([ins.sl, ins.sr, ins.fr, ins.fl], closed=True, facecolor="tab:blue",
@@ -75,17 +94,6 @@ def plot_tube(path: Path, scenario: Scenario) -> None:
     ax.add_collection(PatchCollection(
         [Circle(p, scenario.safety_radius) for p in scenario.positions], facecolor="tab:red",
         alpha=0.35, edgecolor="tab:red"))
-    pad = 2 * scenario.safety_radius
-    ax.set_xlim(outline[:, 0].min() - pad, outline[:, 0].max() + pad)
-    ax.set_ylim(outline[:, 1].min() - pad, outline[:, 1].max() + pad)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"{Path(scenario.source).name}: {tube.n_quads} quadrangles, "
-                 f"{scenario.n_agents} agents (r_s = {scenario.safety_radius:g} m)", fontsize=10)
-    ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,491 @@
+"""``vtube-plan MAP.yaml --start X Y --goal X Y --agents N ...``: plan a connected quadrangle
+tube through an occupancy map and write a scenario that ``vtube-batch`` and ``vtube-launch``
+run as it is.
+
+Room: pure maths (numpy, scipy; no ROS). The steps, each a function below:
+
+1. ``clearance_map``: every free cell's distance to the nearest blocked cell or the map's
+   edge, made conservative by a cell's diagonal (so the value holds for every point of the
+   cell, against every point of the blocked cell).
+2. ``shortest_path``: Dijkstra (``scipy.sparse.csgraph``) on the 8-connected grid of cells
+   whose clearance is at least the half-width the tube needs (``r_a``), with a step cost of
+   ``1 + NARROW_PENALTY r_a / clearance``, so the path keeps to the middle of open space.
+   Without a path, ``bottleneck`` finds the widest route's narrowest point, and the error
+   says where it is and how wide, against ``2 r_a``.
+3. ``simplify``: as few straight segments as keep the path's room: a segment is kept while
+   each of its points keeps ``KEEP`` of the clearance of the path point it stands for (and
+   ``r_a``), and no point of the path in between is narrower than ``KEEP`` times the
+   segment's ends: so a door (a bottleneck between wide spaces) ends a segment.
+4. ``build_tube``: one section per waypoint (perpendicular at the ends, on the bisector at
+   turns), each first as wide as the clearance at its waypoint, then narrowed
+   (``NARROWING``) while a quadrangle of it is not convex or overlaps a blocked cell
+   (``quad_is_free``: no blocked cell centre within half a cell diagonal of it). So
+   quadrangles are trapezoids, wide in rooms and narrow at doors. Where Theorem 2 (iii)
+   has no margin (a sharp turn raises the revised safety radius), ``_refine`` adds the
+   path's midpoints as waypoints there, and the tube is built again.
+5. ``place_agents``: the start line passes through the start and the finishing line through
+   the goal; N agents stand on a grid ``SPACING`` times ``2 r_s`` apart just ahead of the
+   start line, in the first quadrangle.
+
+The result is checked as any scenario is (``scenario_from_dict``: the tube, Assumption 1)
+and against Theorem 2 (iii) (``Tube.check_clearance``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from vtube_analysis.occupancy import MapError, OccupancyMap, read_map
+from vtube_msgs_py.scenario import Scenario, ScenarioError, scenario_from_dict
+from vtube_msgs_py.tube import Tube, TubeError
+
+#: Extra cost per metre at the needed clearance (relative to a metre in open space).
+NARROW_PENALTY = 2.0
+#: A simplified segment keeps at least this fraction of the path's clearance.
+KEEP = 0.7
+#: Start grid spacing, in units of 2 r_s (the paper's simulation: 1.05).
+SPACING = 1.25
+#: Rounds of adding waypoints where Theorem 2 (iii) has no margin.
+MAX_REFINE = 8
+#: Sections are narrowed by this factor while a quadrangle is not convex.
+NARROWING = 0.85
+
+
+class PlanError(ValueError):
+    """Planning failed; the message says what, where and by how much."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned tube and its scenario.
+
+    Attributes:
+        scenario: The scenario as a dict (what ``--out`` writes).
+        path: ``(K, 2)`` the grid path, world [m].
+        waypoints: ``(S, 2)`` the simplified path (one per section) [m].
+        half_widths: ``(S,)`` [m].
+        length: Path length from the first section to the goal [m].
+        seconds: Planning time [s].
+    """
+
+    scenario: dict
+    path: np.ndarray
+    waypoints: np.ndarray
+    half_widths: np.ndarray
+    length: float
+    seconds: float
+
+
+def clearance_map(occ: OccupancyMap) -> np.ndarray:
+    """``(rows, cols)`` [m]: for every free cell, a distance from any of its points to the
+    nearest blocked cell or the map's edge (0 on blocked cells)."""
+    free = np.pad(~occ.blocked, 1, constant_values=False)
+    d = ndimage.distance_transform_edt(free)[1:-1, 1:-1] * occ.resolution
+    return np.maximum(d - math.sqrt(2.0) * occ.resolution, 0.0) * ~occ.blocked
+
+
+def _grid_graph(ok: np.ndarray, cost: np.ndarray):
+    """The 8-connected graph of ``ok`` cells; an edge costs its length [cells] times the
+    mean of its two cells' costs."""
+    rows, cols = ok.shape
+    index = np.arange(rows * cols).reshape(rows, cols)
+    src, dst, w = [], [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r1, c0, c1 = rows - dr, max(0, -dc), cols - max(0, dc)
+        a = (slice(0, r1), slice(c0, c1))
+        b = (slice(dr, r1 + dr), slice(c0 + dc, c1 + dc))
+        both = ok[a] & ok[b]
+        src.append(index[a][both])
+        dst.append(index[b][both])
+        w.append(math.hypot(dr, dc) * 0.5 * (cost[a][both] + cost[b][both]))
+    src, dst, w = np.concatenate(src), np.concatenate(dst), np.concatenate(w)
+    n = rows * cols
+    return coo_matrix((w, (src, dst)), shape=(n, n)).tocsr()
+
+
+def shortest_path(ok: np.ndarray, clearance: np.ndarray, need: float, start, goal):
+    """Cells ``(K, 2)`` (row, col) from ``start`` to ``goal`` over ``ok`` cells, or None."""
+    cost = 1.0 + NARROW_PENALTY * need / np.maximum(clearance, need)
+    graph = _grid_graph(ok, cost)
+    cols = ok.shape[1]
+    s, g = start[0] * cols + start[1], goal[0] * cols + goal[1]
+    dist, pred = dijkstra(graph, directed=False, indices=s, return_predecessors=True)
+    if not np.isfinite(dist[g]):
+        return None
+    cells = [g]
+    while cells[-1] != s:
+        cells.append(pred[cells[-1]])
+    cells = np.array(cells[::-1])
+    return np.stack([cells // cols, cells % cols], axis=1)
+
+
+def bottleneck(clearance: np.ndarray, start, goal) -> float:
+    """The largest clearance ``c`` such that start and goal are joined by cells of clearance
+    at least ``c`` (0 if they are not joined at all)."""
+    values = np.unique(clearance[clearance > 0])
+    lo, hi = -1, len(values) - 1
+    while lo < hi:  # largest index whose threshold joins them
+        mid = (lo + hi + 1) // 2
+        labels, _ = ndimage.label(clearance >= values[mid], structure=np.ones((3, 3)))
+        if labels[tuple(start)] and labels[tuple(start)] == labels[tuple(goal)]:
+            lo = mid
+        else:
+            hi = mid - 1
+    return float(values[lo]) if lo >= 0 else 0.0
+
+
+def _cells_to_world(occ: OccupancyMap, cells: np.ndarray) -> np.ndarray:
+    local = (cells[:, ::-1] + 0.5) * occ.resolution
+    return occ.to_world(local)
+
+
+def segment_clearance(occ: OccupancyMap, clearance: np.ndarray, a, b) -> float:
+    """A clearance that holds at every point of the segment ``a b`` [m]."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * occ.resolution))) + 1)
+    points = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+    rows, cols = occ.cell_of(points)
+    inside = occ.on_map(points)
+    if not inside.all():
+        return 0.0
+    # Between samples a point is within a quarter cell of one.
+    return max(float(clearance[rows, cols].min()) - 0.25 * occ.resolution, 0.0)
+
+
+def simplify(occ: OccupancyMap, clearance: np.ndarray, path: np.ndarray,
+             need: float) -> list[int]:
+    """Indices into ``path`` of the waypoints: from each, the farthest point whose segment
+    keeps ``KEEP`` of the path's clearance in between (and at least ``need``)."""
+    cells = occ.cell_of(path)
+    along = clearance[cells[0], cells[1]]
+    keep = [0]
+    i = 0
+    while i < len(path) - 1:
+        best = i + 1
+        lo, hi = i + 1, len(path) - 1
+        # Longest reach by doubling then bisection on the (nearly monotone) acceptability.
+        j = i + 1
+        step = 1
+        while j <= hi and _reach_ok(occ, clearance, path, along, i, j, need):
+            best, j, step = j, min(hi, j + step), step * 2
+            if best == hi:
+                break
+        lo, hi2 = best, min(j, hi)
+        while lo < hi2:
+            mid = (lo + hi2 + 1) // 2
+            if _reach_ok(occ, clearance, path, along, i, mid, need):
+                lo = mid
+            else:
+                hi2 = mid - 1
+        best = max(best, lo)
+        keep.append(best)
+        i = best
+    return keep
+
+
+def _reach_ok(occ, clearance, path, along, i, j, need) -> bool:
+    narrowest = float(along[i:j + 1].min())
+    if narrowest < KEEP * min(along[i], along[j]):
+        return False  # a bottleneck inside: it ends a segment
+    if segment_clearance(occ, clearance, path[i], path[j]) < need:
+        return False
+    # Room kept locally: each point of the chord against the path point it stands for.
+    k = np.linspace(i, j, max(2, (j - i) // 2 + 1)).round().astype(int)
+    chord = path[i] + (path[j] - path[i]) * ((k - i) / max(j - i, 1))[:, None]
+    rows, cols = occ.cell_of(chord)
+    return bool((clearance[rows, cols] >= KEEP * along[k] - occ.resolution).all())
+
+
+def _unit(v):
+    return v / np.linalg.norm(v)
+
+
+def build_tube(occ: OccupancyMap, clearance: np.ndarray, points: np.ndarray, need: float):
+    """Section headings and half-widths [rad, m] for waypoints ``(S, 2)``."""
+    d = np.array([_unit(points[k + 1] - points[k]) for k in range(len(points) - 1)])
+    headings = np.empty(len(points))
+    headings[0] = math.atan2(d[0, 1], d[0, 0])
+    headings[-1] = math.atan2(d[-1, 1], d[-1, 0])
+    for k in range(1, len(points) - 1):
+        b = d[k - 1] + d[k]
+        if np.linalg.norm(b) < 1e-6:
+            raise PlanError(f"the path turns back on itself at ({points[k][0]:.2f}, "
+                            f"{points[k][1]:.2f})")
+        headings[k] = math.atan2(b[1], b[0])
+    rows, cols = occ.cell_of(points)
+    widths = clearance[rows, cols].copy()
+    for _ in range(400):
+        left, right = _corners(points, headings, widths)
+        bad = [q for q in range(len(points) - 1)
+               if not _convex(np.array([right[q], right[q + 1], left[q + 1], left[q]]))
+               or not quad_is_free(occ, np.array([right[q], right[q + 1], left[q + 1],
+                                                  left[q]]))]
+        if not bad:
+            return headings, widths
+        stuck = [q for q in bad if (widths[q:q + 2] <= need).all()]
+        for q in bad:
+            widths[q:q + 2] = np.maximum(widths[q:q + 2] * NARROWING, need)
+        if stuck:
+            k = stuck[0]
+            raise PlanError(f"cannot fit a quadrangle of half-width r_a = {need:g} m at "
+                            f"({points[k][0]:.2f}, {points[k][1]:.2f}) without touching an "
+                            f"obstacle or folding at a turn")
+    raise PlanError("cannot make every quadrangle convex and free of obstacles")
+
+
+def quad_is_free(occ: OccupancyMap, quad: np.ndarray) -> bool:
+    """Whether no blocked cell (nor the map's outside) overlaps the convex quadrangle
+    ``(4, 2)`` [m] (counter-clockwise): every cell whose centre lies within half a cell
+    diagonal of it is checked, a superset of the cells it overlaps."""
+    local = occ.to_local(quad) / occ.resolution
+    pad = math.sqrt(0.5)
+    lo = np.floor(local.min(axis=0) - pad).astype(int)
+    hi = np.ceil(local.max(axis=0) + pad).astype(int)
+    if lo.min() < 0 or hi[0] > occ.shape[1] or hi[1] > occ.shape[0]:
+        return False
+    xs, ys = np.meshgrid(np.arange(lo[0], hi[0]) + 0.5, np.arange(lo[1], hi[1]) + 0.5)
+    centres = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    edges = np.roll(local, -1, axis=0) - local
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    outside = ((centres[:, None, :] - local[None]) * normals[None]).sum(axis=2).max(axis=1)
+    near = outside <= pad
+    cells = occ.blocked[lo[1]:hi[1], lo[0]:hi[0]].ravel()
+    return not (cells & near).any()
+
+
+def _convex(quad: np.ndarray) -> bool:
+    e = np.roll(quad, -1, axis=0) - quad
+    cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+    return bool((cross > 1e-9).all())
+
+
+def _corners(points, headings, widths):
+    n = np.stack([-np.sin(headings), np.cos(headings)], axis=1)
+    return points + widths[:, None] * n, points - widths[:, None] * n
+
+
+def place_agents(start, heading: float, widths: tuple[float, float], length: float, n: int,
+                 r_s: float) -> np.ndarray:
+    """``(n, 2)`` [m]: rows across the tube ``SPACING * 2 r_s`` apart, the first ``1.2 r_s``
+    ahead of the start line through ``start``, all in the first quadrangle: ``length`` long,
+    its half-width going from ``widths[0]`` to ``widths[1]`` [m] (as the two sections'
+    widths across the first straight); each row as wide as the quadrangle allows there.
+    The front row first."""
+    s = SPACING * 2.0 * r_s
+    t = np.array([math.cos(heading), math.sin(heading)])
+    across = np.array([-t[1], t[0]])
+    out, depth = [], 1.2 * r_s
+    while len(out) < n:
+        if depth + r_s > length:
+            raise PlanError(f"{n} agents do not fit in the first quadrangle ({length:.2f} m "
+                            f"long, {2 * min(widths):.2f} to {2 * max(widths):.2f} m wide, "
+                            f"{len(out)} placed): move --start, or fly fewer agents")
+        lam = (depth + r_s) / length  # the narrower end of the row's footprint
+        half = min(widths[0] + (widths[1] - widths[0]) * lam, widths[0] + (widths[1] - widths[
+            0]) * max(0.0, (depth - r_s) / length)) - 1.2 * r_s
+        if half >= 0:
+            cols = min(n - len(out), int(math.floor(2.0 * half / s)) + 1)
+            for c in range(cols):
+                out.append(np.asarray(start) + depth * t + (c - 0.5 * (cols - 1)) * s * across)
+        depth += s
+    return np.array(out[::-1])
+
+
+def _check_point(occ: OccupancyMap, clearance, what: str, point, need: float):
+    x, y = point
+    if not occ.on_map(np.array([point]))[0]:
+        w, h = occ.extent()
+        raise PlanError(f"{what}: ({x:g}, {y:g}) is off the map ({w:g} m x {h:g} m from "
+                        f"origin ({occ.origin[0]:g}, {occ.origin[1]:g}))")
+    r, c = occ.cell_of(np.array([point]))
+    if occ.blocked[r[0], c[0]]:
+        raise PlanError(f"{what}: ({x:g}, {y:g}) is in an obstacle or unknown space")
+    if clearance[r[0], c[0]] < need:
+        raise PlanError(f"{what}: ({x:g}, {y:g}) is {clearance[r[0], c[0]]:.2f} m from an "
+                        f"obstacle; the tube needs r_a = {need:g} m on each side")
+    return int(r[0]), int(c[0])
+
+
+def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
+         avoidance_radius: float, max_speed: float, frame_id: str = "map") -> Plan:
+    """Plan a tube from ``start`` to ``goal`` [m] for ``n_agents`` agents.
+
+    Raises:
+        PlanError: start or goal off the map, blocked or too close to an obstacle; no path;
+            a passage narrower than ``2 r_a`` (where, and how wide); a tube that fails the
+            project's checks.
+    """
+    t0 = time.perf_counter()
+    if not (0 < safety_radius < avoidance_radius):
+        raise PlanError(f"--safety-radius and --avoidance-radius: need 0 < r_s < r_a, got "
+                        f"{safety_radius:g} and {avoidance_radius:g}")
+    if n_agents < 1 or not max_speed > 0:
+        raise PlanError(f"--agents must be >= 1 and --max-speed > 0, got {n_agents} and "
+                        f"{max_speed:g}")
+    need = avoidance_radius
+    clearance = clearance_map(occ)
+    s_cell = _check_point(occ, clearance, "--start", start, need)
+    g_cell = _check_point(occ, clearance, "--goal", goal, need)
+    ok = clearance >= need
+    cells = shortest_path(ok, clearance, need, s_cell, g_cell)
+    if cells is None:
+        width = bottleneck(clearance, s_cell, g_cell)
+        if width == 0.0:
+            raise PlanError(f"no path from the start ({start[0]:g}, {start[1]:g}) to the "
+                            f"goal ({goal[0]:g}, {goal[1]:g}) through free space")
+        where = _narrowest(occ, clearance, width, s_cell, g_cell)
+        raise PlanError(f"the narrowest passage on the way, at ({where[0]:.2f}, "
+                        f"{where[1]:.2f}), is {2 * width:.2f} m wide (clear of obstacles); "
+                        f"the tube needs 2 r_a = {2 * need:g} m")
+    path = _cells_to_world(occ, cells)
+    path[0], path[-1] = start, goal
+    keep = simplify(occ, clearance, path, need)
+    for _ in range(MAX_REFINE):
+        points = path[keep]
+        headings, widths = build_tube(occ, clearance, points, need)
+        left, right = _corners(points, headings, widths)
+        short = [c.quadrangle for c in Tube(left, right).clearance(safety_radius)
+                 if c.margin <= 0]
+        if not short:
+            break
+        keep = _refine(keep, short)
+    length0 = float(np.linalg.norm(points[1] - points[0]))
+    turn = abs(math.remainder(headings[1] - headings[0], 2 * math.pi))
+    positions = place_agents(points[0], headings[0], (widths[0], widths[1] * math.cos(turn)),
+                             length0, n_agents, safety_radius)
+    length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+    scenario = {
+        "tube": {"frame_id": frame_id, "left": _rounded(left), "right": _rounded(right)},
+        "agents": {"safety_radius": float(safety_radius),
+                   "avoidance_radius": float(avoidance_radius),
+                   "max_speed": float(max_speed), "positions": _rounded(positions)},
+        "sim": {"duration": float(math.ceil(3.0 * length / max_speed + 30.0))},
+    }
+    _validate(scenario)
+    return Plan(scenario, path, points, widths, length, time.perf_counter() - t0)
+
+
+def _refine(keep: list[int], quadrangles: list[int]) -> list[int]:
+    """Waypoint indices with the path's midpoint added to each segment around the given
+    quadrangles (1-based): a finer chord of the path turns less at each section, which
+    lowers the revised safety radius Theorem 2 (iii) asks for."""
+    segments = {k for q in quadrangles for k in (q - 2, q - 1, q) if 0 <= k < len(keep) - 1}
+    out = []
+    for k, index in enumerate(keep[:-1]):
+        out.append(index)
+        if k in segments and keep[k + 1] - index > 1:
+            out.append((index + keep[k + 1]) // 2)
+    return [*out, keep[-1]]
+
+
+def _narrowest(occ, clearance, width, s_cell, g_cell):
+    ok = clearance >= width
+    cells = shortest_path(ok, clearance, max(width, 1e-9), s_cell, g_cell)
+    along = clearance[cells[:, 0], cells[:, 1]]
+    return _cells_to_world(occ, cells[[int(np.argmin(along))]])[0]
+
+
+def _rounded(points) -> list:
+    return [[round(float(x), 6) for x in p] for p in points]
+
+
+def _validate(scenario: dict) -> Scenario:
+    try:
+        checked = scenario_from_dict(scenario, "<planned>")
+        checked.tube.check_clearance(checked.safety_radius, checked.avoidance_radius)
+    except (ScenarioError, TubeError) as exc:
+        raise PlanError(f"the planned tube fails the project's checks: {exc}") from None
+    return checked
+
+
+def draw(path: Path, occ: OccupancyMap, result: Plan) -> None:
+    """The map, the grid path, the tube with its trapezoids, the start grid and the goal."""
+    from matplotlib.figure import Figure
+    from matplotlib.transforms import Affine2D
+
+    from vtube_analysis.tube_check import draw_tube
+
+    scenario = scenario_from_dict(result.scenario, "<planned>")
+    w, h = occ.extent()
+    fig = Figure(figsize=(10, max(3.0, 10 * h / w) + 0.8))
+    ax = fig.add_subplot()
+    image = ax.imshow(np.where(occ.blocked, 0.25, 1.0), cmap="gray", vmin=0, vmax=1,
+                      origin="lower", extent=(0, w, 0, h), interpolation="nearest")
+    image.set_transform(Affine2D().rotate(occ.origin[2]).translate(*occ.origin[:2])
+                        + ax.transData)
+    draw_tube(ax, scenario)
+    ax.plot(*result.path.T, color="tab:green", lw=0.8, label="grid path")
+    ax.plot(*result.waypoints.T, "o-", color="tab:purple", ms=3, lw=1.0, label="waypoints")
+    goal = result.waypoints[-1]
+    ax.plot(*goal, "*", color="tab:red", ms=12, label="goal")
+    corners = occ.to_world(np.array([[0, 0], [w, 0], [w, h], [0, h]]))
+    ax.set_xlim(corners[:, 0].min(), corners[:, 0].max())
+    ax.set_ylim(corners[:, 1].min(), corners[:, 1].max())
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{Path(occ.source).name}: {scenario.tube.n_quads} quadrangles, "
+                 f"{scenario.n_agents} agents, path {result.length:.1f} m", fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="vtube-plan", description=__doc__.split("\n")[0])
+    parser.add_argument("map", type=Path, help="map_server YAML file")
+    parser.add_argument("--start", type=float, nargs=2, required=True, metavar=("X", "Y"))
+    parser.add_argument("--goal", type=float, nargs=2, required=True, metavar=("X", "Y"))
+    parser.add_argument("--agents", type=int, required=True)
+    parser.add_argument("--safety-radius", type=float, required=True, help="r_s [m]")
+    parser.add_argument("--avoidance-radius", type=float, required=True, help="r_a [m]")
+    parser.add_argument("--max-speed", type=float, required=True, help="v_m [m/s]")
+    parser.add_argument("--frame-id", default="map", help="the tube's frame (default map)")
+    parser.add_argument("--out", type=Path, help="scenario file to write (default: stdout)")
+    parser.add_argument("--png", type=Path, help="figure to write")
+    args = parser.parse_args(argv)
+    try:
+        occ = read_map(args.map)
+        result = plan(occ, args.start, args.goal, args.agents, args.safety_radius,
+                      args.avoidance_radius, args.max_speed, args.frame_id)
+    except (MapError, PlanError) as exc:
+        print(f"vtube-plan: error: {exc}", file=sys.stderr)
+        return 2
+    text = (f"# vtube-plan {args.map} --start {args.start[0]:g} {args.start[1]:g} --goal "
+            f"{args.goal[0]:g} {args.goal[1]:g} --agents {args.agents} --safety-radius "
+            f"{args.safety_radius:g} --avoidance-radius {args.avoidance_radius:g} "
+            f"--max-speed {args.max_speed:g}\n"
+            + yaml.safe_dump(result.scenario, sort_keys=False, default_flow_style=None))
+    try:
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(text)
+        else:
+            sys.stdout.write(text)
+        if args.png:
+            args.png.parent.mkdir(parents=True, exist_ok=True)
+            draw(args.png, occ, result)
+    except OSError as exc:
+        print(f"vtube-plan: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
+    n_quads = len(result.waypoints) - 1
+    print(f"vtube-plan: {n_quads} quadrangles, path {result.length:.2f} m, half-widths "
+          f"{result.half_widths.min():.2f}..{result.half_widths.max():.2f} m, planned in "
+          f"{result.seconds:.2f} s" + (f" -> {args.out}" if args.out else ""), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

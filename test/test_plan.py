@@ -1,0 +1,243 @@
+"""vtube-plan: maps the tests draw (rooms and doors, a slalom, a passage too narrow, an
+offset and a rotated origin, negate, trinary unknowns), an independent check that no
+quadrangle touches a blocked cell, and planned scenarios flown in the batch simulator,
+judged from the bag."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from judge import judge_bag
+from PIL import Image
+
+from vtube_analysis.occupancy import read_map, write_map
+from vtube_analysis.planner import PlanError, plan
+from vtube_msgs_py.scenario import load_scenario
+from vtube_sim.batch import simulate
+
+RES = 0.05
+PLAN = [sys.executable, "-m", "vtube_analysis.planner"]
+RADII = ["--agents", "6", "--safety-radius", "0.2", "--avoidance-radius", "0.4",
+         "--max-speed", "0.5"]
+
+
+def _room(width=20.0, height=10.0):
+    """Rows top first (as in the image), walls around."""
+    b = np.zeros((int(round(height / RES)), int(round(width / RES))), bool)
+    b[:2], b[-2:], b[:, :2], b[:, -2:] = True, True, True, True
+    return b
+
+
+def _box(b, x0, x1, y0, y1, value=True):
+    """Set the cells of world box [x0, x1] x [y0, y1] (origin 0) in a top-first image."""
+    h = b.shape[0]
+    b[h - int(round(y1 / RES)):h - int(round(y0 / RES)), int(round(x0 / RES)):
+      int(round(x1 / RES))] = value
+
+
+def rooms(door=2.4):
+    """Two rooms joined by a door in the wall at x = 10, a block in the first room."""
+    b = _room()
+    _box(b, 9.8, 10.2, 0, 10)
+    _box(b, 9.8, 10.2, 6.0, 6.0 + door, False)
+    _box(b, 4, 6, 2, 6)
+    return b
+
+
+def slalom():
+    """Blocks from alternate walls: the path weaves."""
+    b = _room(24.0, 8.0)
+    for k, x in enumerate((5.0, 10.0, 15.0)):
+        if k % 2:
+            _box(b, x, x + 1.0, 3.2, 8)
+        else:
+            _box(b, x, x + 1.0, 0, 4.8)
+    return b
+
+
+def blocked_cells(map_yaml):
+    """The map's blocked cells, read here from the files by map_server's rule (not by the
+    planner's reader): ``(rows, cols)`` with row 0 at the origin, and the header."""
+    meta = yaml.safe_load(map_yaml.read_text())
+    pixels = np.asarray(Image.open(map_yaml.parent / meta["image"]), float)
+    occ = pixels / 255 if meta["negate"] else (255 - pixels) / 255
+    return np.flipud(~(occ < meta["free_thresh"])), meta
+
+
+def touches_blocked(scenario_file, map_yaml) -> list:
+    """Quadrangles of the planned tube that overlap a blocked cell (or leave the map):
+    separating-axis test of each quadrangle against every blocked cell square."""
+    blocked, meta = blocked_cells(map_yaml)
+    res, (ox, oy, yaw) = meta["resolution"], meta["origin"]
+    tube = yaml.safe_load(scenario_file.read_text())["tube"]
+    left, right = np.array(tube["left"]), np.array(tube["right"])
+    c, s = math.cos(yaw), math.sin(yaw)
+    to_local = np.array([[c, s], [-s, c]])
+    rows, cols = np.nonzero(blocked)
+    centres = np.stack([(cols + 0.5) * res, (rows + 0.5) * res], axis=1)
+    square = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * res / 2
+    bad = []
+    for q in range(len(left) - 1):
+        quad = (np.array([right[q], right[q + 1], left[q + 1], left[q]]) - [ox, oy]) \
+            @ to_local.T
+        w, h = blocked.shape[1] * res, blocked.shape[0] * res
+        if quad.min() < 0 or quad[:, 0].max() > w or quad[:, 1].max() > h:
+            bad.append(q + 1)
+            continue
+        edges = np.roll(quad, -1, axis=0) - quad
+        axes = [np.array([1.0, 0.0]), np.array([0.0, 1.0])]
+        axes += [np.array([-e[1], e[0]]) / np.linalg.norm(e) for e in edges]
+        overlap = np.ones(len(centres), bool)
+        for a in axes:
+            qp = quad @ a
+            cp = centres @ a
+            sp = square @ a
+            overlap &= (cp + sp.max() > qp.min() + 1e-9) & (cp + sp.min() < qp.max() - 1e-9)
+        if overlap.any():
+            bad.append(q + 1)
+    return bad
+
+
+def _plan_cli(map_yaml, start, goal, out, *extra):
+    return subprocess.run([*PLAN, str(map_yaml), "--start", *map(str, start), "--goal",
+                           *map(str, goal), *RADII, "--out", str(out), *extra],
+                          capture_output=True, text=True, timeout=300)
+
+
+def _fly(scenario_file, tmp_path):
+    scenario = load_scenario(scenario_file)
+    simulate(scenario, tmp_path / "run", dt=0.005, progress=False)
+    traj, passed, min_pair, min_boundary = judge_bag(tmp_path / "run" / "bag")
+    return scenario, passed, min_pair, min_boundary
+
+
+@pytest.mark.parametrize("name, image, start, goal", [
+    ("rooms", rooms(), (1.5, 5.0), (18.0, 5.0)),
+    ("slalom", slalom(), (1.5, 6.0), (22.0, 2.0)),
+])
+def test_a_planned_tube_is_free_and_flown_safely(tmp_path, name, image, start, goal):
+    map_yaml = write_map(tmp_path / f"{name}.yaml", image, RES)
+    out = tmp_path / f"{name}_scenario.yaml"
+    res = _plan_cli(map_yaml, start, goal, out, "--png", str(tmp_path / f"{name}.png"))
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+    assert touches_blocked(out, map_yaml) == []
+    scenario, passed, min_pair, min_boundary = _fly(out, tmp_path)
+    tube = scenario.tube
+    # The finishing line passes through the goal; the first quadrangle holds every agent.
+    t_n = tube.forward_normals[-1]
+    assert abs(t_n @ (np.array(goal) - tube.left[-1])) < 1e-6
+    assert (tube.locate(scenario.positions) == 1).all()
+    assert passed.all()
+    assert min_pair > 2 * scenario.safety_radius
+    assert min_boundary > scenario.safety_radius
+    if name == "slalom":
+        assert tube.n_quads >= 4  # it must weave round three blocks
+
+
+def test_a_passage_too_narrow_is_refused_with_where_and_how_wide(tmp_path):
+    map_yaml = write_map(tmp_path / "narrow.yaml", rooms(door=0.6), RES)
+    res = _plan_cli(map_yaml, (1.5, 5.0), (18.0, 5.0), tmp_path / "s.yaml")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    line = res.stderr.strip()
+    assert len(line.splitlines()) == 1 and line.startswith("vtube-plan: error: the narrowest")
+    where = line.split("at (")[1].split(")")[0]
+    x, y = (float(v) for v in where.split(","))
+    assert abs(x - 10.0) < 0.5 and 6.0 <= y <= 6.6, "at the door"
+    width = float(line.split("is ")[1].split(" m wide")[0])
+    assert 0.3 < width < 0.6  # the door's 0.6 m, less the conservative cell margins
+    assert "needs 2 r_a = 0.8 m" in line
+    assert not (tmp_path / "s.yaml").exists()
+
+
+def test_the_origin_offsets_and_rotates_the_plan(tmp_path):
+    base = read_map(write_map(tmp_path / "a.yaml", rooms(), RES))
+    args = (6, 0.2, 0.4, 0.5)
+    ref = plan(base, (1.5, 5.0), (18.0, 5.0), *args)
+    yaw = 0.5
+    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    origin = np.array([-12.5, 7.0])
+    moved_yaml = write_map(tmp_path / "b.yaml", rooms(), RES, origin=(*origin, yaw))
+    moved = plan(read_map(moved_yaml), rot @ [1.5, 5.0] + origin, rot @ [18.0, 5.0] + origin,
+                 *args)
+    for side in ("left", "right"):
+        np.testing.assert_allclose(np.array(moved.scenario["tube"][side]),
+                                   np.array(ref.scenario["tube"][side]) @ rot.T + origin,
+                                   atol=1e-5)
+    out = tmp_path / "moved.yaml"
+    out.write_text(yaml.safe_dump(moved.scenario))
+    assert touches_blocked(out, moved_yaml) == []
+
+
+def test_negate_reads_the_inverted_image_the_same(tmp_path):
+    plain = read_map(write_map(tmp_path / "a.yaml", rooms(), RES))
+    inverted = read_map(write_map(tmp_path / "b.yaml", rooms(), RES, negate=True))
+    assert plain.blocked.sum() > 1000
+    np.testing.assert_array_equal(plain.blocked, inverted.blocked)
+    pixels = np.asarray(Image.open(tmp_path / "b.pgm"))
+    assert pixels[0, 0] == 255 and pixels[50, 50] == 1  # really inverted on disk
+
+
+def test_unknown_cells_are_never_flown_through(tmp_path):
+    """A gap in the wall that is unknown (grey), not free: the tube goes round by the door,
+    though the unknown gap is shorter."""
+    image = rooms()
+    unknown = np.zeros_like(image)
+    _box(unknown, 9.8, 10.2, 3.0, 5.5)
+    _box(image, 9.8, 10.2, 3.0, 5.5, False)
+    map_yaml = write_map(tmp_path / "u.yaml", image, RES, unknown=unknown)
+    occ = read_map(map_yaml)
+    assert occ.blocked[int(4.0 / RES), int(10.0 / RES)], "grey 205 is unknown: blocked"
+    out = tmp_path / "s.yaml"
+    res = _plan_cli(map_yaml, (7.0, 1.0), (13.0, 1.0), out)
+    assert res.returncode == 0, res.stderr
+    assert touches_blocked(out, map_yaml) == []
+    waypoints = np.array(yaml.safe_load(out.read_text())["tube"]["left"])
+    assert waypoints[:, 1].max() > 6.0, "through the door, above the unknown gap"
+
+
+@pytest.mark.parametrize("start, goal, message", [
+    ((25.0, 5.0), (18.0, 5.0), "--start: (25, 5) is off the map (20 m x 10 m from origin (0, 0))"),
+    ((5.0, 4.0), (18.0, 5.0), "--start: (5, 4) is in an obstacle or unknown space"),
+    ((1.5, 5.0), (18.0, 9.7), "--goal: (18, 9.7) is 0.18 m from an obstacle; the tube needs "
+                              "r_a = 0.4 m on each side"),
+])
+def test_bad_start_and_goal(tmp_path, start, goal, message):
+    # The goal is 0.2 m from the top wall; the planner's clearance is conservative by up to
+    # a cell's half-diagonal (0.035 m) and the cell centre's offset, hence 0.18.
+    map_yaml = write_map(tmp_path / "m.yaml", rooms(), RES)
+    res = _plan_cli(map_yaml, start, goal, tmp_path / "s.yaml")
+    assert res.returncode == 2
+    assert res.stderr.strip() == f"vtube-plan: error: {message}"
+
+
+def test_a_closed_wall_means_no_path(tmp_path):
+    image = rooms()
+    _box(image, 9.8, 10.2, 0, 10)
+    map_yaml = write_map(tmp_path / "m.yaml", image, RES)
+    with pytest.raises(PlanError, match=r"^no path from the start \(1.5, 5\) to the goal"):
+        plan(read_map(map_yaml), (1.5, 5.0), (18.0, 5.0), 6, 0.2, 0.4, 0.5)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.pop("resolution"), "missing key 'resolution'"),
+    (lambda d: d.update(negate=2), "negate: must be 0 or 1, got 2"),
+    (lambda d: d.update(mode="raw"), "mode: must be one of trinary, scale, got 'raw'"),
+    (lambda d: d.update(origin=[0, 0]), "origin: must be [x, y, yaw], got [0, 0]"),
+    (lambda d: d.update(image="missing.pgm"), "does not exist"),
+    (lambda d: d.update(free_thresh=0.9), "free_thresh (0.9) must be below occupied_thresh"),
+    (lambda d: d.update(resolution=-0.05), "resolution: must be a number in (0, 1000]"),
+])
+def test_a_malformed_map_is_a_one_line_error(tmp_path, edit, message):
+    map_yaml = write_map(tmp_path / "m.yaml", rooms(), RES)
+    data = yaml.safe_load(map_yaml.read_text())
+    edit(data)
+    map_yaml.write_text(yaml.safe_dump(data))
+    res = _plan_cli(map_yaml, (1.5, 5.0), (18.0, 5.0), tmp_path / "s.yaml")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"vtube-plan: error: {map_yaml}: ")
+    assert message in lines[0]
