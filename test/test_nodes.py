@@ -470,3 +470,104 @@ def test_vtube_ctl_go_status_and_errors(tmp_path):
         for p in (agent, server):
             p.send_signal(signal.SIGINT)
             p.wait(timeout=30)
+
+
+@pytest.mark.parametrize("offset, words", [(3.0, "in the future"), (-2.0, "old on arrival")])
+def test_an_agent_with_a_clock_offset_says_so_and_flies_on(harness, offset, words):
+    """Stamps set on another host with its clock 3 s ahead (or 2 s behind): the agent times
+    poses by their arrival with latency_bound, keeps flying, and reports the offset."""
+    harness.add(make_agent(latency_bound=0.02, pose_timeout=0.5))
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+
+    def skewed_pose():
+        ns = time.time_ns() + int(offset * 1e9)
+        harness.pose_pub.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world",
+                                                         1.0, 0.0))
+        return harness.cmds and harness.last_cmd()[0] > 0.99
+    assert harness.wait_for(skewed_pose, timeout=10.0), "not misjudged as stale"
+    assert harness.wait_for(lambda: skewed_pose() and any(
+        words in s.message and "clocks not synchronised" in s.message
+        and s.level == b"\x01" for s in harness.diags), timeout=5.0)
+
+
+def _grid(blocked_rows_origin_first, resolution=0.1, origin=(0.0, 0.0), frame="map"):
+    from nav_msgs.msg import OccupancyGrid
+
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame
+    msg.info.resolution = resolution
+    msg.info.height, msg.info.width = blocked_rows_origin_first.shape
+    msg.info.origin.position.x, msg.info.origin.position.y = origin
+    msg.info.origin.orientation.w = 1.0
+    msg.data = np.where(blocked_rows_origin_first, 100, 0).astype(np.int8).ravel().tolist()
+    return msg
+
+
+def _walled(width=120, height=60, door=None):
+    """A 12 m x 6 m room at 0.1 m with walls; with ``door`` (its width in cells), a wall
+    across x = 6 m with a door at y 2..2 + door."""
+    b = np.zeros((height, width), bool)
+    b[:2], b[-2:], b[:, :2], b[:, -2:] = True, True, True, True
+    if door is not None:
+        b[:, 59:61] = True
+        b[20:20 + door, 59:61] = False
+    return b
+
+
+def test_the_tube_server_plans_on_a_map_topic(harness):
+    from vtube_msgs_py.qos import MAP_QOS
+
+    map_pub = harness.node.create_publisher(type(_grid(_walled())), "/map", MAP_QOS)
+    blocked = _walled(door=30)
+    map_pub.publish(_grid(blocked))
+    harness.add(TubeServer(parameter_overrides=[
+        Parameter("map_topic", value="/map"), Parameter("plan_start", value=[1.5, 4.5]),
+        Parameter("plan_goal", value=[10.5, 1.5]), Parameter("safety_radius", value=0.2),
+        Parameter("avoidance_radius", value=0.4)]))
+    got = []
+    harness.node.create_subscription(PolygonStamped, TUBE_TOPIC, lambda m: got.append(m),
+                                     qos.TUBE_QOS)
+    assert harness.wait_for(lambda: got, timeout=30.0)
+    tube = polygon_to_tube(got[-1])
+    assert tube.frame_id == "map" and tube.n_quads >= 2
+    t_n = tube.forward_normals[-1]
+    assert abs(t_n @ (np.array([10.5, 1.5]) - tube.left[-1])) < 1e-6
+    # Every point of every quadrangle (sampled every 2.5 cm) is on a free cell.
+    for q in range(1, tube.n_quads + 1):
+        quad = tube.quadrangle(q)
+        lo, hi = quad.min(axis=0), quad.max(axis=0)
+        xs, ys = np.meshgrid(np.arange(lo[0], hi[0], 0.025), np.arange(lo[1], hi[1], 0.025))
+        pts = np.stack([xs.ravel(), ys.ravel()], axis=1)
+        edges = np.roll(quad, -1, axis=0) - quad  # inside: left of every edge (CCW)
+        rel = pts[:, None, :] - quad[None]
+        cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
+        pts = pts[(cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)]
+        assert len(pts) > 100
+        assert not blocked[(pts[:, 1] / 0.1).astype(int), (pts[:, 0] / 0.1).astype(int)].any()
+    # A map with the door too narrow: no tube, and the reason on /diagnostics.
+    harness.diags.clear()
+    errors = []
+    harness.node.create_subscription(
+        DiagnosticArray, DIAGNOSTICS_TOPIC, lambda m: errors.extend(
+            s.message for s in m.status if s.name.startswith("vtube_tube_server")), 10)
+    map_pub.publish(_grid(_walled(door=6)))
+    assert harness.wait_for(lambda: any("narrowest passage" in e for e in errors), timeout=10)
+    assert polygon_to_tube(got[-1]) == tube, "the previous tube is kept"
+
+
+@pytest.mark.parametrize("params, message", [
+    ([], "parameter tube_file: give either tube_file or map_topic"),
+    (["map_topic:=/map"], "parameter safety_radius: map planning needs the agents' radii"),
+    (["map_topic:=/map", "safety_radius:=0.2", "avoidance_radius:=0.4",
+      "plan_start:=[1.0, 2.0]", "plan_goal:=[1.0, 2.0]"],
+     "parameter plan_goal: must differ from plan_start, got [1.0, 2.0]"),
+    (["map_topic:=/map", "safety_radius:=0.2", "avoidance_radius:=0.4",
+      "plan_start:=[1.0, 2.0, 3.0]"], "parameter plan_start: must be [x, y] in metres"),
+])
+def test_the_tube_server_wants_a_file_or_a_map_with_radii(params, message):
+    args = [x for p in params for x in ("-p", p)]
+    res = subprocess.run([sys.executable, "-m", "vtube_tube_server.node", "--ros-args", *args],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0]

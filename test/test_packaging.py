@@ -28,12 +28,12 @@ THIRD_PARTY = {
 }
 #: ROS packages: in package.xml only (pip cannot install them; requirements.txt does).
 ROS = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "std_srvs",
-       "geometry_msgs", "diagnostic_msgs", "visualization_msgs"}
+       "geometry_msgs", "diagnostic_msgs", "visualization_msgs", "nav_msgs"}
 #: Which packages may import which (the layers: imports only point down).
 MAY_IMPORT = {
     "vtube_msgs_py": set(),
     "vtube_agent": {"vtube_msgs_py"},
-    "vtube_tube_server": {"vtube_msgs_py"},
+    "vtube_tube_server": {"vtube_msgs_py", "vtube_analysis"},
     "vtube_analysis": {"vtube_msgs_py"},
     "vtube_baselines": {"vtube_msgs_py", "vtube_agent"},
     "vtube_sim": {"vtube_msgs_py", "vtube_agent", "vtube_analysis"},

@@ -318,26 +318,47 @@ def _check_point(occ: OccupancyMap, clearance, what: str, point, need: float):
     return int(r[0]), int(c[0])
 
 
-def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
-         avoidance_radius: float, max_speed: float, frame_id: str = "map") -> Plan:
-    """Plan a tube from ``start`` to ``goal`` [m] for ``n_agents`` agents.
+@dataclass(frozen=True)
+class PlannedTube:
+    """A tube through a map, before any agent is placed in it.
+
+    Attributes:
+        path: ``(K, 2)`` the grid path [m].
+        waypoints: ``(S, 2)`` the simplified path, one per section [m].
+        headings: ``(S,)`` the sections' headings [rad].
+        half_widths: ``(S,)`` [m].
+        left, right: ``(S, 2)`` the tube's vertices [m].
+    """
+
+    path: np.ndarray
+    waypoints: np.ndarray
+    headings: np.ndarray
+    half_widths: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+    @property
+    def length(self) -> float:
+        """Length of the simplified path [m]."""
+        return float(np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1).sum())
+
+
+def plan_tube(occ: OccupancyMap, start, goal, safety_radius: float,
+              avoidance_radius: float, where=("--start", "--goal")) -> PlannedTube:
+    """Plan a tube from ``start`` to ``goal`` [m] for agents of radii ``r_s``, ``r_a``
+    (steps 1 to 4); ``where`` names the start and goal in errors.
 
     Raises:
         PlanError: start or goal off the map, blocked or too close to an obstacle; no path;
-            a passage narrower than ``2 r_a`` (where, and how wide); a tube that fails the
-            project's checks.
+            a passage narrower than ``2 r_a`` (where, and how wide).
     """
-    t0 = time.perf_counter()
     if not (0 < safety_radius < avoidance_radius):
-        raise PlanError(f"--safety-radius and --avoidance-radius: need 0 < r_s < r_a, got "
-                        f"{safety_radius:g} and {avoidance_radius:g}")
-    if n_agents < 1 or not max_speed > 0:
-        raise PlanError(f"--agents must be >= 1 and --max-speed > 0, got {n_agents} and "
-                        f"{max_speed:g}")
+        raise PlanError(f"the radii: need 0 < r_s < r_a, got r_s = {safety_radius:g} m and "
+                        f"r_a = {avoidance_radius:g} m")
     need = avoidance_radius
     clearance = clearance_map(occ)
-    s_cell = _check_point(occ, clearance, "--start", start, need)
-    g_cell = _check_point(occ, clearance, "--goal", goal, need)
+    s_cell = _check_point(occ, clearance, where[0], start, need)
+    g_cell = _check_point(occ, clearance, where[1], goal, need)
     ok = clearance >= need
     cells = shortest_path(ok, clearance, need, s_cell, g_cell)
     if cells is None:
@@ -345,9 +366,9 @@ def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
         if width == 0.0:
             raise PlanError(f"no path from the start ({start[0]:g}, {start[1]:g}) to the "
                             f"goal ({goal[0]:g}, {goal[1]:g}) through free space")
-        where = _narrowest(occ, clearance, width, s_cell, g_cell)
-        raise PlanError(f"the narrowest passage on the way, at ({where[0]:.2f}, "
-                        f"{where[1]:.2f}), is {2 * width:.2f} m wide (clear of obstacles); "
+        spot = _narrowest(occ, clearance, width, s_cell, g_cell)
+        raise PlanError(f"the narrowest passage on the way, at ({spot[0]:.2f}, "
+                        f"{spot[1]:.2f}), is {2 * width:.2f} m wide (clear of obstacles); "
                         f"the tube needs 2 r_a = {2 * need:g} m")
     path = _cells_to_world(occ, cells)
     path[0], path[-1] = start, goal
@@ -361,20 +382,37 @@ def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
         if not short:
             break
         keep = _refine(keep, short)
+    return PlannedTube(path, points, headings, widths, left, right)
+
+
+def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
+         avoidance_radius: float, max_speed: float, frame_id: str = "map") -> Plan:
+    """Plan a tube from ``start`` to ``goal`` [m] and place ``n_agents`` agents in it.
+
+    Raises:
+        PlanError: as :func:`plan_tube`; too many agents for the first quadrangle; a tube
+            that fails the project's checks.
+    """
+    t0 = time.perf_counter()
+    if n_agents < 1 or not max_speed > 0:
+        raise PlanError(f"--agents must be >= 1 and --max-speed > 0, got {n_agents} and "
+                        f"{max_speed:g}")
+    tube = plan_tube(occ, start, goal, safety_radius, avoidance_radius)
+    points, headings, widths = tube.waypoints, tube.headings, tube.half_widths
     length0 = float(np.linalg.norm(points[1] - points[0]))
     turn = abs(math.remainder(headings[1] - headings[0], 2 * math.pi))
     positions = place_agents(points[0], headings[0], (widths[0], widths[1] * math.cos(turn)),
                              length0, n_agents, safety_radius)
-    length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
     scenario = {
-        "tube": {"frame_id": frame_id, "left": _rounded(left), "right": _rounded(right)},
+        "tube": {"frame_id": frame_id, "left": _rounded(tube.left),
+                 "right": _rounded(tube.right)},
         "agents": {"safety_radius": float(safety_radius),
                    "avoidance_radius": float(avoidance_radius),
                    "max_speed": float(max_speed), "positions": _rounded(positions)},
-        "sim": {"duration": float(math.ceil(3.0 * length / max_speed + 30.0))},
+        "sim": {"duration": float(math.ceil(3.0 * tube.length / max_speed + 30.0))},
     }
     _validate(scenario)
-    return Plan(scenario, path, points, widths, length, time.perf_counter() - t0)
+    return Plan(scenario, tube.path, points, widths, tube.length, time.perf_counter() - t0)
 
 
 def _refine(keep: list[int], quadrangles: list[int]) -> list[int]:

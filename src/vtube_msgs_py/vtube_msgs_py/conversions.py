@@ -182,3 +182,30 @@ def diagnostics(stamp: Time, name: str, hardware_id: str, level: int, message: s
                               message=message,
                               values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
     return DiagnosticArray(header=Header(stamp=stamp), status=[status])
+
+
+# ------------------------------------------------------------------------------- maps
+
+#: Occupancy values (0..100) below this are free: map_server's default free_thresh, 0.196.
+FREE_BELOW = 20
+
+
+def occupancy_grid_to_arrays(msg) -> tuple[np.ndarray, float, tuple[float, float, float],
+                                           str]:
+    """A ``nav_msgs/OccupancyGrid`` as ``(blocked (height, width) bool with row 0 at the
+    origin, resolution [m], origin (x, y, yaw) [m, rad], frame_id)``. Unknown (-1) and
+    anything not below ``FREE_BELOW`` are blocked.
+
+    Raises:
+        ValueError: a grid whose data does not match its width and height.
+    """
+    info = msg.info
+    data = np.asarray(msg.data, dtype=np.int16)
+    if data.size != info.width * info.height or info.width < 2 or info.height < 2:
+        raise ValueError(f"occupancy grid: {data.size} cells for {info.width} x "
+                         f"{info.height}")
+    blocked = ~((data >= 0) & (data < FREE_BELOW))
+    origin = (float(info.origin.position.x), float(info.origin.position.y),
+              quaternion_to_yaw(info.origin.orientation))
+    return (blocked.reshape(info.height, info.width), float(info.resolution), origin,
+            msg.header.frame_id)

@@ -68,3 +68,11 @@ HEARTBEAT_QOS = QoSProfile(
     reliability=ReliabilityPolicy.BEST_EFFORT,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+#: An occupancy grid to plan on: as nav2's map_server publishes ``/map`` (reliable,
+#: transient local, depth 1), so a late planner still gets it.
+MAP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

@@ -111,6 +111,12 @@ def _checked(section: str, f: dataclasses.Field, value):
         if not isinstance(value, (bool, np.bool_)):
             raise ValueError(f"{where}: must be true or false, got {value!r}")
         return bool(value)
+    if kind is tuple and f.default and all(isinstance(x, float) for x in f.default):
+        if not isinstance(value, (list, tuple)) or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in value):
+            raise ValueError(f"{where}: must be a list of numbers, got {value!r}")
+        return tuple(float(x) for x in value)
     if kind is tuple:
         if not isinstance(value, (list, tuple)) or not all(isinstance(x, str) for x in value):
             raise ValueError(f"{where}: must be a list of strings, got {value!r}")
@@ -178,7 +184,7 @@ def table(cls, prefix: str = "") -> str:
         elif isinstance(f.default, bool):
             default = "true" if f.default else "false"
         elif isinstance(f.default, tuple):
-            default = "[" + ", ".join(f.default) + "]"
+            default = "[" + ", ".join(map(str, f.default)) + "]"
         else:
             default = str(f.default) or '""'
         lines.append(f"| `{prefix}{f.name}` | {cell(default)} | {meta['unit']} | "

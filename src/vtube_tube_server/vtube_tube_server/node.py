@@ -7,6 +7,12 @@ reason and keeps the previous tube. Holds the swarm command: every request on
 ``/vtube/command_request`` (``go`` | ``hold``, from ``vtube-ctl``) is republished latched on
 ``/vtube/command``, so that an agent that starts late gets the last one (a command line tool
 that exits cannot keep a latched sample). Reports on ``/diagnostics`` at 1 Hz.
+
+With ``map_topic`` set (e.g. ``/map`` from nav2's ``map_server``) it plans the tube instead
+of reading a file: on each ``nav_msgs/OccupancyGrid`` it runs ``vtube-plan``'s planner from
+``plan_start`` to ``plan_goal`` for ``safety_radius`` and ``avoidance_radius`` and publishes
+the result in the map's frame; a map it cannot plan on keeps the previous tube (if any)
+and is reported (ERROR) on ``/diagnostics``. ``~/reload`` plans again on the last map.
 """
 
 from __future__ import annotations
@@ -16,13 +22,21 @@ from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
+from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from vtube_analysis.occupancy import OccupancyMap
+from vtube_analysis.planner import PlanError, plan_tube
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_string, encode_string
-from vtube_msgs_py.conversions import diagnostics, tube_to_markers, tube_to_polygon
+from vtube_msgs_py.conversions import (
+    diagnostics,
+    occupancy_grid_to_arrays,
+    tube_to_markers,
+    tube_to_polygon,
+)
 from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
 from vtube_msgs_py.scenario import ScenarioError, load_tube
 from vtube_msgs_py.settings import Settings, setting
@@ -35,6 +49,7 @@ from vtube_msgs_py.topics import (
     MARKERS_TOPIC,
     TUBE_TOPIC,
 )
+from vtube_msgs_py.tube import Tube, TubeError
 
 
 @dataclass(frozen=True)
@@ -46,13 +61,32 @@ class TubeServerParams(Settings):
                                    "m", 0.0, 100.0)
     avoidance_radius: float = setting(0.0, "r_a for the clearance check with safety_radius",
                                       "m", 0.0, 100.0)
+    map_topic: str = setting("", "plan the tube on this nav_msgs/OccupancyGrid topic (e.g. "
+                                 "/map) instead of reading tube_file")
+    plan_start: tuple = setting((0.0, 0.0), "map planning: [x, y] where the swarm starts, "
+                                            "in the map frame [m]")
+    plan_goal: tuple = setting((0.0, 0.0), "map planning: [x, y] the finishing line passes "
+                                           "through [m]")
 
     def check(self):
-        if not self.tube_file:
-            raise ValueError("parameter tube_file: must name a scenario or tube YAML file")
+        if bool(self.tube_file) == bool(self.map_topic):
+            raise ValueError("parameter tube_file: give either tube_file or map_topic, got "
+                             f"tube_file {self.tube_file!r} and map_topic {self.map_topic!r}")
         if self.safety_radius > 0 and self.avoidance_radius <= self.safety_radius:
             raise ValueError(f"parameter avoidance_radius: {self.avoidance_radius:g} m must be "
                              f"greater than safety_radius {self.safety_radius:g} m")
+        if self.map_topic:
+            if not self.safety_radius > 0:
+                raise ValueError("parameter safety_radius: map planning needs the agents' "
+                                 f"radii, got {self.safety_radius:g}")
+            for name in ("plan_start", "plan_goal"):
+                value = getattr(self, name)
+                if len(value) != 2:
+                    raise ValueError(f"parameter {name}: must be [x, y] in metres, got "
+                                     f"{list(value)}")
+            if tuple(self.plan_start) == tuple(self.plan_goal):
+                raise ValueError(f"parameter plan_goal: must differ from plan_start, got "
+                                 f"{list(self.plan_goal)}")
 
 
 class TubeServer(TickingNode):
@@ -61,7 +95,11 @@ class TubeServer(TickingNode):
     def __init__(self, **kwargs):
         super().__init__("vtube_tube_server", **kwargs)
         self.params = declare_settings(self, TubeServerParams)
-        self.tube = self._load()  # an invalid tube at start-up is fatal
+        self.map = None  # the last OccupancyMap (map planning)
+        self.map_frame = ""
+        self.last_refusal = ""
+        # An invalid tube file at start-up is fatal; a map arrives later, or never.
+        self.tube = None if self.params.map_topic else self._load()
         self.tube_pub = self.create_publisher(PolygonStamped, TUBE_TOPIC, qos.TUBE_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, qos.MARKERS_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
@@ -71,16 +109,46 @@ class TubeServer(TickingNode):
         self.command = None
         self.subscribe(String, COMMAND_REQUEST_TOPIC, self._on_command_request,
                        qos.COMMAND_REQUEST_QOS, raw=True)
-        self.last_refusal = ""
         self.reloads = 0
-        self._publish()
+        if self.tube is not None:
+            self._publish()
+        else:
+            self.create_subscription(OccupancyGrid, self.params.map_topic, self._on_map,
+                                     qos.MAP_QOS)
         self.every(1.0, self._publish_diagnostics)
 
     def _load(self):
+        if self.params.map_topic:
+            return self._plan()
         tube = load_tube(self.params.tube_file)
         if self.params.safety_radius > 0:
             tube.check_clearance(self.params.safety_radius, self.params.avoidance_radius)
         return tube
+
+    def _plan(self) -> Tube:
+        if self.map is None:
+            raise ValueError(f"no map received on {self.params.map_topic} yet")
+        p = self.params
+        planned = plan_tube(self.map, p.plan_start, p.plan_goal, p.safety_radius,
+                            p.avoidance_radius, where=("plan_start", "plan_goal"))
+        tube = Tube(planned.left, planned.right, self.map_frame)
+        tube.check_clearance(p.safety_radius, p.avoidance_radius)
+        return tube
+
+    def _on_map(self, msg) -> None:
+        try:
+            blocked, resolution, origin, frame_id = occupancy_grid_to_arrays(msg)
+            self.map = OccupancyMap(blocked, resolution, origin, self.params.map_topic)
+            self.map_frame = frame_id or "map"
+            self.tube = self._plan()
+        except (PlanError, TubeError, ValueError) as exc:
+            self.last_refusal = f"cannot plan on the map from {self.params.map_topic}: {exc}"
+            self.get_logger().error(self.last_refusal)
+            return
+        self.last_refusal = ""
+        self.get_logger().info(f"planned {self.tube.n_quads} quadrangles on "
+                               f"{self.params.map_topic}")
+        self._publish()
 
     def _publish(self) -> None:
         stamp = self.get_clock().now().to_msg()
@@ -100,7 +168,7 @@ class TubeServer(TickingNode):
         self._publish()
         response.success = True
         response.message = f"published {self.tube.n_quads} quadrangles from " \
-                           f"{self.params.tube_file}"
+                           f"{self.params.tube_file or self.params.map_topic}"
         return response
 
     def _on_command_request(self, data: bytes) -> None:
@@ -116,13 +184,18 @@ class TubeServer(TickingNode):
         self.command_pub.publish(encode_string(command))
 
     def _publish_diagnostics(self, now: float) -> None:
-        if self.last_refusal:
+        if self.tube is None and self.last_refusal:
+            level, message = 2, self.last_refusal
+        elif self.tube is None:
+            level, message = 1, f"waiting for a map on {self.params.map_topic}"
+        elif self.last_refusal:
             level, message = 1, f"last reload refused: {self.last_refusal}"
         else:
             level, message = 0, "publishing the tube"
         self.diag_pub.publish(diagnostics(
             self.get_clock().now().to_msg(), "vtube_tube_server", "tube", level, message,
-            {"quadrangles": self.tube.n_quads, "frame_id": self.tube.frame_id,
+            {"quadrangles": self.tube.n_quads if self.tube else 0,
+             "frame_id": self.tube.frame_id if self.tube else "",
              "reloads": self.reloads, "swarm_command": self.command or "none"}))
 
 
