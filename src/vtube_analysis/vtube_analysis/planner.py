@@ -166,32 +166,35 @@ def segment_clearance(occ: OccupancyMap, clearance: np.ndarray, a, b) -> float:
 def simplify(occ: OccupancyMap, clearance: np.ndarray, path: np.ndarray,
              need: float) -> list[int]:
     """Indices into ``path`` of the waypoints: from each, the farthest point whose segment
-    keeps ``KEEP`` of the path's clearance in between (and at least ``need``)."""
+    keeps the path's room (``_reach_ok``)."""
     cells = occ.cell_of(path)
     along = clearance[cells[0], cells[1]]
-    keep = [0]
-    i = 0
-    while i < len(path) - 1:
-        best = i + 1
-        lo, hi = i + 1, len(path) - 1
-        # Longest reach by doubling then bisection on the (nearly monotone) acceptability.
-        j = i + 1
-        step = 1
-        while j <= hi and _reach_ok(occ, clearance, path, along, i, j, need):
-            best, j, step = j, min(hi, j + step), step * 2
-            if best == hi:
-                break
-        lo, hi2 = best, min(j, hi)
-        while lo < hi2:
-            mid = (lo + hi2 + 1) // 2
-            if _reach_ok(occ, clearance, path, along, i, mid, need):
-                lo = mid
-            else:
-                hi2 = mid - 1
-        best = max(best, lo)
-        keep.append(best)
-        i = best
+    keep, last = [0], len(path) - 1
+    while keep[-1] < last:
+        i = keep[-1]
+        keep.append(_farthest(lambda j, i=i: _reach_ok(occ, clearance, path, along, i, j,
+                                                       need), i, last))
     return keep
+
+
+def _farthest(ok, i: int, last: int) -> int:
+    """The largest ``j`` in ``(i, last]`` with ``ok(j)``, by doubling then bisection (``ok``
+    is nearly monotone in ``j``); ``i + 1`` if there is none."""
+    best, j, step = i + 1, i + 1, 1
+    while ok(j):
+        best = j
+        if j == last:
+            return last
+        step *= 2
+        j = min(last, i + step)
+    lo, hi = best, j - 1  # ok(best), or best = i + 1; not ok(j)
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
 
 
 def _reach_ok(occ, clearance, path, along, i, j, need) -> bool:
