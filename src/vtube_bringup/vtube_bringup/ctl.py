@@ -146,9 +146,9 @@ def _run(args, node: Ctl, executor, stop) -> int:
               f"subscribes to {COMMAND_REQUEST_TOPIC} within {args.timeout:g} s)",
               file=sys.stderr)
         return 1
-    # Sent again until confirmed: the relay can be seen (its subscription discovered) before
-    # it has matched this publisher, and a volatile request sent in that gap is lost; across
-    # hosts that gap is seconds. Repeating a command is harmless.
+    # Sent again until confirmed: across hosts the relay is seen (its subscription
+    # discovered) seconds before it has matched this publisher, and the first request was
+    # seen not to arrive within the timeout. Repeating a command is harmless.
     request = encode_string(command)
     node.request_pub.publish(request)
     node.every(REQUEST_PERIOD, lambda now: node.request_pub.publish(request))
