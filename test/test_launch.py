@@ -228,16 +228,27 @@ def test_launch_overrides_are_checked(tmp_path, item, message):
     assert not (tmp_path / "x").exists()
 
 
+def _free_udp_port() -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("0.0.0.0", 0))
+        return s.getsockname()[1]
+
+
 def test_no_autostart_waits_for_the_operators_go(tmp_path):
-    out = tmp_path / "run"
+    """--no-autostart, through a discovery server (--discovery-server): every process
+    discovers through the server the launcher starts, and the vtube-ctl line it prints
+    carries the variables the operator needs."""
+    out, port = tmp_path / "run", _free_udp_port()
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
-                             "--no-autostart"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                             "--no-autostart", "--discovery-server", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = ""
         while "vtube-ctl go" not in line:
             line = proc.stderr.readline()
             assert line, "the launcher ended before printing the vtube-ctl line"
+        assert f"ROS_DISCOVERY_SERVER=127.0.0.1:{port}" in line
         env_part = line.split("vtube-ctl")[0].split()
         env = dict(os.environ, **dict(item.split("=", 1) for item in env_part))
         ctl = [sys.executable, "-m", "vtube_bringup.ctl"]
@@ -259,6 +270,7 @@ def test_no_autostart_waits_for_the_operators_go(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
+    assert "serving discovery" in (out / "logs" / "discovery_server.log").read_text()
     traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
     assert traj.go is not None and traj.go > 2.0
     # The go is timed by the recorder's receive clock, which may log it a few ms after the
@@ -266,42 +278,6 @@ def test_no_autostart_waits_for_the_operators_go(tmp_path):
     for n in traj.names:
         before = traj.positions[n][traj.times[n] < traj.go - 0.05]
         assert len(before) > 100 and np.ptp(before, axis=0).max() == 0.0, n
-    assert passed.all()
-    assert min_pair > 2 * LAB.safety_radius and min_boundary > LAB.safety_radius
-
-
-def _free_udp_port() -> int:
-    import socket
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("0.0.0.0", 0))
-        return s.getsockname()[1]
-
-
-def test_a_run_through_a_discovery_server(tmp_path):
-    """--discovery-server: every process discovers through the server the launcher starts,
-    and the vtube-ctl line it prints carries the variable the operator needs."""
-    out, port = tmp_path / "run", _free_udp_port()
-    proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
-                             "--no-autostart", "--discovery-server", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        line = ""
-        while "vtube-ctl go" not in line:
-            line = proc.stderr.readline()
-            assert line, "the launcher ended before printing the vtube-ctl line"
-        assert f"ROS_DISCOVERY_SERVER=127.0.0.1:{port}" in line
-        env_part = line.split("vtube-ctl")[0].split()
-        env = dict(os.environ, **dict(item.split("=", 1) for item in env_part))
-        ctl = [sys.executable, "-m", "vtube_bringup.ctl", "go", "--timeout", "60"]
-        res = subprocess.run(ctl, env=env, capture_output=True, text=True, timeout=120)
-        assert res.returncode == 0, res.stderr
-        _, err = proc.communicate(timeout=180)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
-    assert "serving discovery" in (out / "logs" / "discovery_server.log").read_text()
-    traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
     assert passed.all()
     assert min_pair > 2 * LAB.safety_radius and min_boundary > LAB.safety_radius
 
