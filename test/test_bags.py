@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from judge import judge_bag
+from rosbags.highlevel import AnyReader
 
 from vtube_analysis.bag import BagWriter, is_complete, qos_metadata, read_trajectories, recover
 from vtube_msgs_py import cdr
@@ -95,14 +96,13 @@ def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
         while ": go" not in line:  # the launcher says go once everyone is ready
             line = proc.stderr.readline()
             assert line, "the launcher ended before go"
-        go = time.monotonic()
         time.sleep(8.0)
         recorder = next(int(p) for p in os.listdir("/proc") if p.isdigit()
                         and "vtube_bringup.recorder" in Path(f"/proc/{p}/cmdline").read_bytes()
                         .decode(errors="replace") and str(out) in Path(
                             f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
         os.kill(recorder, signal.SIGKILL)
-        killed = time.monotonic() - go
+        killed_ns = time.time_ns()
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -111,8 +111,13 @@ def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
     assert (out / "bag" / "bag.mcap").stat().st_size > 0
     traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
     assert traj.recovered is not None and traj.source == "ground truth"
-    recorded = max(traj.times[n][-1] for n in traj.names) - traj.go
-    assert recorded > killed - 1.5, "at most about a second (one flush) is lost"
+    # What is lost: from the last message on disk (its log time is the recorder's receive
+    # time, wall clock) to the kill.
+    note = recover(out / "bag", tmp_path / "recovered")
+    with AnyReader([tmp_path / "recovered"]) as reader:
+        last_ns = reader.end_time
+    assert note.messages > 0 and traj.go is not None
+    assert (killed_ns - last_ns) * 1e-9 < 1.5, "at most about a second (one flush) is lost"
     assert min_pair > 2 * LAB.safety_radius and min_boundary > LAB.safety_radius
 
 

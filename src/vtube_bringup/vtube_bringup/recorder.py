@@ -166,6 +166,9 @@ class Recorder(TickingNode):
                 self._record(topic, types[0])
 
     def destroy_node(self):
+        # What the middleware has received is recorded: the last moments of a run may still
+        # wait in the queues of a loaded machine when the recorder is told to stop.
+        self.take_all()
         self._guarded(self.bag.close if self.bag is not None else lambda: None)
         self.bag = None
         return super().destroy_node()
