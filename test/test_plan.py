@@ -241,3 +241,10 @@ def test_a_malformed_map_is_a_one_line_error(tmp_path, edit, message):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"vtube-plan: error: {map_yaml}: ")
     assert message in lines[0]
+
+
+def test_radii_that_do_not_fit_the_law_are_refused(tmp_path):
+    occ = read_map(write_map(tmp_path / "m.yaml", rooms(), RES))
+    with pytest.raises(PlanError, match=r"^safety radius 0.5 m and avoidance radius 0.4 m: "
+                                        r"need 0 < r_s < r_a$"):
+        plan(occ, (1.5, 5.0), (18.0, 5.0), 6, 0.5, 0.4, 0.5)

@@ -356,8 +356,8 @@ def plan_tube(occ: OccupancyMap, start, goal, safety_radius: float,
             a passage narrower than ``2 r_a`` (where, and how wide).
     """
     if not (0 < safety_radius < avoidance_radius):
-        raise PlanError(f"the radii: need 0 < r_s < r_a, got r_s = {safety_radius:g} m and "
-                        f"r_a = {avoidance_radius:g} m")
+        raise PlanError(f"safety radius {safety_radius:g} m and avoidance radius "
+                        f"{avoidance_radius:g} m: need 0 < r_s < r_a")
     need = avoidance_radius
     clearance = clearance_map(occ)
     s_cell = _check_point(occ, clearance, where[0], start, need)
