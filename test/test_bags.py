@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from judge import judge_bag
+from procs import children
 from rosbags.highlevel import AnyReader
 
 from vtube_analysis.bag import BagWriter, is_complete, qos_metadata, read_trajectories, recover
@@ -97,10 +98,8 @@ def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
             line = proc.stderr.readline()
             assert line, "the launcher ended before go"
         time.sleep(8.0)
-        recorder = next(int(p) for p in os.listdir("/proc") if p.isdigit()
-                        and "vtube_bringup.recorder" in Path(f"/proc/{p}/cmdline").read_bytes()
-                        .decode(errors="replace") and str(out) in Path(
-                            f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
+        recorder = next(pid for pid, cmd in children(proc.pid)
+                        if "vtube_bringup.recorder" in cmd)
         os.kill(recorder, signal.SIGKILL)
         killed_ns = time.time_ns()
         _, err = proc.communicate(timeout=120)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from judge import judge_bag
+from procs import children
 
 from vtube_analysis.bag import read_trajectories
 from vtube_bringup.environment import pick_domain_id, ros_environment
@@ -21,23 +22,6 @@ from vtube_msgs_py.scenario import load_scenario
 
 LAB = load_scenario("config/paper_lab.yaml")
 LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
-
-
-def _children(pid):
-    """Direct children of a process: (pid, command line)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == pid:
-            found.append((int(entry.name), cmd))
-    return found
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +78,7 @@ def test_killed_agent_the_others_go_on_and_the_sim_holds_it(tmp_path):
         victim = None
         deadline = time.monotonic() + 60
         while victim is None and time.monotonic() < deadline:
-            victim = next((pid for pid, cmd in _children(proc.pid)
+            victim = next((pid for pid, cmd in children(proc.pid)
                            if "vtube_agent.node" in cmd and "__node:=agent_2" in cmd), None)
             time.sleep(0.2)
         assert victim is not None
@@ -118,7 +102,7 @@ def test_killed_agent_the_others_go_on_and_the_sim_holds_it(tmp_path):
     assert len(after) > 100
     assert np.ptp(after, axis=0).max() < 1e-9, "the sim holds a silent agent still"
     assert np.linalg.norm(before[-1] - before[0]) > 0.5, "it had been flying"
-    assert _children(proc.pid) == []
+    assert children(proc.pid) == []
 
 
 def test_ctrl_c_stops_everything_and_keeps_a_complete_bag(tmp_path):
@@ -126,7 +110,7 @@ def test_ctrl_c_stops_everything_and_keeps_a_complete_bag(tmp_path):
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(10.0)
-    kids = [pid for pid, _ in _children(proc.pid)]
+    kids = [pid for pid, _ in children(proc.pid)]
     assert len(kids) == 3 + LAB.n_agents
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)

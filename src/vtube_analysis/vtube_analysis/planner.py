@@ -456,7 +456,7 @@ def draw(path: Path, occ: OccupancyMap, result: Plan) -> None:
     from matplotlib.figure import Figure
     from matplotlib.transforms import Affine2D
 
-    from vtube_analysis.tube_check import draw_tube
+    from vtube_analysis.tube_check import draw_tube, save_map_figure
 
     scenario = scenario_from_dict(result.scenario, "<planned>")
     w, h = occ.extent()
@@ -474,14 +474,8 @@ def draw(path: Path, occ: OccupancyMap, result: Plan) -> None:
     corners = occ.to_world(np.array([[0, 0], [w, 0], [w, h], [0, h]]))
     ax.set_xlim(corners[:, 0].min(), corners[:, 0].max())
     ax.set_ylim(corners[:, 1].min(), corners[:, 1].max())
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"{Path(occ.source).name}: {scenario.tube.n_quads} quadrangles, "
-                 f"{scenario.n_agents} agents, path {result.length:.1f} m", fontsize=10)
-    ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_map_figure(fig, ax, path, f"{Path(occ.source).name}: {scenario.tube.n_quads} "
+                    f"quadrangles, {scenario.n_agents} agents, path {result.length:.1f} m")
 
 
 def main(argv=None) -> int:

@@ -56,11 +56,17 @@ def plot_tube(path: Path, scenario: Scenario) -> None:
     pad = 2 * scenario.safety_radius
     ax.set_xlim(outline[:, 0].min() - pad, outline[:, 0].max() + pad)
     ax.set_ylim(outline[:, 1].min() - pad, outline[:, 1].max() + pad)
+    save_map_figure(fig, ax, path, f"{Path(scenario.source).name}: {scenario.tube.n_quads} "
+                    f"quadrangles, {scenario.n_agents} agents (r_s = "
+                    f"{scenario.safety_radius:g} m)")
+
+
+def save_map_figure(fig, ax, path: Path, title: str) -> None:
+    """Equal axes in metres, the title and legend, then the PNG."""
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{Path(scenario.source).name}: {scenario.tube.n_quads} quadrangles, "
-                 f"{scenario.n_agents} agents (r_s = {scenario.safety_radius:g} m)", fontsize=10)
+    ax.set_title(title, fontsize=10)
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

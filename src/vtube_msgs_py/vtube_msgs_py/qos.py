@@ -69,10 +69,6 @@ HEARTBEAT_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-#: An occupancy grid to plan on: as nav2's map_server publishes ``/map`` (reliable,
-#: transient local, depth 1), so a late planner still gets it.
-MAP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+#: An occupancy grid to plan on: latched, as nav2's map_server publishes ``/map``
+#: (reliable, transient local, depth 1), so a late planner still gets it.
+MAP_QOS = LATCHED_QOS
