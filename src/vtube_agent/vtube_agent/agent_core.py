@@ -39,8 +39,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from vtube_agent.estimation import NeighbourTracker, OwnModel
+from vtube_agent.flight import LAND, Flight
 from vtube_agent.guard import Guard
 from vtube_agent.laws import Law, law_class
+from vtube_agent.parking import PARK_TOLERANCE, REST_SPEED
+from vtube_msgs_py.exit_area import (
+    ExitArea,
+    airspace_distance,
+    boundary_segments,
+    make_exit_area,
+)
 from vtube_msgs_py.settings import AgentSettings
 from vtube_msgs_py.topics import GO, HOLD
 from vtube_msgs_py.tube import Tube, TubeError
@@ -67,11 +75,14 @@ class Step:
         output: What to publish: ``velocity`` (world) or the body-frame, scaled command.
         level: ``OK``, ``WARN`` or ``ERROR``.
         message: Human-readable state.
-        state: One word: ``flying``, ``hovering``, ``arrived``, ``waiting``, ``error``.
+        state: One word: ``flying``, ``hovering``, ``arrived`` (flying on), ``parking``,
+            ``parked``, ``landed``, ``waiting``, ``holding``, ``error``.
         pose_age: Age of the newest believed own pose [s], None without one.
         neighbours: Neighbours used.
         quadrangle: Quadrangle the agent is in (1..N, N+1 after arrival), 0 if unknown.
         guarded: How much the guard took off the law's command [m/s].
+        land: Ask the vehicle to land now (once, when a ``land`` agent has parked).
+        slot: The parking slot ``(2,)`` [m] while parking or parked, else None.
     """
 
     velocity: np.ndarray
@@ -83,6 +94,8 @@ class Step:
     neighbours: int = 0
     quadrangle: int = 0
     guarded: float = 0.0
+    land: bool = False
+    slot: np.ndarray | None = None
 
 
 class AgentCore:
@@ -122,6 +135,10 @@ class AgentCore:
                                                                  "controller")
         self.control_period = float(control_period)
         self.law: Law | None = None
+        self.flight: Flight | None = None
+        self.exit_area: ExitArea | None = None
+        self.exit_missing: str | None = None
+        self.landed = False
         s = self.settings
         self.own = OwnModel(s.response_time, s.jump_threshold, s.jump_confirm,
                             s.command_timeout, s.pose_timeout)
@@ -153,10 +170,11 @@ class AgentCore:
     def tube(self) -> Tube | None:
         return None if self.law is None else self.law.tube
 
-    def set_tube(self, tube: Tube) -> bool:
-        """Use a new tube from now on (a live update), unless the agent's radii do not fit
-        it: then it is refused, the last good tube stays, and :attr:`tube_refusal` says
-        why. Returns whether it was taken."""
+    def set_tube(self, tube: Tube, exit_area: ExitArea | None = None) -> bool:
+        """Use a new tube (and its exit area, or None) from now on (a live update), unless
+        the agent's radii do not fit it: then it is refused, the last good tube stays, and
+        :attr:`tube_refusal` says why. Returns whether it was taken. An agent told to
+        ``park`` or ``land`` waits while it has no exit area."""
         try:
             law = self.law_class(tube, self.safety_radius, self.avoidance_radius,
                                  self.law_settings)
@@ -165,9 +183,15 @@ class AgentCore:
                                  f"{self.safety_radius:g} m, r_a = "
                                  f"{self.avoidance_radius:g} m: {exc}")
             return False
-        self.law, self.tube_refusal = law, None
+        try:
+            flight = Flight(law, exit_area, self.settings.on_arrival)
+            self.exit_missing = None
+        except ValueError as exc:
+            flight = Flight(law, None, "fly_on")
+            self.exit_missing = str(exc)
+        self.law, self.flight, self.exit_area, self.tube_refusal = law, flight, exit_area, None
         self.frame_id = tube.frame_id
-        self.guard = Guard(tube.leg_segments, self.safety_radius)
+        self.guard = Guard(boundary_segments(tube, exit_area), self.safety_radius)
         return True
 
     def on_command(self, command: str, now: float) -> None:
@@ -268,8 +292,15 @@ class AgentCore:
         own = self._own_at(capture)
         if own is None:
             return  # which entry is the agent itself is not known before its own pose
+        reach = self.track_range
+        if self.flight is not None and self.flight.parks:
+            # Whose slot is whose depends on every agent past the finishing line: track
+            # those whatever their distance, and the others within reach.
+            near = np.hypot(*(positions - own).T) <= reach
+            positions = positions[near | self.flight.parking.past_finish(positions)]
+            reach = math.inf
         self.tracker.observe_frame(capture, positions, exclude=own,
-                                   exclude_radius=self.safety_radius, reach=self.track_range)
+                                   exclude_radius=self.safety_radius, reach=reach)
 
     def on_neighbour_pose(self, key: str, position, frame_id: str, age: float,
                           received: float) -> None:
@@ -310,6 +341,10 @@ class AgentCore:
             return self._hover(WARN, "hovering: no tube received yet", "waiting")
         if not self.own.has_pose:
             return self._hover(WARN, "hovering: no own pose received yet", "waiting")
+        if self.landed:
+            return self._hover(OK, "landed in its parking slot", "landed")
+        if self.exit_missing and not self.arrived:
+            return self._hover(WARN, f"waiting: {self.exit_missing}", "waiting")
         if (gated := self._gate(now)) is not None:
             return gated
         s = self.settings
@@ -321,15 +356,18 @@ class AgentCore:
             return self._hover(WARN, f"hovering: own pose is {age:.3f} s old "
                                      f"(pose_timeout {s.pose_timeout:g} s){suspect}",
                                pose_age=age)
-        law, tube = self.law, self.law.tube
+        law, tube, flight = self.law, self.law.tube, self.flight
         own = self.own.estimate(now)
         others = self.tracker.estimates(now)
         eps_0 = getattr(law.settings, "eps_0", 0.0)
         q, violation = tube.locate_with_violation(own.position, eps_0)
         q, violation = int(q[0]), float(violation[0])
         self.arrived = self.arrived or q > tube.n_quads
-        gone = tube.locate(others.position, eps_0) > tube.n_quads if len(others) else \
-            np.zeros(0, bool)
+        if flight.parks:  # arrived agents stay everyone's neighbours
+            gone = np.zeros(len(others), bool)
+        else:
+            gone = tube.locate(others.position, eps_0) > tube.n_quads if len(others) else \
+                np.zeros(0, bool)
         info = {"pose_age": age, "neighbours": int((~gone).sum()), "quadrangle": q}
         if self.own.suspect_since is not None:
             note = (f"own pose suspect for {now - self.own.suspect_since:.2f} s "
@@ -337,7 +375,7 @@ class AgentCore:
                     f"{s.jump_threshold:g} m): flying on the model")
         else:
             note = ""
-        if self.arrived:
+        if self.arrived and not flight.parks:
             t_n = tube.forward_normals[-1]
             past = float(t_n @ (own.position - tube.left[-1]))
             if past >= s.exit_distance:
@@ -347,12 +385,14 @@ class AgentCore:
             return self._flying(velocity, OK, "arrived: leaving the tube along t_c,N",
                                 "arrived", info)
         level, message = OK, f"flying in quadrangle {q}"
-        inside = violation <= 0.0
+        inside = violation <= 0.0 or (self.arrived and bool(
+            self.exit_area.contains(own.position[None])[0]))
         if not inside:
             if tube.in_start_extension(own.position[None])[0]:
                 message = "behind the start line: flying into the tube"
             else:
-                beyond = -float(tube.boundary_distance(own.position[None])[0])
+                beyond = -float(airspace_distance(tube, self.exit_area if self.arrived else
+                                                  None, own.position[None])[0])
                 where = f"outside the tube at ({own.position[0]:.3f}, {own.position[1]:.3f})" \
                         f", {beyond:.3f} m beyond its boundary"
                 if beyond > s.recover_distance:
@@ -361,7 +401,10 @@ class AgentCore:
                 level, message = WARN, f"{where}: flying back in"
         lead = np.vstack([own.lead[None], others.lead[~gone]])
         current = np.vstack([own.position[None], others.position[~gone]])
-        nominal = law.commands(lead, [self.max_speed], rows=1).velocity
+        arrived = np.zeros(len(lead), bool)
+        arrived[0] = self.arrived
+        planned = flight.commands(lead, [self.max_speed], rows=1, arrived=arrived)
+        nominal = planned.velocity
         velocity = nominal[0]
         guarded = 0.0
         if s.guard:
@@ -374,7 +417,30 @@ class AgentCore:
         if note:
             level, message = max(level, WARN), f"{message}; {note}"
         info["guarded"] = guarded
+        slot = int(planned.slot[0])
+        if self.arrived and slot >= 0:
+            return self._parking(velocity, own, slot, level, message, info)
         return self._flying(velocity, level, message, "flying", info)
+
+    def _parking(self, velocity, own, slot: int, level, message, info) -> Step:
+        """Past the finishing line: fly to the slot; parked once near it and at rest; a
+        ``land`` agent then asks its vehicle to land, once, and stays landed."""
+        target = self.flight.parking.slots[slot]
+        off = float(np.hypot(*(own.position - target)))
+        info["slot"] = target.copy()
+        at_rest = float(np.hypot(*own.velocity)) <= REST_SPEED and \
+            float(np.hypot(*velocity)) <= REST_SPEED
+        if off <= PARK_TOLERANCE * self.safety_radius and at_rest:
+            if self.flight.on_arrival == LAND:
+                self.landed = True
+                return self._hover(level, f"landing in slot {slot} at ({target[0]:.2f}, "
+                                          f"{target[1]:.2f})", "landed", land=True, **info)
+            return self._flying(velocity, level, f"parked in slot {slot} at "
+                                f"({target[0]:.2f}, {target[1]:.2f})", "parked", info)
+        message = message.replace(f"flying in quadrangle {info['quadrangle']}",
+                                  f"parking: slot {slot} at ({target[0]:.2f}, "
+                                  f"{target[1]:.2f}), {off:.2f} m away")
+        return self._flying(velocity, level, message, "parking", info)
 
     def _flying(self, velocity, level, message, state, info) -> Step:
         return Step(velocity, self.output(velocity), level, message, state, **info)
@@ -401,13 +467,16 @@ def warm_up(law: str = "modified", law_settings: dict | None = None) -> None:
     cache, on first call: seconds, which must not happen mid-flight). A node calls this
     before it flies; the launcher before it starts the agents, so their cache is filled."""
     tube = Tube([[0.0, 3.0], [20.0, 3.0]], [[0.0, -3.0], [20.0, -3.0]])
-    core = AgentCore("warm_up", 1.0, 0.3, 0.6, AgentSettings(response_time=0.1), law,
-                     law_settings)
-    core.set_tube(tube)
-    for k in range(6):
-        t = 0.01 * k
-        core.on_own_pose([2.0 + 0.01 * k, 0.0], 0.0, tube.frame_id, 0.0, t)
-        core.on_pose_frame([[2.0 + 0.01 * k, 0.0], [2.7, 0.1], [2.0, 0.7]], tube.frame_id,
-                           0.0, t)
-        core.on_neighbour_pose("/warm_up/pose", [3.0, -0.6], tube.frame_id, 0.0, t)
-        core.step(t)
+    area = make_exit_area(tube, [[20.0, 3.0], [20.0, -3.0], [26.0, -3.0], [26.0, 3.0]],
+                          safety_radius=0.3, avoidance_radius=0.6)
+    for x in (2.0, 20.5):  # in the tube, and parking past the finishing line
+        core = AgentCore("warm_up", 1.0, 0.3, 0.6, AgentSettings(response_time=0.1), law,
+                         law_settings)
+        core.set_tube(tube, area)
+        for k in range(6):
+            t = 0.01 * k
+            core.on_own_pose([x + 0.01 * k, 0.0], 0.0, tube.frame_id, 0.0, t)
+            core.on_pose_frame([[x + 0.01 * k, 0.0], [x + 0.7, 0.1], [x, 0.7]],
+                               tube.frame_id, 0.0, t)
+            core.on_neighbour_pose("/warm_up/pose", [x + 1.0, -0.6], tube.frame_id, 0.0, t)
+            core.step(t)

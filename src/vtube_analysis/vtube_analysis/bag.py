@@ -38,10 +38,13 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from vtube_msgs_py.exit_area import ExitArea, make_exit_area
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
+    EXIT_SLOTS_TOPIC,
+    EXIT_TOPIC,
     GO,
     GROUND_TRUTH_TOPIC,
     TUBE_TOPIC,
@@ -151,6 +154,8 @@ class Trajectories:
         go: When the swarm was told ``go`` on ``/vtube/command``, relative to ``t0`` [s]
             (None if the bag has no such command: the agents started on their own).
         recovered: How the bag was recovered, if its writer never closed it (else None).
+        exit_area: The exit area of ``/vtube/exit`` and ``/vtube/exit_slots`` (their
+            first messages), or None (none, or an empty polygon: agents flew on).
     """
 
     tube: Tube
@@ -161,6 +166,7 @@ class Trajectories:
     source: str = "pose topics"
     go: float | None = None
     recovered: str | None = None
+    exit_area: ExitArea | None = None
 
 
 def _stamp_ns(msg, bag_ns: int) -> int:
@@ -190,6 +196,7 @@ def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
     try:
         with AnyReader([path], default_typestore=typestore()) as reader:
             tube = _read_tube(reader, path, tube_topic)
+            exit_area = _read_exit(reader, path, tube)
             go_ns = _read_go(reader)
             truth = _read_ground_truth(reader, path, tube)
             times, positions, source = truth if truth else (*_read_pose_topics(
@@ -201,7 +208,8 @@ def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
         raise BagError(f"{path}: no {POSE_TYPE} topics named /<agent>/pose")
     t0_ns = min(times[n][0] for n in names)
     traj = Trajectories(tube=tube, names=names, t0=t0_ns * 1e-9, source=source,
-                        go=None if go_ns is None else (go_ns - t0_ns) * 1e-9)
+                        go=None if go_ns is None else (go_ns - t0_ns) * 1e-9,
+                        exit_area=exit_area)
     for n in names:
         stamps = np.asarray(times[n], dtype=np.int64)
         order = np.argsort(stamps, kind="stable")
@@ -228,6 +236,24 @@ def _read_tube(reader, path: Path, tube_topic: str) -> Tube:
         except TubeError as exc:
             raise BagError(f"{path}: {tube_topic}: {exc}") from None
     raise BagError(f"{path}: topic {tube_topic!r} has no messages")
+
+
+def _first(reader, topic: str):
+    conns = [c for c in reader.connections if c.topic == topic]
+    for conn, _, raw in _messages(reader, conns):
+        return reader.deserialize(raw, conn.msgtype)
+    return None
+
+
+def _read_exit(reader, path: Path, tube: Tube) -> ExitArea | None:
+    area, slots = _first(reader, EXIT_TOPIC), _first(reader, EXIT_SLOTS_TOPIC)
+    if area is None or not area.polygon.points or slots is None or not slots.poses:
+        return None
+    try:
+        return make_exit_area(tube, [[p.x, p.y] for p in area.polygon.points],
+                              [[p.position.x, p.position.y] for p in slots.poses])
+    except TubeError as exc:
+        raise BagError(f"{path}: {EXIT_TOPIC}: {exc}") from None
 
 
 def _read_go(reader) -> int | None:

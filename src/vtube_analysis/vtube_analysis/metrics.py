@@ -11,6 +11,18 @@ On a common time grid (zero-order hold of each agent's latest pose):
 * ``min_pair_distance``: smallest distance between two agents that have not passed;
 * ``min_boundary_distance``: smallest signed distance of an agent that has not passed to
   the tube's legs (negative outside).
+
+And over the **whole flight**, from the first pose to the last, every agent (before go, in
+the tube, after arrival):
+
+* ``flight_min_pair_distance``: smallest distance between any two agents;
+* ``flight_min_boundary_distance``: smallest signed distance to the airspace's walls (the
+  legs, the start section, the exit area's edges; ``vtube_msgs_py.exit_area``); without an
+  exit area an agent past the finishing line is in open space and not counted;
+* ``rest_time``: from when on every agent stays slower than ``REST_SPEED`` to the end,
+  and, with an exit area, ``parked``: how many end within ``PARK_TOLERANCE r_s`` of a slot,
+  each of its own;
+* with a map, ``min_map_clearance``: the smallest distance to an occupied or unknown cell.
 """
 
 from __future__ import annotations
@@ -20,12 +32,20 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from vtube_msgs_py.exit_area import ExitArea, airspace_distance
 from vtube_msgs_py.tube import Tube
 
 #: Time a run goes on after every agent has passed [s] (batch and live).
 FINISH_MARGIN = 1.0
 #: Grid rate of the metrics [Hz].
 DEFAULT_RATE = 100.0
+#: Slower than this is at rest [m/s] (as ``vtube_agent.parking.REST_SPEED``, which the
+#: analysis does not import: it judges, it does not fly).
+REST_SPEED = 0.05
+#: Parked: within this fraction of r_s of a slot.
+PARK_TOLERANCE = 0.25
+#: Speeds are measured over this window [s].
+SPEED_WINDOW = 0.1
 
 
 def passed(tube: Tube, positions: np.ndarray, eps_0: float = 0.0) -> np.ndarray:
@@ -76,6 +96,10 @@ class RunMetrics:
         pass_times: ``(M,)`` [s], NaN for an agent that never passed.
         min_pair: ``(T,)`` smallest pair distance among agents in the tube [m] (NaN if < 2).
         min_boundary: ``(T,)`` smallest boundary distance among agents in the tube [m].
+        flight_min_pair: ``(T,)`` smallest pair distance among every agent with a pose [m].
+        flight_min_boundary: ``(T,)`` smallest distance to the airspace's walls [m].
+        speeds: ``(T, M)`` [m/s] over ``SPEED_WINDOW`` (NaN without poses).
+        exit_area: The exit area judged against, or None.
     """
 
     names: list
@@ -85,12 +109,17 @@ class RunMetrics:
     pass_times: np.ndarray
     min_pair: np.ndarray
     min_boundary: np.ndarray
+    flight_min_pair: np.ndarray
+    flight_min_boundary: np.ndarray
+    speeds: np.ndarray
+    exit_area: ExitArea | None = None
 
 
 def compute_metrics(tube: Tube, names: list, times: dict, positions: dict,
-                    rate: float = DEFAULT_RATE) -> RunMetrics:
+                    rate: float = DEFAULT_RATE,
+                    exit_area: ExitArea | None = None) -> RunMetrics:
     """Resample trajectories (per agent: times ``(K,)`` [s], positions ``(K, 2)`` [m]) on a
-    grid at ``rate`` [Hz] and compute the metrics."""
+    grid at ``rate`` [Hz] and compute the metrics (``exit_area``: where agents park)."""
     end = max(times[n][-1] for n in names)
     grid = np.arange(0.0, end + 0.5 / rate, 1.0 / rate)
     m = len(names)
@@ -110,12 +139,65 @@ def compute_metrics(tube: Tube, names: list, times: dict, positions: dict,
     min_boundary = np.where(in_tube, boundary, np.inf).min(axis=1)
     min_boundary[~in_tube.any(axis=1)] = np.nan
     min_pair = np.full(grid.size, np.nan)
+    flight_pair = np.full(grid.size, np.nan)
     for k in range(grid.size):
         active = pos[k, in_tube[k]]
         if len(active) >= 2:
             min_pair[k] = min_pair_distance(active)
+        seen = pos[k, valid[k]]
+        if len(seen) >= 2:
+            flight_pair[k] = min_pair_distance(seen)
+    walls = airspace_distance(tube, exit_area, flat).reshape(grid.size, m)
+    walls = np.where(valid & np.isfinite(walls), walls, np.inf).min(axis=1)
+    walls[~np.isfinite(walls)] = np.nan
+    lag = max(1, int(round(SPEED_WINDOW * rate)))
+    speeds = np.full((grid.size, m), np.nan)
+    if grid.size > lag:
+        speeds[lag:] = np.linalg.norm(pos[lag:] - pos[:-lag], axis=2) / (lag / rate)
     return RunMetrics(names=names, grid=grid, positions=pos, in_tube=in_tube,
-                      pass_times=pass_times, min_pair=min_pair, min_boundary=min_boundary)
+                      pass_times=pass_times, min_pair=min_pair, min_boundary=min_boundary,
+                      flight_min_pair=flight_pair, flight_min_boundary=walls, speeds=speeds,
+                      exit_area=exit_area)
+
+
+def rest_time(metrics: RunMetrics) -> float | None:
+    """The grid time from which on every agent stays slower than ``REST_SPEED`` to the end
+    of the run [s], or None (someone still moves at the end)."""
+    moving = ~(metrics.speeds <= REST_SPEED).all(axis=1)
+    if moving[-1:].any() or not metrics.grid.size:
+        return None
+    last = np.flatnonzero(moving)
+    return float(metrics.grid[last[-1] + 1]) if last.size else float(metrics.grid[0])
+
+
+def parked_count(metrics: RunMetrics, safety_radius: float) -> int | None:
+    """How many agents end within ``PARK_TOLERANCE r_s`` of a slot, each its own (None
+    without an exit area)."""
+    if metrics.exit_area is None or not metrics.grid.size:
+        return None
+    end = metrics.positions[-1]
+    slots = metrics.exit_area.slots
+    d = np.linalg.norm(end[:, None] - slots[None], axis=2)
+    near = np.where(np.isfinite(d), d, np.inf) <= PARK_TOLERANCE * safety_radius
+    return int(min(near.any(axis=1).sum(), near.any(axis=0).sum()))
+
+
+def map_clearance(occupancy, metrics: RunMetrics) -> float:
+    """Smallest distance of any agent, at any time, to an occupied or unknown cell of a map
+    (``vtube_analysis.occupancy.OccupancyMap``) or the map's edge [m], by the planner's
+    conservative clearance (a cell's diagonal less than the exact distance); 0 off the
+    map."""
+    from vtube_analysis.planner import clearance_map
+
+    pts = metrics.positions[~np.isnan(metrics.positions[..., 0])]
+    if not len(pts):
+        return float("inf")
+    clearance = clearance_map(occupancy)
+    on = occupancy.on_map(pts)
+    rows, cols = occupancy.cell_of(pts)
+    h, w = clearance.shape
+    value = np.where(on, clearance[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)], 0.0)
+    return float(value.min())
 
 
 def _nanmin(values: np.ndarray):
@@ -145,11 +227,22 @@ def summarize(metrics: RunMetrics, safety_radius: float | None = None,
         "compute_time_per_step": compute_time_per_step,
         "duration": float(metrics.grid[-1]) if metrics.grid.size else 0.0,
     }
+    summary["flight_min_pair_distance"] = _nanmin(metrics.flight_min_pair)
+    summary["flight_min_boundary_distance"] = _nanmin(metrics.flight_min_boundary)
+    rest = rest_time(metrics)
+    summary["rest_time"] = None if rest is None else rest - origin
+    summary["exit_area"] = metrics.exit_area is not None
     if safety_radius is not None:
         summary["pair_violation_samples"] = int(
             (metrics.min_pair[np.isfinite(metrics.min_pair)] <= 2 * safety_radius).sum())
         summary["boundary_violation_samples"] = int(
             (metrics.min_boundary[np.isfinite(metrics.min_boundary)] <= safety_radius).sum())
+        pair, walls = metrics.flight_min_pair, metrics.flight_min_boundary
+        summary["flight_pair_violation_samples"] = int(
+            (pair[np.isfinite(pair)] <= 2 * safety_radius).sum())
+        summary["flight_boundary_violation_samples"] = int(
+            (walls[np.isfinite(walls)] <= safety_radius).sum())
+        summary["parked"] = parked_count(metrics, safety_radius)
     summary.update(extra or {})
     return summary
 

@@ -16,7 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from vtube_analysis.bag import BagError, Trajectories, read_trajectories
-from vtube_analysis.metrics import DEFAULT_RATE, RunMetrics, compute_metrics, summarize
+from vtube_analysis.metrics import (
+    DEFAULT_RATE,
+    RunMetrics,
+    compute_metrics,
+    map_clearance,
+    summarize,
+)
+from vtube_analysis.occupancy import MapError, read_map
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 
 
@@ -95,14 +102,18 @@ def plot_distances(path, metrics: RunMetrics, safety_radius: float | None = None
 
 def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
                  compute_time_per_step: float | None = None, extra: dict | None = None,
-                 rate: float = DEFAULT_RATE) -> dict:
-    """Read ``bag``, write ``out/summary.json``, ``out/snapshots.png``, ``out/distances.png``.
+                 rate: float = DEFAULT_RATE, occupancy=None) -> dict:
+    """Read ``bag``, write ``out/summary.json``, ``out/snapshots.png``, ``out/distances.png``
+    (``occupancy``: a map to measure every agent's clearance against, the whole flight).
 
     Returns:
         The summary.
     """
     traj = read_trajectories(bag)
-    metrics = compute_metrics(traj.tube, traj.names, traj.times, traj.positions, rate)
+    exit_area = traj.exit_area if traj.exit_area is not None else (
+        scenario.exit_area if scenario else None)
+    metrics = compute_metrics(traj.tube, traj.names, traj.times, traj.positions, rate,
+                              exit_area)
     r_s = scenario.safety_radius if scenario else None
     speeds = ({n: float(v) for n, v in zip(scenario.names, scenario.max_speeds, strict=True)}
               if scenario else None)
@@ -110,6 +121,8 @@ def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
                         {"judged_on": traj.source, "go_time": traj.go,
                          "recovered": traj.recovered, **(extra or {})},
                         origin=traj.go or 0.0)
+    if occupancy is not None:
+        summary["min_map_clearance"] = map_clearance(occupancy, metrics)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot_snapshots(out / "snapshots.png", traj, metrics, r_s, speeds)
@@ -128,13 +141,17 @@ def main(argv=None) -> int:
     parser.add_argument("--scenario", type=Path, help="scenario file for r_s and max speeds")
     parser.add_argument("--rate", type=float, default=DEFAULT_RATE,
                         help=f"metrics grid rate [Hz] (default {DEFAULT_RATE:g})")
+    parser.add_argument("--map", type=Path, help="map_server map YAML: also measure every "
+                        "agent's clearance to occupied and unknown cells, the whole flight")
     args = parser.parse_args(argv)
     try:
         if not args.rate > 0:
             raise ValueError(f"--rate: must be > 0, got {args.rate}")
         scenario = load_scenario(args.scenario) if args.scenario else None
-        summary = write_report(args.bag, args.out, scenario, rate=args.rate)
-    except (BagError, ScenarioError, ValueError) as exc:
+        occupancy = read_map(args.map) if args.map else None
+        summary = write_report(args.bag, args.out, scenario, rate=args.rate,
+                               occupancy=occupancy)
+    except (BagError, ScenarioError, MapError, ValueError) as exc:
         print(f"vtube-report: error: {exc}", file=sys.stderr)
         return 2
     if summary["recovered"]:
@@ -147,9 +164,16 @@ def main(argv=None) -> int:
 def summary_line(summary: dict, out: Path) -> str:
     def fmt(x):
         return "n/a" if x is None else f"{x:.3f}"
-    return (f"{summary['passed']}/{summary['agents']} passed, completion "
+    line = (f"{summary['passed']}/{summary['agents']} passed, completion "
             f"{fmt(summary['completion_time'])} s, min pair {fmt(summary['min_pair_distance'])} m,"
-            f" min boundary {fmt(summary['min_boundary_distance'])} m -> {out}")
+            f" min boundary {fmt(summary['min_boundary_distance'])} m; whole flight: min pair "
+            f"{fmt(summary['flight_min_pair_distance'])} m, min boundary "
+            f"{fmt(summary['flight_min_boundary_distance'])} m")
+    if summary.get("exit_area"):
+        line += f", {summary.get('parked')} parked, at rest at {fmt(summary['rest_time'])} s"
+    if "min_map_clearance" in summary:
+        line += f", map clearance {fmt(summary['min_map_clearance'])} m"
+    return f"{line} -> {out}"
 
 
 if __name__ == "__main__":

@@ -57,13 +57,13 @@ class CbfLaw(Law):
         self.stats = {"infeasible_qp_steps": 0}
 
     def commands(self, positions, max_speeds, rows=None, arrived=None, velocities=None,
-                 dt=None) -> Commands:
+                 dt=None, keep_arrived=False) -> Commands:
         pos = as_points("positions", positions)
         rows = pos.shape[0] if rows is None else rows
         vm = as_speeds(max_speeds, rows)
         done = _arrival(self, pos, arrived)
         nominal = nominal_velocities(self.tube, pos[:rows], vm, done[:rows])
-        v, failed = self.qp.filter(pos, nominal, vm, ~done, rows)
+        v, failed = self.qp.filter(pos, nominal, vm, ~done | keep_arrived, rows)
         self.stats["infeasible_qp_steps"] += int(failed.sum())
         q = self.tube.locate(pos[:rows])
         return Commands(v, np.where(done[:rows], self.tube.n_quads + 1, q), done[:rows])
@@ -82,7 +82,7 @@ class OrcaLaw(Law):
         self._key = None
 
     def commands(self, positions, max_speeds, rows=None, arrived=None, velocities=None,
-                 dt=None) -> Commands:
+                 dt=None, keep_arrived=False) -> Commands:
         pos = as_points("positions", positions)
         m = pos.shape[0]
         rows = m if rows is None else rows
@@ -101,6 +101,6 @@ class OrcaLaw(Law):
         vel = np.zeros((m, 2)) if velocities is None else np.asarray(velocities, dtype=float)
         done = _arrival(self, pos, arrived)
         nominal = nominal_velocities(self.tube, pos, speeds, done)
-        v = self._orca.filter(pos, vel, nominal, ~done)[:rows]
+        v = self._orca.filter(pos, vel, nominal, ~done | keep_arrived)[:rows]
         q = self.tube.locate(pos[:rows])
         return Commands(v, np.where(done[:rows], self.tube.n_quads + 1, q), done[:rows])

@@ -23,6 +23,12 @@ Schema (every key other than these is an error)::
       latency_bound: 0.0       # optional AgentSettings keys, the same for every agent
     controller: {law: modified, k1, k2, k3, ...}  # optional; keys depend on the law
     sim: {dt: 0.001, duration: 60.0, ...}         # optional LoopSettings keys
+    exit:                      # optional: where arrived agents park (vtube_msgs_py.exit_area)
+      polygon: [[x, y], ...]   # convex; the finishing line is one of its edges  [m]
+      slots: [[x, y], ...]     # optional; default a grid 2 r_a apart, r_a inside  [m]
+
+``agents.on_arrival`` (``auto``: ``park`` with an exit area, else ``fly_on``) says what
+agents do past the finishing line; ``park`` and ``land`` need an exit area.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from vtube_msgs_py.exit_area import ExitArea, boundary_segments, make_exit_area, segment_distance
 from vtube_msgs_py.settings import AgentSettings, LoopSettings
 from vtube_msgs_py.tube import Tube, TubeError
 
@@ -62,6 +69,7 @@ class Scenario:
         law: Name of the control law.
         controller: The law's settings from the file (checked by the law).
         sim: The loop both simulators reproduce, and the duration and step.
+        exit_area: Where arrived agents park, or None (they fly on).
         source: Where it was loaded from.
     """
 
@@ -75,6 +83,7 @@ class Scenario:
     law: str = DEFAULT_LAW
     controller: dict = field(default_factory=dict)
     sim: LoopSettings = field(default_factory=LoopSettings)
+    exit_area: ExitArea | None = None
     source: str = "<memory>"
 
     @property
@@ -90,6 +99,14 @@ class Scenario:
     def duration(self) -> float:
         """Longest run [s]."""
         return self.sim.duration
+
+    @property
+    def on_arrival(self) -> str:
+        """What agents do past the finishing line, ``auto`` resolved: ``park``, ``land``
+        or ``fly_on``."""
+        if self.agent.on_arrival != "auto":
+            return self.agent.on_arrival
+        return "park" if self.exit_area is not None else "fly_on"
 
 
 def _read_yaml(path: Path):
@@ -168,7 +185,8 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
 
 
 def _scenario_from_dict(data, source: str) -> Scenario:
-    _check_keys("scenario", data, required={"tube", "agents"}, optional={"controller", "sim"})
+    _check_keys("scenario", data, required={"tube", "agents"},
+                optional={"controller", "sim", "exit"})
     tube = tube_from_dict(data["tube"])
     agents = data["agents"]
     _check_keys("agents", agents,
@@ -210,22 +228,40 @@ def _scenario_from_dict(data, source: str) -> Scenario:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(f"controller.{key}: must be a number, got {value!r}")
     sim = LoopSettings.from_mapping(data.get("sim"))
+    exit_area = None
+    if data.get("exit") is not None:
+        exit_area = exit_from_dict(tube, data["exit"], r_s, r_a, m)
+    if agent.on_arrival in ("park", "land") and exit_area is None:
+        raise ScenarioError(f"agents.on_arrival: {agent.on_arrival!r} needs an exit area, and "
+                            f"the scenario has no exit section (add one, or use fly_on)")
     check_initial_positions(tube, positions, r_s, names)
     positions.setflags(write=False)
     max_speeds.setflags(write=False)
     return Scenario(tube=tube, names=names, positions=positions, max_speeds=max_speeds,
                     safety_radius=r_s, avoidance_radius=r_a, agent=agent, law=law,
-                    controller=controller, sim=sim, source=source)
+                    controller=controller, sim=sim, exit_area=exit_area, source=source)
+
+
+def exit_from_dict(tube: Tube, data, safety_radius: float, avoidance_radius: float,
+                   n_agents: int | None = None) -> ExitArea:
+    """The exit area from ``{polygon, slots?}``, validated for the tube, radii and agents."""
+    _check_keys("exit", data, required={"polygon"}, optional={"slots"})
+    return make_exit_area(tube, data["polygon"], data.get("slots"),
+                          safety_radius=safety_radius, avoidance_radius=avoidance_radius,
+                          n_agents=n_agents)
 
 
 def check_initial_positions(tube: Tube, positions: np.ndarray, safety_radius: float,
                             names) -> None:
-    """Assumption 1: every safety disc inside the tube and the discs pairwise disjoint.
+    """Assumption 1: every safety disc inside the tube, clear of its legs and of the start
+    section (all four sides of ``Q_1``: the entry is a wall), and the discs pairwise
+    disjoint.
 
     Raises:
         ScenarioError: naming the agents and the distances.
     """
-    clearance = tube.boundary_distance(positions)
+    clearance = np.where(tube.contains(positions), 1.0, -1.0) * segment_distance(
+        positions, boundary_segments(tube))
     for i in np.flatnonzero(clearance <= safety_radius):
         where = "outside the tube" if clearance[i] < 0 else "too close to the tube boundary"
         raise ScenarioError(

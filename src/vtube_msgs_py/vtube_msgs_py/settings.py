@@ -239,9 +239,14 @@ class AgentSettings(Settings):
                             "yaw, times body_scale, clipped to [-1, 1] (tello_ros)",
                             choices=("world", "body"))
     body_scale: float = setting(1.0, "body mode: scale", "1/(m/s)", 0.0, 1e6, low_open=True)
+    on_arrival: str = setting(
+        "auto", "after the finishing line: park (fly to a slot of the exit area and stop) | "
+        "land (park, then ask the vehicle to land on /<name>/land) | fly_on (fly on along "
+        "t_c,N, or hover exit_distance past the line) | auto: park where there is an exit "
+        "area, else fly_on", choices=("auto", "park", "land", "fly_on"))
     exit_distance: float = setting(
-        math.inf, "after arrival, hover this far past the finishing line (inf: fly on)", "m",
-        0.0, math.inf)
+        math.inf, "fly_on: after arrival, hover this far past the finishing line (inf: fly "
+        "on)", "m", 0.0, math.inf)
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,12 @@ Room: ROS interface constants. QoS profiles are in :mod:`vtube_msgs_py.qos`.
 
 #: The tube, ``geometry_msgs/PolygonStamped``, latched.
 TUBE_TOPIC = "/vtube/tube"
+#: The exit area past the finishing line, ``geometry_msgs/PolygonStamped``, latched; an
+#: empty polygon: there is none (agents fly on).
+EXIT_TOPIC = "/vtube/exit"
+#: Its parking slots in fill order, ``geometry_msgs/PoseArray``, latched, stamped as the
+#: exit area it belongs to.
+EXIT_SLOTS_TOPIC = "/vtube/exit_slots"
 #: The tube for RViz and Foxglove, ``visualization_msgs/MarkerArray``, latched.
 MARKERS_TOPIC = "/vtube/tube_markers"
 #: Every agent's pose as the agents see them, ``geometry_msgs/PoseArray`` (no IDs).
@@ -38,3 +44,8 @@ def pose_topic(name: str) -> str:
 def cmd_topic(name: str) -> str:
     """``/<name>/cmd_vel``."""
     return f"/{name}/cmd_vel"
+
+
+def land_topic(name: str) -> str:
+    """``/<name>/land`` (``std_msgs/Empty``: tello_ros and crazyswarm2 drivers take one)."""
+    return f"/{name}/land"

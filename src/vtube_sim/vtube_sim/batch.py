@@ -6,8 +6,9 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
 ``vtube_analysis``. Two ways to run, chosen by the loop:
 
 * **The ideal loop** (the ``sim`` defaults: the paper's setting): every integration step,
-  all commands at once from exact positions (``law.commands`` on the whole swarm), forward
-  Euler, as the paper's MATLAB does: the law alone.
+  all commands at once from exact positions (``Flight.commands`` on the whole swarm: the
+  law, then parking past the finishing line), forward Euler, as the paper's MATLAB does:
+  the law alone.
 * **A real loop** (any of ``control_rate``, ``mocap_rate``, ``latency``, ``noise_std``,
   ``dropout``, ``response_time``, ``start_spread`` set): every agent is its own
   :class:`~vtube_agent.agent_core.AgentCore`, the same class as in the agent node, fed by
@@ -33,14 +34,16 @@ import numpy as np
 from tqdm import tqdm
 
 from vtube_agent.agent_core import AgentCore
-from vtube_agent.laws import Law, available_laws, law_for
+from vtube_agent.flight import LAND, Flight
+from vtube_agent.laws import available_laws, law_for
+from vtube_agent.parking import Parking
 from vtube_analysis.bag import BagError, BagWriter, qos_metadata
 from vtube_analysis.metrics import FINISH_MARGIN, passed
 from vtube_analysis.report import summary_line, write_report
 from vtube_msgs_py import cdr
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.settings import LoopSettings
-from vtube_msgs_py.topics import TUBE_TOPIC, cmd_topic, pose_topic
+from vtube_msgs_py.topics import EXIT_SLOTS_TOPIC, EXIT_TOPIC, TUBE_TOPIC, cmd_topic, pose_topic
 from vtube_msgs_py.tube import TubeError
 from vtube_sim.mocap import make_mocap
 from vtube_sim.vehicle import VehicleState, make_vehicle
@@ -65,6 +68,15 @@ class Recording:
         sec, nanosec = divmod(epoch_ns, 1_000_000_000)
         bag.write_raw(TUBE_TOPIC, epoch_ns, cdr.encode_polygon_stamped(
             sec, nanosec, tube.frame_id, tube.outline()))
+        if scenario.exit_area is not None:
+            bag.add_topic(EXIT_TOPIC, "geometry_msgs/msg/PolygonStamped",
+                          qos_metadata(latched=True))
+            bag.add_topic(EXIT_SLOTS_TOPIC, "geometry_msgs/msg/PoseArray",
+                          qos_metadata(latched=True))
+            bag.write_raw(EXIT_TOPIC, epoch_ns, cdr.encode_polygon_stamped(
+                sec, nanosec, tube.frame_id, scenario.exit_area.polygon))
+            bag.write_raw(EXIT_SLOTS_TOPIC, epoch_ns, cdr.encode_pose_array(
+                sec, nanosec, tube.frame_id, scenario.exit_area.slots))
 
     def write(self, t: float, positions: np.ndarray, commands: np.ndarray) -> None:
         stamp_ns = self.epoch_ns + int(round(t * 1e9))
@@ -79,10 +91,15 @@ class Recording:
 
 class _Run:
     """Book-keeping shared by both loops: arrival, the stop rule, the progress bar and the
-    controller's compute time."""
+    controller's compute time.
 
-    def __init__(self, scenario: Scenario, duration: float, progress: bool):
-        self.scenario, self.duration = scenario, duration
+    An agent is done once it has passed the finishing line (``fly_on``) or, where agents
+    park, once it is parked: within ``PARK_TOLERANCE r_s`` of its slot and at rest. The run
+    stops ``FINISH_MARGIN`` after every agent is done, or at ``duration``."""
+
+    def __init__(self, scenario: Scenario, duration: float, progress: bool,
+                 parking: Parking | None = None):
+        self.scenario, self.duration, self.parking = scenario, duration, parking
         self.arrived = np.zeros(scenario.n_agents, bool)
         self.done_at = None
         self.step_times: list[float] = []
@@ -90,10 +107,19 @@ class _Run:
                         file=sys.stderr, mininterval=0.5, desc="vtube-batch")
         self.shown = 0
 
-    def record(self, t: float, positions: np.ndarray) -> bool:
+    def parked(self, positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+        """Which agents are parked (all False without parking)."""
+        if self.parking is None:
+            return np.zeros(len(positions), bool)
+        slot = self.parking.targets(positions, self.parking.past_finish(positions)
+                                    | self.arrived)
+        return self.parking.parked(positions, velocities, slot)
+
+    def record(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> bool:
         """Update arrival at a recording instant; whether the run is over."""
         self.arrived |= passed(self.scenario.tube, positions)
-        if self.done_at is None and self.arrived.all():
+        done = self.arrived if self.parking is None else self.parked(positions, velocities)
+        if self.done_at is None and done.all():
             self.done_at = t
         if int(t) > self.shown:
             self.bar.update(int(t) - self.shown)
@@ -101,11 +127,12 @@ class _Run:
         return self.done_at is not None and t >= self.done_at + FINISH_MARGIN - EPSILON
 
 
-def _ideal(scenario: Scenario, law: Law, loop: LoopSettings, rec: Recording,
+def _ideal(scenario: Scenario, flight: Flight, loop: LoopSettings, rec: Recording,
            run: _Run) -> int:
     """Every step: all commands from exact positions, forward Euler: the paper's law alone,
-    as in the paper (the guard, for held commands, has nothing to do at a 1 ms step).
-    Returns the step count."""
+    as in the paper (the guard, for held commands, has nothing to do at a 1 ms step), then
+    parking past the finishing line where the scenario has an exit area. A landing agent
+    stops once parked and stays where it is. Returns the step count."""
     dt = loop.dt
     vehicle = make_vehicle(loop)
     speeds = scenario.max_speeds
@@ -113,17 +140,21 @@ def _ideal(scenario: Scenario, law: Law, loop: LoopSettings, rec: Recording,
     steps = int(np.ceil(run.duration / dt - 1e-9))
     state = VehicleState.at_rest(scenario.positions)
     v = np.zeros_like(state.position)
-    law.commands(state.position, speeds, arrived=run.arrived, velocities=v, dt=dt)  # compile
+    landed = np.zeros(scenario.n_agents, bool)
+    flight.commands(state.position, speeds, arrived=run.arrived, velocities=v, dt=dt)  # compile
     for step in range(steps + 1):
         t = step * dt
         begin = time.perf_counter()
-        v = law.commands(state.position, speeds, arrived=run.arrived, velocities=v,
-                         dt=dt).velocity
+        v = flight.commands(state.position, speeds, arrived=run.arrived, velocities=v,
+                            dt=dt).velocity
+        v[landed] = 0.0
         run.step_times.append((time.perf_counter() - begin) / scenario.n_agents)
         if step % record_every == 0 or step == steps:
             rec.write(t, state.position, v)
-            if run.record(t, state.position):
+            if run.record(t, state.position, v):
                 break
+            if flight.on_arrival == LAND:
+                landed |= run.parked(state.position, v)
         if step == steps:
             break
         state = vehicle.step(state, v, dt)
@@ -146,7 +177,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
                        scenario.agent, scenario.law, scenario.controller, period)
              for name, vm in zip(scenario.names, scenario.max_speeds, strict=True)]
     for core in cores:
-        core.set_tube(scenario.tube)
+        core.set_tube(scenario.tube, scenario.exit_area)
     frame_id = scenario.tube.frame_id
     state = VehicleState.at_rest(scenario.positions)
     commands = np.zeros((m, 2))
@@ -178,7 +209,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
         if records / RECORD_RATE <= t + EPSILON:
             rec.write(t, state.position, commands)
             records += 1
-            if run.record(t, state.position) or t >= run.duration - EPSILON:
+            if run.record(t, state.position, state.velocity) or t >= run.duration - EPSILON:
                 break
     return len(run.step_times)
 
@@ -208,16 +239,17 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
             raise ValueError(f"--{name}: must be finite and > 0, got {value}")
     loop = replace(loop, **changes)
     built = law_for(scenario, law)
+    flight = Flight(built, scenario.exit_area, scenario.agent.on_arrival)
     # The agents of the real loop build the same law from the scenario.
     scenario = replace(scenario, law=built.name, sim=loop,
                        controller=built.settings.changed())
     out.mkdir(parents=True, exist_ok=True)
     bag_path = out / "bag"
     epoch_ns = int(time.time()) * 1_000_000_000
-    run = _Run(scenario, loop.duration, progress)
+    run = _Run(scenario, loop.duration, progress, flight.parking)
     with BagWriter(bag_path) as bag:
         rec = Recording(bag, scenario, epoch_ns)
-        steps = _ideal(scenario, built, loop, rec, run) if loop.ideal else \
+        steps = _ideal(scenario, flight, loop, rec, run) if loop.ideal else \
             _real(scenario, loop, rec, run)
     run.bar.close()
     per_agent = np.array(run.step_times)

@@ -75,7 +75,8 @@ class Law:
         self.tube.check_clearance(self.safety_radius, self.avoidance_radius)
 
     def commands(self, positions, max_speeds, rows: int | None = None, arrived=None,
-                 velocities=None, dt: float | None = None) -> Commands:
+                 velocities=None, dt: float | None = None,
+                 keep_arrived: bool = False) -> Commands:
         """Commands of agents ``0..rows-1`` (default: all).
 
         Args:
@@ -87,6 +88,9 @@ class Law:
                 arrival test on ``positions``.
             velocities: Current velocities ``(M, 2)`` [m/s], for laws that use them.
             dt: Time until the next call [s], for laws that keep state.
+            keep_arrived: Arrived agents stay neighbours (they park past the finishing
+                line, ``vtube_agent.parking``) instead of leaving the others' avoidance.
+                Arrived rows' commands are the fly-on command either way.
         """
         raise NotImplementedError
 

@@ -12,7 +12,11 @@ two agree exactly.
   item 1) on legs extended backwards by ``panel_extension``.
 
 Arrival (Assumption 2, item 7): an agent past the finishing line (within ``eps_0``) flies
-on at ``v_m t_c,N`` and every agent ignores it.
+on at ``v_m t_c,N`` and every agent ignores it, unless the caller keeps arrived agents as
+neighbours (``keep_arrived``: they park in an exit area, ``vtube_agent.parking``, whose
+law then commands them). The entry is a wall: in ``Q_1`` the keeping barrier also acts on
+the distance past the start section (zero farther than ``r_a``, so a start away from the
+entry flies the paper's law bit for bit).
 """
 
 from __future__ import annotations
@@ -178,6 +182,15 @@ def _commands(pos, vm, k, arrived, pair_i, pair_j, rows, geo, gains, panel_law):
                     panels[c, side, 1, 0], panels[c, side, 1, 1], r_s)
                 out[a, 0] += k3 * gx
                 out[a, 1] += k3 * gy
+        if c < 2:
+            # The entry is a wall: in Q_1 keep r_s from the start section as from a leg,
+            # with the keeping barrier on the distance past the start line, pushing along
+            # t_c,0 (zero, bit for bit, farther than r_a).
+            t0x, t0y = geo.sections[0, 0], geo.sections[0, 1]
+            _, dv = barrier(px * t0x + py * t0y - geo.sections[0, 2], r_s, r_a, k3, eps_t,
+                            eps_s)
+            out[a, 0] -= dv * t0x
+            out[a, 1] -= dv * t0y
         norm = np.sqrt(out[a, 0] * out[a, 0] + out[a, 1] * out[a, 1])
         if norm > v_max:
             out[a, 0] *= v_max / norm
@@ -219,7 +232,7 @@ class _PaperLaw(Law):
         return k // 2 + 1, (k % 2 == 1) & present, q > self.tube.n_quads
 
     def commands(self, positions, max_speeds, rows=None, arrived=None, velocities=None,
-                 dt=None) -> Commands:
+                 dt=None, keep_arrived=False) -> Commands:
         pos = as_points("positions", positions)
         rows = pos.shape[0] if rows is None else rows
         vm = as_speeds(max_speeds, rows)
@@ -227,7 +240,8 @@ class _PaperLaw(Law):
         done = q > self.tube.n_quads
         if arrived is not None:
             done = done | np.asarray(arrived, dtype=bool)
-        pair_i, pair_j = neighbour_pairs(pos, self.reach, ~done, rows)
+        active = np.ones(len(pos), bool) if keep_arrived else ~done
+        pair_i, pair_j = neighbour_pairs(pos, self.reach, active, rows)
         out = _commands(pos, vm, k, done, pair_i, pair_j, rows, self.geometry, self.gains,
                         self.panel)
         return Commands(out, np.where(done, self.tube.n_quads + 1, q)[:rows], done[:rows])

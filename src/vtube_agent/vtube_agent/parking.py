@@ -1,0 +1,212 @@
+"""After the finishing line: which parking slot is whose, and the parking law (pure maths,
+no ROS).
+
+Room: layer 1, beside ``vtube_agent.laws``. Assumption 2 of the paper made real: an agent
+past the finishing line flies to a slot of the exit area (``vtube_msgs_py.exit_area``) and
+stops there, and stays a neighbour of everyone.
+
+**Whose slot.** No IDs and no communication: every agent evaluates the same rule on the
+same poses. With ``n`` agents past the finishing line, the slots in use are the first
+``n`` in fill order (deepest first), and they are shared out by the assignment of least
+total distance (``scipy.optimize.linear_sum_assignment``). That assignment keeps a parked
+agent on its slot when another arrives (by the triangle inequality, moving it can only
+cost more, unless its slot lies on the newcomer's straight way, which deepest-first
+excludes), and it stays optimal while every agent flies straight at its slot (each
+distance shrinks by as much as any distance can). Agents are sorted by depth and lateral
+position first, so that every agent sees the same problem whatever its own row.
+
+**The parking law.** ``v = sat(k_p (s - p) + sum_j b_ij (p - p_j) + sum_w c_w, v_m)``: a
+saturated spring towards the slot ``s`` (the negative gradient of a convex potential),
+the paper's avoidance term towards **every** agent (in the tube, parking or parked), and
+the paper's keeping barrier ``V_t`` on the distance to each wall of the airspace (the legs,
+the start section and the exit area's edges, within ``r_a``), with ``r_s`` as its radius.
+Near contact the barriers dwarf the spring, as in the paper's proof; at a slot (``r_a``
+inside every wall, ``2 r_a`` from the next) the agent feels no barrier and comes to rest.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.optimize import linear_sum_assignment
+
+from vtube_agent.barrier import MIN_DISTANCE, avoidance_gain, barrier
+from vtube_agent.neighbourhood import neighbour_pairs
+from vtube_msgs_py.exit_area import ExitArea, boundary_segments
+from vtube_msgs_py.tube import Tube
+
+#: Gain of the spring towards the slot [1/s]: within ``v_m / PARK_GAIN`` of its slot an
+#: agent slows down, its distance shrinking as ``exp(-PARK_GAIN t)``.
+PARK_GAIN = 2.0
+#: An agent within this fraction of ``r_s`` of its slot and slower than REST_SPEED is parked.
+PARK_TOLERANCE = 0.25
+#: Slower than this is at rest [m/s].
+REST_SPEED = 0.05
+
+#: The arrival behaviours (``on_arrival``).
+PARK, LAND, FLY_ON, AUTO = "park", "land", "fly_on", "auto"
+
+
+def resolve_on_arrival(on_arrival: str, has_exit: bool) -> str:
+    """``auto`` is ``park`` where there is an exit area, else ``fly_on``.
+
+    Raises:
+        ValueError: ``park`` or ``land`` without an exit area.
+    """
+    if on_arrival == AUTO:
+        return PARK if has_exit else FLY_ON
+    if on_arrival in (PARK, LAND) and not has_exit:
+        raise ValueError(f"agents.on_arrival: {on_arrival!r} needs an exit area, and there is "
+                         f"none (add an exit section, or use fly_on)")
+    return on_arrival
+
+
+def assign_slots(positions: np.ndarray, parking: np.ndarray, slots: np.ndarray,
+                 t: np.ndarray) -> np.ndarray:
+    """The slot of each parking agent: index into ``slots`` (fill order), -1 for the others.
+
+    Args:
+        positions: ``(M, 2)`` [m].
+        parking: ``(M,)`` bool, the agents past the finishing line (and the caller itself
+            once it has arrived).
+        slots: ``(S, 2)`` in fill order [m], ``S >= parking.sum()``.
+        t: ``t_c,N`` (depth direction).
+    """
+    out = np.full(len(positions), -1, np.int64)
+    idx = np.flatnonzero(parking)
+    if idx.size == 0:
+        return out
+    n = min(idx.size, len(slots))
+    p = positions[idx]
+    order = np.lexsort((p @ np.array([t[1], -t[0]]), np.round(p @ t, 9)))
+    idx, p = idx[order][:n], p[order][:n]
+    cost = np.linalg.norm(p[:, None, :] - slots[None, :n, :], axis=2)
+    rows, cols = linear_sum_assignment(cost)
+    out[idx[rows]] = cols
+    return out
+
+
+@njit(cache=True)
+def _park(pos, vm, targets, rows, pair_i, pair_j, walls, gains, spring):
+    """Commands of the parking rows among 0..rows-1 (``targets[a]`` >= 0 row by row, a
+    slot ``(2,)``: ``targets`` is ``(rows, 3)``: x, y, flag)."""
+    r_s, r_a, k2, k3, eps_m, eps_s, eps_t = (gains[0], gains[1], gains[2], gains[3],
+                                             gains[4], gains[5], gains[6])
+    out = np.zeros((rows, 2))
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        if i >= rows or targets[i, 2] == 0.0:
+            continue
+        dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
+        b = avoidance_gain(np.sqrt(dx * dx + dy * dy), r_s, r_a, k2, eps_m, eps_s)
+        out[i, 0] += b * dx
+        out[i, 1] += b * dy
+    for a in range(rows):
+        if targets[a, 2] == 0.0:
+            continue
+        px, py, v_max = pos[a, 0], pos[a, 1], vm[a]
+        gx, gy = spring * (targets[a, 0] - px), spring * (targets[a, 1] - py)
+        g = np.sqrt(gx * gx + gy * gy)
+        if g > v_max:
+            gx, gy = gx * v_max / g, gy * v_max / g
+        out[a, 0] += gx
+        out[a, 1] += gy
+        for w in range(walls.shape[0]):
+            ax, ay = walls[w, 0, 0], walls[w, 0, 1]
+            ex, ey = walls[w, 1, 0] - ax, walls[w, 1, 1] - ay
+            length2 = ex * ex + ey * ey
+            lam = ((px - ax) * ex + (py - ay) * ey) / length2
+            lam = min(max(lam, 0.0), 1.0)
+            cx, cy = px - (ax + lam * ex), py - (ay + lam * ey)
+            d = np.sqrt(cx * cx + cy * cy)
+            if d >= r_a:
+                continue
+            side = -ey * (px - ax) + ex * (py - ay)  # > 0 on the airspace's side (left)
+            if side < 0.0 and 0.0 < lam < 1.0:
+                # Beyond the wall: push straight back in, as hard as the barrier can.
+                norm = np.sqrt(length2)
+                d, cx, cy = MIN_DISTANCE, -ey / norm, ex / norm
+            else:
+                d = max(d, MIN_DISTANCE)
+                cx, cy = cx / d, cy / d
+            _, dv = barrier(d, r_s, r_a, k3, eps_t, eps_s)
+            out[a, 0] -= dv * cx
+            out[a, 1] -= dv * cy
+        norm = np.sqrt(out[a, 0] * out[a, 0] + out[a, 1] * out[a, 1])
+        if norm > v_max:
+            out[a, 0] *= v_max / norm
+            out[a, 1] *= v_max / norm
+    return out
+
+
+class Parking:
+    """Slots and the parking law for one tube, exit area and radii.
+
+    Args:
+        tube: The tube.
+        exit_area: Its exit area.
+        safety_radius: ``r_s`` [m].
+        avoidance_radius: ``r_a`` [m].
+        k2, k3, eps_m, eps_s, eps_t: The barriers' gains, as the paper's laws use them.
+    """
+
+    def __init__(self, tube: Tube, exit_area: ExitArea, safety_radius: float,
+                 avoidance_radius: float, k2: float = 1.0, k3: float = 1.0,
+                 eps_m: float = 1e-6, eps_s: float = 1e-6, eps_t: float = 1e-6):
+        self.tube, self.exit_area = tube, exit_area
+        self.safety_radius, self.avoidance_radius = float(safety_radius), float(avoidance_radius)
+        self.walls = boundary_segments(tube, exit_area)
+        self.gains = np.array([safety_radius, avoidance_radius, k2, k3, eps_m, eps_s, eps_t],
+                              dtype=float)
+        self.t = exit_area.t
+        self.slots = np.ascontiguousarray(exit_area.slots)
+
+    @classmethod
+    def for_law(cls, law, exit_area: ExitArea) -> Parking:
+        """Parking with the barrier gains of ``law`` (the paper's defaults for other laws)."""
+        s = law.settings
+        gains = {k: getattr(s, k) for k in ("k2", "k3", "eps_m", "eps_s", "eps_t")
+                 if hasattr(s, k)}
+        return cls(law.tube, exit_area, law.safety_radius, law.avoidance_radius, **gains)
+
+    def past_finish(self, positions) -> np.ndarray:
+        """Whether each position ``(M, 2)`` is past the finishing line."""
+        return self.exit_area.depth(positions) >= 0.0
+
+    def targets(self, positions, parking) -> np.ndarray:
+        """Slot index of each agent (-1: not parking), see :func:`assign_slots`."""
+        return assign_slots(np.asarray(positions, dtype=float), np.asarray(parking, bool),
+                            self.slots, self.t)
+
+    def commands(self, positions, max_speeds, parking, rows: int | None = None):
+        """Parking commands of rows ``0..rows-1`` ``(rows, 2)`` [m/s] (zero for rows that are
+        not parking), and each row's slot index (-1: none).
+
+        Args:
+            positions: ``(M, 2)`` [m]; every row is a neighbour.
+            max_speeds: ``(rows,)`` or a scalar [m/s].
+            parking: ``(M,)`` bool, the agents that park (see :func:`assign_slots`).
+            rows: How many leading rows to command (default all).
+        """
+        pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
+        rows = pos.shape[0] if rows is None else rows
+        vm = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speeds, float), (rows,)))
+        slot = self.targets(pos, parking)[:rows]
+        targets = np.zeros((rows, 3))
+        has = slot >= 0
+        targets[has, :2] = self.slots[slot[has]]
+        targets[has, 2] = 1.0
+        reach = self.avoidance_radius + self.safety_radius
+        pair_i, pair_j = neighbour_pairs(pos, reach, np.ones(len(pos), bool), rows)
+        return _park(pos, vm, targets, rows, pair_i, pair_j, self.walls, self.gains,
+                     PARK_GAIN), slot
+
+    def parked(self, positions, velocities, slot) -> np.ndarray:
+        """Whether each agent is parked: within ``PARK_TOLERANCE r_s`` of its slot and
+        slower than ``REST_SPEED``."""
+        pos = np.atleast_2d(positions)
+        ok = slot >= 0
+        near = np.zeros(len(pos), bool)
+        near[ok] = np.linalg.norm(pos[ok] - self.slots[slot[ok]], axis=1) <= \
+            PARK_TOLERANCE * self.safety_radius
+        return near & (np.linalg.norm(np.atleast_2d(velocities), axis=1) <= REST_SPEED)

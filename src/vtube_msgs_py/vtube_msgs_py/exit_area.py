@@ -1,0 +1,294 @@
+"""The exit area past the finishing line, its parking slots, and the airspace of a whole
+flight (pure numpy, no ROS).
+
+Room: layer 1, pure geometry, beside :mod:`vtube_msgs_py.tube`. The paper's Assumption 2
+says an arrived agent "quits the tube"; vtube makes that real: past the finishing line
+every agent flies into the **exit area**, a convex polygon whose one edge is the finishing
+line, to a **parking slot**, and stops there. The slots are filled deepest first (see
+:attr:`ExitArea.slots`): a later arrival's slot is never deeper than a parked agent's, so
+no parked agent stands between the finishing line and a slot still to be filled.
+
+The **airspace** of a flight is the tube with its exit area; its boundary is every leg,
+the start section (the entry is a wall: Theorem 2 keeps agents off the whole boundary of
+the tube) and every edge of the exit area but the finishing line.
+
+Positions are arrays ``(M, 2)`` in metres, in the tube's frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vtube_msgs_py.tube import Tube, TubeError, _convex_separated, _fmt, rot90_ccw, rot90_cw
+
+#: Vertices closer than this are the same point [m].
+VERTEX_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class ExitArea:
+    """A validated exit area of a tube.
+
+    Attributes:
+        polygon: Vertices, counter-clockwise, the finishing line's left vertex then its
+            right vertex first (edge 0 is the finishing line), ``(K, 2)`` [m].
+        slots: Parking slots in the order they are filled: deepest first (depth past the
+            finishing line along ``t_c,N``), then from left to right, ``(S, 2)`` [m].
+        finish: ``(2, 2)`` the finishing line ``[p_fl,N, p_fr,N]`` [m].
+    """
+
+    polygon: np.ndarray
+    slots: np.ndarray
+    finish: np.ndarray = field(repr=False)
+
+    @property
+    def t(self) -> np.ndarray:
+        """``t_c,N``: the forward unit normal of the finishing line."""
+        return rot90_ccw(_unit(self.finish[1] - self.finish[0]))
+
+    def depth(self, points) -> np.ndarray:
+        """How far past the finishing line each point ``(M, 2)`` is, along ``t_c,N`` [m]."""
+        return (np.atleast_2d(points) - self.finish[0]) @ self.t
+
+    @property
+    def halfplanes(self) -> np.ndarray:
+        """``(K, 3)``: inward unit normal and offset of each edge, ``n . p - c >= 0``
+        inside; edge 0 is the finishing line."""
+        a, b = self.polygon, np.roll(self.polygon, -1, axis=0)
+        n = rot90_ccw((b - a) / np.linalg.norm(b - a, axis=1, keepdims=True))
+        return np.column_stack([n, (n * a).sum(axis=1)])
+
+    @property
+    def walls(self) -> np.ndarray:
+        """Every edge but the finishing line, ``(K-1, 2, 2)`` [m]."""
+        a, b = self.polygon, np.roll(self.polygon, -1, axis=0)
+        return np.stack([a, b], axis=1)[1:]
+
+    def inside_distance(self, points) -> np.ndarray:
+        """Smallest distance of each point ``(M, 2)`` to an edge's line, the finishing line
+        included: positive inside the polygon [m]."""
+        h = self.halfplanes
+        return (np.atleast_2d(points) @ h[:, :2].T - h[:, 2]).min(axis=1)
+
+    def contains(self, points, tol: float = 1e-9) -> np.ndarray:
+        """Whether each point ``(M, 2)`` is in the closed polygon."""
+        return self.inside_distance(points) >= -tol
+
+
+def grid_slots(polygon: np.ndarray, finish: np.ndarray, spacing: float,
+               inset: float) -> np.ndarray:
+    """The default slots: rows parallel to the finishing line, ``spacing`` apart, from
+    ``inset`` past it; in each row as many slots ``spacing`` apart as fit ``inset`` inside
+    every edge, centred in the room the row has. Fill order (deepest first), ``(S, 2)`` [m].
+    """
+    t = rot90_ccw(_unit(finish[1] - finish[0]))
+    u = rot90_cw(t)
+    origin = finish[0]
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    n = rot90_ccw((b - a) / np.linalg.norm(b - a, axis=1, keepdims=True))
+    c = (n * a).sum(axis=1) + inset
+    deepest = float(((polygon - origin) @ t).max())
+    slots = []
+    depth = inset
+    while depth <= deepest - inset + 1e-9:
+        # On the row p = origin + depth t + s u: n.p >= c  <=>  (n.u) s >= c - n.(origin + depth t)
+        base = origin + depth * t
+        nu, rhs = n @ u, c - n @ base
+        lo, hi = -np.inf, np.inf
+        feasible = True
+        for k in range(len(n)):
+            if abs(nu[k]) < 1e-12:
+                feasible &= rhs[k] <= 1e-12
+            elif nu[k] > 0:
+                lo = max(lo, rhs[k] / nu[k])
+            else:
+                hi = min(hi, rhs[k] / nu[k])
+        if feasible and hi >= lo - 1e-12:
+            count = int(np.floor((hi - lo) / spacing + 1e-9)) + 1
+            mid = 0.5 * (lo + hi)
+            for k in range(count):
+                slots.append(base + (mid + (k - 0.5 * (count - 1)) * spacing) * u)
+        depth += spacing
+    return fill_order(np.array(slots).reshape(-1, 2), finish)
+
+
+def fill_order(slots: np.ndarray, finish: np.ndarray) -> np.ndarray:
+    """Slots ``(S, 2)`` sorted deepest first, then left to right (as seen travelling)."""
+    t = rot90_ccw(_unit(finish[1] - finish[0]))
+    depth = np.round((slots - finish[0]) @ t, 9)
+    lateral = (slots - finish[0]) @ rot90_cw(t)
+    return slots[np.lexsort((lateral, -depth))]
+
+
+def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | None = None,
+                   avoidance_radius: float | None = None,
+                   n_agents: int | None = None) -> ExitArea:
+    """Validate an exit area for a tube and the agents' radii.
+
+    Args:
+        tube: The tube whose finishing line the area adjoins.
+        polygon: ``(K, 2)`` convex polygon, either orientation; two consecutive vertices
+            are the finishing line's [m].
+        slots: Optional explicit slots ``(S, 2)`` [m]; default :func:`grid_slots` at
+            ``2 r_a``, ``r_a`` inside every edge.
+        safety_radius: ``r_s`` [m].
+        avoidance_radius: ``r_a`` [m]. Slots are ``r_a`` inside every edge and ``2 r_a``
+            apart, so that a parked agent feels no barrier of a wall or of another parked
+            agent (its disc is then more than ``r_s`` inside the area). Without radii
+            (an area read back from a bag) the slots must be given and are not checked.
+        n_agents: If given, the area must hold a slot for each.
+
+    Raises:
+        TubeError: one line naming what is wrong and the values.
+    """
+    poly = _as_polygon(polygon)
+    finish = np.array([tube.left[-1], tube.right[-1]])
+    poly = _starting_at_finish(poly, finish)
+    turns = _turns(poly)
+    if not np.all(turns > 0):
+        raise TubeError(f"exit.polygon: not strictly convex (turn cross products "
+                        f"{_fmt(turns)} for vertices {_fmt(poly)})")
+    ahead = (poly[2:] - finish[0]) @ tube.forward_normals[-1]
+    if ahead.min() <= VERTEX_TOLERANCE:
+        k = int(np.argmin(ahead)) + 2
+        raise TubeError(f"exit.polygon[{k}] {_fmt(poly[k])}: not past the finishing line "
+                        f"(depth {ahead.min():.6g} m); the exit area must lie beyond it")
+    for q in range(1, tube.n_quads):
+        if not _convex_separated(poly, tube.quadrangle(q)):
+            raise TubeError(f"exit.polygon: overlaps quadrangle {q} of the tube")
+    if avoidance_radius is None and slots is None:
+        raise TubeError("exit: without the agents' radii the slots must be given")
+    if slots is None:
+        chosen = grid_slots(poly, finish, 2.0 * avoidance_radius, avoidance_radius)
+    else:
+        chosen = fill_order(_as_slots(slots), finish)
+    area = ExitArea(poly, chosen, finish)
+    for p in area.polygon, area.slots, area.finish:
+        p.setflags(write=False)
+    if slots is not None and avoidance_radius is not None:
+        _check_slots(area, 2.0 * avoidance_radius, avoidance_radius)
+    spacing = None if avoidance_radius is None else 2.0 * avoidance_radius
+    if n_agents is not None and len(chosen) < n_agents:
+        how = "given" if slots is not None else \
+            f"fit (a grid {spacing:g} m apart, r_a = {avoidance_radius:g} m inside the edges)"
+        raise TubeError(f"exit: {len(chosen)} slots {how} for {n_agents} agents; every agent "
+                        f"needs one")
+    return area
+
+
+def _check_slots(area: ExitArea, spacing: float, inset: float) -> None:
+    inside = area.inside_distance(area.slots)
+    for i in np.flatnonzero(inside < inset - 1e-9):
+        raise TubeError(f"exit.slots: slot {_fmt(area.slots[i])} is {inside[i]:.6g} m inside "
+                        f"the exit area; needs r_a = {inset:g} m")
+    if len(area.slots) > 1:
+        d = np.linalg.norm(area.slots[:, None] - area.slots[None], axis=2)
+        np.fill_diagonal(d, np.inf)
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        if d[i, j] < spacing - 1e-9:
+            raise TubeError(f"exit.slots: slots {_fmt(area.slots[i])} and "
+                            f"{_fmt(area.slots[j])} are {d[i, j]:.6g} m apart; need "
+                            f"2 r_a = {spacing:g} m")
+
+
+def boundary_segments(tube: Tube, exit_area: ExitArea | None = None) -> np.ndarray:
+    """The airspace's walls, ``(K, 2, 2)`` [m]: the legs, the start section, and the exit
+    area's edges but the finishing line. Each segment runs with the airspace on its left
+    (its inward normal is ``rot90_ccw(b - a)``)."""
+    legs_l = np.stack([tube.left[1:], tube.left[:-1]], axis=1)     # backwards: inside on left
+    legs_r = np.stack([tube.right[:-1], tube.right[1:]], axis=1)
+    start = np.array([[tube.left[0], tube.right[0]]])
+    parts = [legs_l, legs_r, start]
+    if exit_area is not None:
+        parts.append(exit_area.walls)
+    return np.ascontiguousarray(np.concatenate(parts))
+
+
+def segment_distance(points, segments) -> np.ndarray:
+    """Distance of each point ``(M, 2)`` to its nearest segment ``(K, 2, 2)``, ``(M,)`` [m]."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    a, b = segments[:, 0], segments[:, 1]
+    ab = b - a
+    ap = pts[:, None, :] - a[None]
+    lam = np.clip(np.einsum("mkd,kd->mk", ap, ab) / np.einsum("kd,kd->k", ab, ab), 0.0, 1.0)
+    closest = a[None] + lam[..., None] * ab[None]
+    return np.linalg.norm(pts[:, None, :] - closest, axis=2).min(axis=1)
+
+
+def in_airspace(tube: Tube, exit_area: ExitArea | None, points) -> np.ndarray:
+    """Whether each point ``(M, 2)`` is in the tube or its exit area."""
+    inside = tube.contains(points)
+    if exit_area is not None:
+        inside |= exit_area.contains(points)
+    return inside
+
+
+def airspace_distance(tube: Tube, exit_area: ExitArea | None, points) -> np.ndarray:
+    """Signed distance of each point ``(M, 2)`` to the airspace's walls (legs, start
+    section, exit edges), positive inside, ``(M,)`` [m]. Without an exit area a point past
+    the finishing line is in open space: NaN (nothing known to judge it against)."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    d = segment_distance(pts, boundary_segments(tube, exit_area))
+    out = np.where(in_airspace(tube, exit_area, pts), d, -d)
+    if exit_area is None:
+        out[tube.locate(pts) > tube.n_quads] = np.nan
+    return out
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _turns(poly: np.ndarray) -> np.ndarray:
+    e = np.roll(poly, -1, 0) - poly
+    f = np.roll(e, -1, 0)
+    return e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
+
+
+def _as_polygon(value) -> np.ndarray:
+    try:
+        poly = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TubeError(f"exit.polygon: not a list of [x, y] pairs: {value!r}"[:200]) from None
+    if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+        raise TubeError(f"exit.polygon: expected at least three [x, y] vertices, got shape "
+                        f"{poly.shape}")
+    if not np.isfinite(poly).all():
+        raise TubeError(f"exit.polygon: non-finite vertex in {poly.tolist()}")
+    return poly
+
+
+def _as_slots(value) -> np.ndarray:
+    try:
+        slots = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TubeError(f"exit.slots: not a list of [x, y] pairs: {value!r}"[:200]) from None
+    if slots.ndim != 2 or slots.shape[1] != 2 or slots.shape[0] == 0:
+        raise TubeError(f"exit.slots: expected a non-empty list of [x, y] pairs, got shape "
+                        f"{slots.shape}")
+    if not np.isfinite(slots).all():
+        raise TubeError(f"exit.slots: non-finite slot in {slots.tolist()}")
+    return slots
+
+
+def _starting_at_finish(poly: np.ndarray, finish: np.ndarray) -> np.ndarray:
+    """The polygon counter-clockwise from ``p_fl,N`` then ``p_fr,N``; an error if those are
+    not two consecutive vertices."""
+    if np.sum(_turns(poly)) < 0:
+        poly = poly[::-1]
+    near = [np.flatnonzero(np.linalg.norm(poly - f, axis=1) <= VERTEX_TOLERANCE)
+            for f in finish]
+    if not (near[0].size and near[1].size):
+        k = 0 if not near[0].size else 1
+        raise TubeError(f"exit.polygon: does not share the finishing line: its "
+                        f"{('left', 'right')[k]} end {_fmt(finish[k])} is not a vertex of "
+                        f"the polygon {_fmt(poly)}")
+    i, j = int(near[0][0]), int(near[1][0])
+    if (i + 1) % len(poly) != j:
+        raise TubeError(f"exit.polygon: the finishing line {_fmt(finish)} is not one of its "
+                        f"edges (or the polygon lies on the tube's side of it)")
+    poly = np.roll(poly, -i, axis=0).copy()
+    poly[0], poly[1] = finish[0], finish[1]
+    return poly
