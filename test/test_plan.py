@@ -6,17 +6,19 @@ judged from the bag."""
 import math
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import yaml
-from judge import judge_bag
+from judge import judge_bag, judge_flight
 from PIL import Image
 
 from vtube_analysis.occupancy import read_map, write_map
 from vtube_analysis.planner import PlanError, plan
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.batch import simulate
+from vtube_sim.campaign import LOOPS, _told
 
 RES = 0.05
 PLAN = [sys.executable, "-m", "vtube_analysis.planner"]
@@ -107,16 +109,73 @@ def _plan_cli(map_yaml, start, goal, out, *extra):
                           capture_output=True, text=True, timeout=300)
 
 
-def _fly(scenario_file, tmp_path):
+def _fly(scenario_file, tmp_path, loop=None):
     scenario = load_scenario(scenario_file)
-    simulate(scenario, tmp_path / "run", dt=0.005, progress=False)
+    if loop:
+        scenario = replace(scenario, agent=replace(scenario.agent, **_told(loop)))
+    simulate(scenario, tmp_path / "run", dt=0.005, progress=False,
+             loop=replace(scenario.sim, dt=0.005, **(loop or {})))
     traj, passed, min_pair, min_boundary = judge_bag(tmp_path / "run" / "bag")
     return scenario, passed, min_pair, min_boundary
 
 
+#: The campaign's harshest loop: 50 Hz, 30 ms, 0.25 s lag, 5 mm noise, 10 % dropout, 1 s
+#: start spread.
+HARSHEST = LOOPS["50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"]
+
+
+@pytest.mark.parametrize("loop", [None, HARSHEST], ids=["ideal", "harshest"])
 @pytest.mark.parametrize("name, image, start, goal", [
     ("rooms", rooms(), (1.5, 5.0), (18.0, 5.0)),
-    ("slalom", slalom(), (1.5, 6.0), (22.0, 2.0)),
+    ("slalom", slalom(), (1.5, 6.0), (21.0, 3.0)),
+])
+def test_the_whole_planned_flight_is_safe_and_ends_at_rest(tmp_path, name, image, start,
+                                                           goal, loop):
+    """From the first pose to rest: no pair inside 2 r_s, nobody within r_s of an occupied
+    cell, every agent parked in a slot of its own in the planned exit area and at rest."""
+    map_yaml = write_map(tmp_path / f"{name}.yaml", image, RES)
+    out = tmp_path / f"{name}_scenario.yaml"
+    res = _plan_cli(map_yaml, start, goal, out)
+    assert res.returncode == 0, res.stderr
+    scenario = load_scenario(out)
+    assert scenario.on_arrival == "park" and len(scenario.exit_area.slots) >= 6
+    # The start grid keeps r_a from the start line (the entry's barrier is zero there).
+    t0 = scenario.tube.forward_normals[0]
+    assert (scenario.positions @ t0 - t0 @ scenario.tube.left[0]).min() >= \
+        scenario.avoidance_radius - 1e-6
+    _fly(out, tmp_path, loop)
+    blocked, meta = blocked_cells(map_yaml)
+    rows, cols = np.nonzero(blocked)
+    centres = np.stack([(cols + 0.5) * RES, (rows + 0.5) * RES], axis=1)  # origin 0, yaw 0
+    r_s = scenario.safety_radius
+    j = judge_flight(tmp_path / "run" / "bag", blocked_centres=centres, cell=RES,
+                     slots=(scenario.exit_area.polygon, scenario.exit_area.slots, r_s))
+    assert j["min_pair"] > 2 * r_s
+    assert j["min_cell"] > r_s
+    assert j["min_walls"] > r_s
+    assert j["parked"] == scenario.n_agents
+    assert j["final_speed"] < 0.05
+
+
+def test_no_room_past_the_goal_is_a_one_line_error(tmp_path):
+    map_yaml = write_map(tmp_path / "rooms.yaml", rooms(), RES)
+    res = _plan_cli(map_yaml, (1.5, 5.0), (19.0, 5.0), tmp_path / "out.yaml")
+    assert res.returncode == 2
+    assert res.stderr.strip() == ("vtube-plan: error: no room past the goal for 6 agents: "
+                                  "move --goal or fly fewer")
+
+
+def test_start_equal_to_goal_is_a_one_line_error(tmp_path):
+    map_yaml = write_map(tmp_path / "rooms.yaml", rooms(), RES)
+    res = _plan_cli(map_yaml, (3.0, 8.0), (3.0, 8.0), tmp_path / "out.yaml")
+    assert res.returncode == 2
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert "--start (3, 8) and --goal (3, 8) are the same place" in res.stderr
+
+
+@pytest.mark.parametrize("name, image, start, goal", [
+    ("rooms", rooms(), (1.5, 5.0), (18.0, 5.0)),
+    ("slalom", slalom(), (1.5, 6.0), (21.0, 3.0)),
 ])
 def test_a_planned_tube_is_free_and_flown_safely(tmp_path, name, image, start, goal):
     map_yaml = write_map(tmp_path / f"{name}.yaml", image, RES)
@@ -192,7 +251,7 @@ def test_unknown_cells_are_never_flown_through(tmp_path):
     occ = read_map(map_yaml)
     assert occ.blocked[int(4.0 / RES), int(10.0 / RES)], "grey 205 is unknown: blocked"
     out = tmp_path / "s.yaml"
-    res = _plan_cli(map_yaml, (7.0, 1.0), (13.0, 1.0), out)
+    res = _plan_cli(map_yaml, (7.0, 1.0), (15.0, 2.5), out)
     assert res.returncode == 0, res.stderr
     assert touches_blocked(out, map_yaml) == []
     waypoints = np.array(yaml.safe_load(out.read_text())["tube"]["left"])

@@ -24,8 +24,12 @@ Room: pure maths (numpy, scipy; no ROS). The steps, each a function below:
    has no margin (a sharp turn raises the revised safety radius), ``_refine`` adds the
    path's midpoints as waypoints there, and the tube is built again.
 5. ``place_agents``: the start line passes through the start and the finishing line through
-   the goal; N agents stand on a grid ``SPACING`` times ``2 r_s`` apart just ahead of the
-   start line, in the first quadrangle.
+   the goal; N agents stand on a grid ``SPACING`` times ``2 r_s`` apart in the first
+   quadrangle, the back row ``r_a`` ahead of the start line (the entry is a wall whose
+   barrier starts at ``r_a``).
+6. ``plan_exit``: an exit area past the goal, obstacle-free, with a parking slot for every
+   agent: a quadrangle on the finishing line, grown in depth or to either side, ``r_a`` at
+   a time, where it gains the most slots, until it holds them.
 
 The result is checked as any scenario is (``scenario_from_dict``: the tube, Assumption 1)
 and against Theorem 2 (iii) (``Tube.check_clearance``).
@@ -47,6 +51,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from vtube_analysis.occupancy import MapError, OccupancyMap, read_map
+from vtube_msgs_py.exit_area import make_exit_area
 from vtube_msgs_py.scenario import Scenario, ScenarioError, scenario_from_dict
 from vtube_msgs_py.tube import Tube, TubeError
 
@@ -280,16 +285,17 @@ def _corners(points, headings, widths):
 
 
 def place_agents(start, heading: float, widths: tuple[float, float], length: float, n: int,
-                 r_s: float) -> np.ndarray:
-    """``(n, 2)`` [m]: rows across the tube ``SPACING * 2 r_s`` apart, the first ``1.2 r_s``
-    ahead of the start line through ``start``, all in the first quadrangle: ``length`` long,
+                 r_s: float, r_a: float = 0.0) -> np.ndarray:
+    """``(n, 2)`` [m]: rows across the tube ``SPACING * 2 r_s`` apart, the first
+    ``max(1.2 r_s, r_a)`` ahead of the start line through ``start`` (clear of the entry's
+    barrier), all in the first quadrangle: ``length`` long,
     its half-width going from ``widths[0]`` to ``widths[1]`` [m] (as the two sections'
     widths across the first straight); each row as wide as the quadrangle allows there.
     The front row first."""
     s = SPACING * 2.0 * r_s
     t = np.array([math.cos(heading), math.sin(heading)])
     across = np.array([-t[1], t[0]])
-    out, depth = [], 1.2 * r_s
+    out, depth = [], max(1.2 * r_s, r_a)
     while len(out) < n:
         if depth + r_s > length:
             raise PlanError(f"{n} agents do not fit in the first quadrangle ({length:.2f} m "
@@ -362,6 +368,10 @@ def plan_tube(occ: OccupancyMap, start, goal, safety_radius: float,
     clearance = clearance_map(occ)
     s_cell = _check_point(occ, clearance, where[0], start, need)
     g_cell = _check_point(occ, clearance, where[1], goal, need)
+    if s_cell == g_cell:
+        raise PlanError(f"{where[0]} ({start[0]:g}, {start[1]:g}) and {where[1]} "
+                        f"({goal[0]:g}, {goal[1]:g}) are the same place: a tube needs a way "
+                        f"from one to the other")
     ok = clearance >= need
     cells = shortest_path(ok, clearance, need, s_cell, g_cell)
     if cells is None:
@@ -380,8 +390,11 @@ def plan_tube(occ: OccupancyMap, start, goal, safety_radius: float,
         points = path[keep]
         headings, widths = build_tube(occ, clearance, points, need)
         left, right = _corners(points, headings, widths)
-        short = [c.quadrangle for c in Tube(left, right).clearance(safety_radius)
-                 if c.margin <= 0]
+        try:
+            short = [c.quadrangle for c in Tube(left, right).clearance(safety_radius)
+                     if c.margin <= 0]
+        except TubeError as exc:
+            raise PlanError(f"the planned tube fails the project's checks: {exc}") from None
         if not short:
             break
         keep = _refine(keep, short)
@@ -405,17 +418,63 @@ def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
     length0 = float(np.linalg.norm(points[1] - points[0]))
     turn = abs(math.remainder(headings[1] - headings[0], 2 * math.pi))
     positions = place_agents(points[0], headings[0], (widths[0], widths[1] * math.cos(turn)),
-                             length0, n_agents, safety_radius)
+                             length0, n_agents, safety_radius, avoidance_radius)
+    left, right = np.array(_rounded(tube.left)), np.array(_rounded(tube.right))
+    area = plan_exit(occ, Tube(left, right, frame_id), n_agents, avoidance_radius)
     scenario = {
-        "tube": {"frame_id": frame_id, "left": _rounded(tube.left),
-                 "right": _rounded(tube.right)},
+        "tube": {"frame_id": frame_id, "left": _rounded(left), "right": _rounded(right)},
         "agents": {"safety_radius": float(safety_radius),
                    "avoidance_radius": float(avoidance_radius),
                    "max_speed": float(max_speed), "positions": _rounded(positions)},
-        "sim": {"duration": float(math.ceil(3.0 * tube.length / max_speed + 30.0))},
+        "exit": {"polygon": _rounded(area)},
+        # Long enough to pass, park and come to rest.
+        "sim": {"duration": float(math.ceil(3.0 * tube.length / max_speed + 60.0))},
     }
     _validate(scenario)
     return Plan(scenario, tube.path, points, widths, tube.length, time.perf_counter() - t0)
+
+
+#: Reaches of the exit area tried, in units of r_a: depths (each side) and widenings.
+EXIT_DEPTHS, EXIT_WIDENINGS = range(2, 25, 2), range(0, 17, 2)
+#: Most exit areas checked, smallest first, before the planner gives up.
+EXIT_TRIES = 400
+
+
+def exit_polygon(tube: Tube, reach) -> np.ndarray:
+    """An exit area on the finishing line, counter-clockwise from ``p_fl,N``: the
+    quadrangle ``p_fl, p_fr, p_fr + d_r t + a_r u, p_fl + d_l t - a_l u`` for ``reach =
+    (d_l, d_r, a_l, a_r)`` [m] (``t`` forward, ``u`` to the right)."""
+    fl, fr = tube.left[-1], tube.right[-1]
+    t = tube.forward_normals[-1]
+    u = np.array([t[1], -t[0]])
+    d_l, d_r, a_l, a_r = reach
+    return np.array([fl, fr, fr + d_r * t + a_r * u, fl + d_l * t - a_l * u])
+
+
+def plan_exit(occ: OccupancyMap, tube: Tube, n_agents: int,
+              avoidance_radius: float) -> np.ndarray:
+    """The smallest exit area past the finishing line, of the quadrangles
+    :func:`exit_polygon` makes (depths and widenings on a grid of ``2 r_a``), that is free of
+    blocked cells, clear of the tube and holds a slot for every agent (the default grid,
+    ``2 r_a`` apart, ``r_a`` inside), ``(4, 2)`` [m].
+
+    Raises:
+        PlanError: none of the ``EXIT_TRIES`` smallest fits.
+    """
+    r_a = avoidance_radius
+    width = float(tube.section_widths[-1])
+    reaches = sorted(((dl + dr) * (width + (al + ar) * r_a / 2), dl, dr, al, ar)
+                     for dl in EXIT_DEPTHS for dr in EXIT_DEPTHS
+                     for al in EXIT_WIDENINGS for ar in EXIT_WIDENINGS)
+    for _, *reach in reaches[:EXIT_TRIES]:
+        poly = exit_polygon(tube, np.array(reach, dtype=float) * r_a)
+        try:
+            count = len(make_exit_area(tube, poly, avoidance_radius=r_a).slots)
+        except TubeError:
+            continue  # not convex, or over the tube
+        if count >= n_agents and quad_is_free(occ, poly):
+            return poly
+    raise PlanError(f"no room past the goal for {n_agents} agents: move --goal or fly fewer")
 
 
 def _refine(keep: list[int], quadrangles: list[int]) -> list[int]:

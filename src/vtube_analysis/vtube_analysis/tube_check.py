@@ -4,7 +4,9 @@ Room: analysis (no ROS needed). Prints each quadrangle's revised safety radius a
 margin against Theorem 2 (iii) (the same figures ``Tube.check_clearance`` judges), writes
 the tube's vertex form to ``DIR/tube.yaml`` (from a tube given by sections too) and draws
 ``DIR/tube.png``: the quadrangles, the inscribed and bottom trapezoids of the switching
-logic, and the start positions with their safety discs. Errors are the scenario loader's
+logic, the start positions with their safety discs, and the exit area with its numbered
+parking slots (in fill order). It also says in one line what agents do after the
+finishing line. Errors are the scenario loader's
 one-line errors, exit code 2; a tube that fails the check exits 1 after printing why.
 """
 
@@ -100,6 +102,27 @@ def draw_tube(ax, scenario: Scenario) -> None:
     ax.add_collection(PatchCollection(
         [Circle(p, scenario.safety_radius) for p in scenario.positions], facecolor="tab:red",
         alpha=0.35, edgecolor="tab:red"))
+    area = scenario.exit_area
+    if area is not None:
+        ax.add_patch(Polygon(area.polygon, closed=True, facecolor="tab:green", alpha=0.12,
+                             edgecolor="tab:green", lw=1.2, label="exit area"))
+        ax.add_collection(PatchCollection(
+            [Circle(p, scenario.safety_radius) for p in area.slots], facecolor="none",
+            edgecolor="tab:green", lw=0.8, label=f"{len(area.slots)} parking slots"))
+        for k, p in enumerate(area.slots[:min(len(area.slots), 99)]):
+            ax.text(*p, str(k), ha="center", va="center", fontsize=6, color="tab:green")
+
+
+def arrival_line(scenario: Scenario) -> str:
+    """One line: what agents do after the finishing line."""
+    if scenario.on_arrival == "fly_on":
+        if scenario.exit_area is None and np.isinf(scenario.agent.exit_distance):
+            return ("after the finishing line: nothing stops the agents (no exit area: they "
+                    "fly on along t_c,N; add an exit section to park them)")
+        return f"after the finishing line: {scenario.on_arrival} (agents.on_arrival)"
+    area = scenario.exit_area
+    return (f"after the finishing line: {scenario.on_arrival} in the exit area, "
+            f"{len(area.slots)} slots for {scenario.n_agents} agents, filled deepest first")
 
 
 def main(argv=None) -> int:
@@ -114,6 +137,7 @@ def main(argv=None) -> int:
         return 2
     for line in clearance_lines(scenario):
         print(line)
+    print(arrival_line(scenario))
     try:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "tube.yaml").write_text(yaml.safe_dump(vertex_form(scenario),

@@ -92,21 +92,21 @@ def grid_slots(polygon: np.ndarray, finish: np.ndarray, spacing: float,
     deepest = float(((polygon - origin) @ t).max())
     slots = []
     depth = inset
-    while depth <= deepest - inset + 1e-9:
+    while depth <= deepest - inset + VERTEX_TOLERANCE:
         # On the row p = origin + depth t + s u: n.p >= c  <=>  (n.u) s >= c - n.(origin + depth t)
         base = origin + depth * t
         nu, rhs = n @ u, c - n @ base
         lo, hi = -np.inf, np.inf
         feasible = True
         for k in range(len(n)):
-            if abs(nu[k]) < 1e-12:
-                feasible &= rhs[k] <= 1e-12
+            if abs(nu[k]) < VERTEX_TOLERANCE:  # an edge along the row (to rounding)
+                feasible &= rhs[k] <= VERTEX_TOLERANCE
             elif nu[k] > 0:
                 lo = max(lo, rhs[k] / nu[k])
             else:
                 hi = min(hi, rhs[k] / nu[k])
-        if feasible and hi >= lo - 1e-12:
-            count = int(np.floor((hi - lo) / spacing + 1e-9)) + 1
+        if feasible and hi >= lo - VERTEX_TOLERANCE:
+            count = int(np.floor((hi - lo) / spacing + VERTEX_TOLERANCE)) + 1
             mid = 0.5 * (lo + hi)
             for k in range(count):
                 slots.append(base + (mid + (k - 0.5 * (count - 1)) * spacing) * u)
