@@ -1,0 +1,333 @@
+"""The whole flight: the entry is a wall, the exit area and its slots, parking without IDs,
+landing, and fly_on as it was; runs judged from the bag on the true positions."""
+
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import yaml
+from judge import judge_flight
+
+from vtube_agent.agent_core import AgentCore
+from vtube_agent.flight import Flight
+from vtube_agent.laws import make_law
+from vtube_agent.parking import Parking, assign_slots
+from vtube_msgs_py.exit_area import airspace_distance, grid_slots, make_exit_area
+from vtube_msgs_py.scenario import ScenarioError, load_scenario, scenario_from_dict
+from vtube_msgs_py.settings import AgentSettings
+from vtube_msgs_py.tube import Tube, TubeError
+from vtube_sim.batch import simulate
+from vtube_sim.campaign import LOOPS, _told
+
+HARSHEST = LOOPS["50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"]
+R_S, R_A = 0.3, 0.6
+
+
+def straight(length=12.0, half=3.6):
+    return Tube([[0.0, half], [length, half]], [[0.0, -half], [length, -half]])
+
+
+def rectangle(tube, depth):
+    """An exit area on the finishing line of a straight tube, ``depth`` deep."""
+    (x, yl), (_, yr) = tube.left[-1], tube.right[-1]
+    x, yl, yr = float(x), float(yl), float(yr)
+    return [[x, yl], [x, yr], [x + depth, yr], [x + depth, yl]]
+
+
+def grid(n, x0=1.0, spacing=0.9, half=3.0):
+    cols = int(2 * half // spacing) + 1
+    return [[x0 + spacing * (k // cols), -half + spacing * (k % cols)] for k in range(n)]
+
+
+def scenario(n, depth=4.8, slots=None, **agents):
+    tube = straight()
+    data = {"tube": {"left": tube.left.tolist(), "right": tube.right.tolist()},
+            "agents": {"safety_radius": R_S, "avoidance_radius": R_A, "max_speed": 1.0,
+                       "positions": grid(n), **agents},
+            "sim": {"dt": 0.002, "duration": 80.0}}
+    if depth is not None:
+        data["exit"] = {"polygon": rectangle(tube, depth)}
+        if slots is not None:
+            data["exit"]["slots"] = slots
+    return data
+
+
+# ------------------------------------------------------------------------ the exit area
+def test_the_default_grid_is_2_r_a_apart_r_a_inside_and_filled_deepest_first():
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), safety_radius=R_S, avoidance_radius=R_A)
+    # 7.2 m wide, 4.8 m deep: 6 columns x 4 rows at 1.2 m, 0.6 m inside every edge.
+    assert len(area.slots) == 24
+    np.testing.assert_allclose(area.slots[0], [12.0 + 4.2, 3.0])  # deepest, leftmost
+    np.testing.assert_allclose(area.slots[-1], [12.0 + 0.6, -3.0])
+    depth = area.depth(area.slots)
+    assert np.all(np.diff(depth) <= 1e-12)
+    assert area.inside_distance(area.slots).min() == pytest.approx(R_A)
+    d = np.linalg.norm(area.slots[:, None] - area.slots[None], axis=2)
+    assert d[~np.eye(24, dtype=bool)].min() == pytest.approx(2 * R_A)
+
+
+def test_either_orientation_and_any_first_vertex_give_the_same_area():
+    tube = straight()
+    poly = rectangle(tube, 4.8)
+    a = make_exit_area(tube, poly, avoidance_radius=R_A)
+    b = make_exit_area(tube, poly[::-1][1:] + poly[::-1][:1], avoidance_radius=R_A)
+    np.testing.assert_array_equal(a.polygon, b.polygon)
+    np.testing.assert_array_equal(a.slots, b.slots)
+
+
+@pytest.mark.parametrize("polygon, message", [
+    ([[12, 3.6], [12, -3.6], [16, 0], [14, 0.5], [16, 3.6]], "exit.polygon: not strictly convex"),
+    ([[12, 3.6], [12, 0], [16, 0], [16, 3.6]], "exit.polygon: does not share the finishing "
+                                               "line: its right end (12, -3.6)"),
+    ([[12, 3.6], [12, -3.6], [10, -3.6], [10, 3.6]], "exit.polygon: the finishing line "
+                                                     "(12, 3.6, 12, -3.6) is not one of its "
+                                                     "edges (or the polygon lies on the "
+                                                     "tube's side of it)"),
+    ([[12, 3.6], [10, 0], [12, -3.6], [16, 0]], "exit.polygon: the finishing line"),
+    ([[12, 3.6], [12, -3.6], [14, -3.6], [12.0, 3.6 + 1e-9]], "exit.polygon: not strictly "
+                                                              "convex"),
+])
+def test_a_bad_exit_polygon_is_refused_naming_it(polygon, message):
+    with pytest.raises(TubeError, match=None) as err:
+        make_exit_area(straight(), polygon, avoidance_radius=R_A)
+    assert str(err.value).startswith(message), str(err.value)
+
+
+def test_24_slots_take_24_agents_and_23_are_refused_in_one_line(tmp_path):
+    assert len(scenario_from_dict(scenario(24)).exit_area.slots) == 24
+    slots = make_exit_area(straight(), rectangle(straight(), 4.8),
+                           avoidance_radius=R_A).slots[:23].tolist()
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(scenario(24, slots=slots))
+    assert str(err.value) == "<memory>: exit: 23 slots given for 24 agents; every agent needs one"
+    with pytest.raises(ScenarioError, match="exit: 18 slots fit .* for 24 agents"):
+        scenario_from_dict(scenario(24, depth=4.7))
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(scenario(24, slots=slots)))
+    res = subprocess.run([sys.executable, "-m", "vtube_sim.batch", str(path), "--out",
+                          str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr == (f"vtube-batch: error: {path}: exit: 23 slots given for 24 agents; "
+                          f"every agent needs one\n")
+
+
+def test_explicit_slots_too_close_to_an_edge_or_to_each_other_are_refused():
+    tube = straight()
+    with pytest.raises(TubeError, match=r"slot \(12.3, 0\) is 0.3 m inside"):
+        make_exit_area(tube, rectangle(tube, 4.8), [[12.3, 0.0]], avoidance_radius=R_A)
+    with pytest.raises(TubeError, match="are 1 m apart; need 2 r_a = 1.2 m"):
+        make_exit_area(tube, rectangle(tube, 4.8), [[14, 0], [14, 1]], avoidance_radius=R_A)
+
+
+def test_park_without_an_exit_area_is_refused_and_auto_flies_on():
+    with pytest.raises(ScenarioError, match="agents.on_arrival: 'park' needs an exit area"):
+        scenario_from_dict(scenario(4, depth=None, on_arrival="park"))
+    assert scenario_from_dict(scenario(4, depth=None)).on_arrival == "fly_on"
+    assert scenario_from_dict(scenario(4)).on_arrival == "park"
+    assert scenario_from_dict(scenario(4, on_arrival="fly_on")).on_arrival == "fly_on"
+
+
+def test_assumption_1_counts_the_start_section():
+    data = scenario(1, depth=None)
+    data["agents"]["positions"] = [[0.25, 0.0]]
+    with pytest.raises(ScenarioError, match=r"too close to the tube boundary: distance 0.25"):
+        scenario_from_dict(data)
+
+
+def test_the_airspace_distance_counts_legs_start_and_exit_edges():
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)
+    pts = np.array([[0.2, 0.0], [6.0, 3.0], [16.5, 0.0], [13.0, -3.5], [12.0, 0.0], [-1, 0]])
+    np.testing.assert_allclose(airspace_distance(tube, area, pts),
+                               [0.2, 0.6, 0.3, 0.1, 3.6, -1.0])
+    # Without an exit area, past the finishing line is open space: not judged.
+    assert np.isnan(airspace_distance(tube, None, [[13.0, 0.0]])[0])
+
+
+# -------------------------------------------------------------------------- whose slot
+def test_a_parked_agent_keeps_its_slot_when_another_arrives():
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)
+    parked = area.slots[:5]
+    newcomer = np.array([[12.1, -3.0]])  # just past the line, below the last parked one
+    pos = np.vstack([parked, newcomer])
+    slot = assign_slots(pos, np.ones(6, bool), area.slots, area.t)
+    np.testing.assert_array_equal(slot, [0, 1, 2, 3, 4, 5])
+    # Any row order gives every agent the same slot.
+    for perm in (np.arange(6)[::-1], np.array([3, 5, 0, 1, 4, 2])):
+        np.testing.assert_array_equal(
+            assign_slots(pos[perm], np.ones(6, bool), area.slots, area.t), slot[perm])
+    # Only agents that park take part; the others get none.
+    mask = np.array([True, True, True, True, True, False])
+    assert assign_slots(pos, mask, area.slots, area.t)[-1] == -1
+
+
+def test_grid_slots_fit_a_trapezoid():
+    tube = straight()
+    finish = np.array([tube.left[-1], tube.right[-1]])
+    poly = np.array([finish[0], finish[1], [16.8, -6.0], [16.8, 6.0]])
+    slots = grid_slots(poly, finish, 1.2, 0.6)
+    area = make_exit_area(tube, poly, slots, avoidance_radius=R_A)  # its own check holds
+    assert len(area.slots) == len(slots) > 24  # wider than the rectangle
+
+
+def test_a_parked_agent_feels_nothing_and_a_wall_pushes_inwards():
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)
+    parking = Parking(tube, area, R_S, R_A)
+    v, slot = parking.commands(area.slots[:3], [1.0] * 3, np.ones(3, bool))
+    np.testing.assert_allclose(v, np.zeros((3, 2)), atol=1e-9)
+    np.testing.assert_array_equal(slot, [0, 1, 2])
+    # 0.35 m from the far edge (x = 16.8): pushed back from it, at full speed.
+    v, _ = parking.commands([[16.45, 3.0]], [1.0], np.ones(1, bool))
+    assert v[0, 0] < 0 and np.hypot(*v[0]) == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------------- flown, judged
+def _fly(tmp_path, data, loop=None, name="run"):
+    sc = scenario_from_dict(data)
+    if loop:
+        sc = replace(sc, agent=replace(sc.agent, **_told(loop)))
+    summary = simulate(sc, tmp_path / name, progress=False, loop=replace(sc.sim, **(loop or {})))
+    area = sc.exit_area
+    j = judge_flight(tmp_path / name / "bag",
+                     slots=None if area is None else (area.polygon, area.slots, sc.safety_radius))
+    return sc, summary, j
+
+
+def test_24_agents_park_in_24_slots_and_come_to_rest(tmp_path):
+    sc, summary, j = _fly(tmp_path, scenario(24))
+    assert j["min_pair"] > 2 * R_S
+    assert j["min_walls"] > R_S
+    assert j["parked"] == 24
+    assert j["final_speed"] < 0.05
+    # The summary says the same (its own code).
+    assert summary["parked"] == 24 and summary["rest_time"] is not None
+    assert summary["flight_pair_violation_samples"] == 0
+    assert summary["flight_boundary_violation_samples"] == 0
+    assert summary["duration"] < 80.0  # it stopped once all were at rest
+
+
+def packed():
+    """Back row r_s + 1 cm ahead of the start line, rows 2 r_s + 2 cm apart."""
+    tube = straight(15.0, 3.0)
+    pos = [[R_S + 0.01 + r * (2 * R_S + 0.02), -1.86 + c * 0.62 + (0.31 if r % 2 else 0.0)]
+           for r in range(3) for c in range(7)]
+    pos = [p for p in pos if abs(p[1]) <= 2.6]
+    return {"tube": {"left": tube.left.tolist(), "right": tube.right.tolist()},
+            "agents": {"safety_radius": R_S, "avoidance_radius": R_A, "max_speed": 1.0,
+                       "positions": pos},
+            "exit": {"polygon": rectangle(tube, 6.0)},
+            "sim": {"dt": 0.002, "duration": 80.0}}
+
+
+@pytest.mark.parametrize("loop", [None, HARSHEST], ids=["ideal", "harshest"])
+def test_a_packed_start_never_backs_out_through_the_start_line(tmp_path, loop):
+    sc, summary, j = _fly(tmp_path, packed(), loop)
+    assert j["min_start"] >= R_S + 0.01 - 1e-9  # not one step back from where they stood
+    assert j["min_pair"] > 2 * R_S
+    assert j["min_walls"] > R_S
+    assert j["parked"] == sc.n_agents and j["final_speed"] < 0.05
+
+
+def test_harshest_loop_parks_without_contact(tmp_path):
+    sc, summary, j = _fly(tmp_path, scenario(12), HARSHEST)
+    assert j["min_pair"] > 2 * R_S
+    assert j["min_walls"] > R_S
+    assert j["parked"] == 12 and j["final_speed"] < 0.05
+
+
+def test_fly_on_and_no_exit_area_fly_as_before(tmp_path):
+    """Without an exit area, and with one but fly_on, agents fly the paper's law and, once
+    arrived, fly on along t_c,N at their max speed and leave everyone's avoidance."""
+    a = _fly(tmp_path, scenario(8, depth=None), name="none")[2]["traj"]
+    b = _fly(tmp_path, scenario(8, on_arrival="fly_on"), name="fly_on")[2]["traj"]
+    for n in a.names:
+        np.testing.assert_array_equal(a.positions[n], b.positions[n])
+    # Past the line: straight on at v_m = 1 m/s.
+    for n in a.names:
+        past = a.positions[n][:, 0] > 12.05
+        step = np.diff(a.positions[n][past], axis=0)
+        np.testing.assert_allclose(step[:, 1], 0.0, atol=1e-12)
+        np.testing.assert_allclose(step[:, 0] / np.diff(a.times[n][past]), 1.0, rtol=1e-9)
+    # The law leaves arrived agents out: an agent past the line changes nobody's command.
+    law = make_law("modified", straight(), R_S, R_A)
+    pos = np.array([[11.8, 0.0], [12.2, 0.3]])
+    alone = law.commands(pos[:1], [1.0]).velocity
+    np.testing.assert_array_equal(law.commands(pos, [1.0], rows=1).velocity, alone)
+    kept = law.commands(pos, [1.0], rows=1, keep_arrived=True).velocity
+    assert not np.array_equal(kept, alone)
+
+
+def test_the_paper_reproduction_is_unchanged(tmp_path):
+    summary = simulate(load_scenario("config/paper_sim.yaml"), tmp_path / "paper",
+                       progress=False)
+    assert summary["completion_time"] == pytest.approx(42.53, abs=1e-9)
+    assert summary["min_pair_distance"] == pytest.approx(1.05, abs=1e-9)
+    assert summary["min_boundary_distance"] == pytest.approx(0.6591063016515977, abs=1e-12)
+
+
+# ------------------------------------------------------------------------ one agent
+def _core(on_arrival="auto", area=True):
+    tube = straight()
+    exit_area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A) \
+        if area else None
+    core = AgentCore("a", 1.0, R_S, R_A, AgentSettings(on_arrival=on_arrival))
+    core.set_tube(tube, exit_area)
+    return core, exit_area
+
+
+def _step_at(core, t, p, frame):
+    core.on_own_pose(p, 0.0, "world", 0.0, t)
+    core.on_pose_frame(frame, "world", 0.0, t)
+    return core.step(t)
+
+
+def test_an_agent_parks_then_lands_once_and_stays_landed():
+    core, area = _core("land")
+    p = np.array([12.3, 0.2])
+    states, lands = [], 0
+    for k in range(1500):
+        t = 0.02 * k
+        step = _step_at(core, t, p, [p])
+        states.append(step.state)
+        lands += step.land
+        p = p + 0.02 * step.velocity
+    assert states[0] == "parking" and states[-1] == "landed" and lands == 1
+    np.testing.assert_allclose(p, area.slots[0], atol=0.25 * R_S)
+    assert not np.any(step.velocity)
+
+
+def test_an_agent_told_to_park_waits_without_an_exit_area():
+    core, _ = _core("park", area=False)
+    step = _step_at(core, 0.0, [1.0, 0.0], [[1.0, 0.0]])
+    assert step.state == "waiting" and "needs an exit area" in step.message
+    assert not np.any(step.velocity)
+
+
+def test_an_arrived_agent_sees_and_avoids_every_parked_one():
+    core, area = _core()
+    # Parked agents fill the deepest row; the agent just past the line aims at the next
+    # slot, and every parked agent is a neighbour wherever it is.
+    frame = np.vstack([area.slots[:6], [[12.3, 0.0]]])
+    for k in range(30):
+        step = _step_at(core, 0.02 * k, [12.3, 0.0], frame)
+    assert step.state == "parking"
+    np.testing.assert_allclose(step.slot, area.slots[6])
+    assert step.neighbours == 6
+
+
+def test_flight_commands_match_the_agent_core_row():
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)
+    flight = Flight(make_law("modified", tube, R_S, R_A), area)
+    pos = np.array([[12.4, 0.1], [13.0, 1.5], [11.0, -1.0], [16.2, 3.0]])
+    swarm = flight.commands(pos, [1.0] * 4)
+    for i in range(4):
+        order = [i, *[k for k in range(4) if k != i]]
+        one = flight.commands(pos[order], [1.0], rows=1)
+        np.testing.assert_allclose(one.velocity[0], swarm.velocity[i], atol=1e-12)
+        assert one.slot[0] == swarm.slot[i]
