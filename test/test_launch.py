@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from judge import judge_bag
+from judge import judge_bag, judge_flight
 from procs import children
 
 from vtube_analysis.bag import read_trajectories
@@ -24,10 +24,15 @@ LAB = load_scenario("config/paper_lab.yaml")
 LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
 
 
+#: The lab flown whole: into its exit area, parked, at rest (the other launched flights
+#: below fly paper_lab.yaml, which has none: its agents fly on).
+PARK = load_scenario("config/lab_park.yaml")
+
+
 @pytest.fixture(scope="module")
 def lab_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("lab") / "run"
-    res = subprocess.run([*LAUNCH, str(Path("config/paper_lab.yaml")), "--out", str(out),
+    res = subprocess.run([*LAUNCH, str(Path("config/lab_park.yaml")), "--out", str(out),
                           "--quiet"], capture_output=True, text=True, timeout=300)
     return out, res
 
@@ -35,13 +40,25 @@ def lab_run(tmp_path_factory):
 def test_lab_scenario_through_dds_is_complete_and_safe(lab_run):
     out, res = lab_run
     assert res.returncode == 0, res.stderr
+    assert "after the finishing line: park in the exit area, 4 slots for 4 agents" in res.stderr
     traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
     assert traj.names == list(LAB.names)
     assert passed.all()
     assert min_pair > 2 * LAB.safety_radius
     assert min_boundary > LAB.safety_radius
+    # The whole flight, from the first pose to rest, judged here from the bag: every pair,
+    # the walls (the entry and the exit area's edges too), everybody parked and at rest.
+    area = PARK.exit_area
+    j = judge_flight(out / "bag", slots=(area.polygon, area.slots, PARK.safety_radius))
+    assert j["min_pair"] > 2 * PARK.safety_radius
+    assert j["min_walls"] > PARK.safety_radius
+    assert j["parked"] == PARK.n_agents and j["final_speed"] < 0.05
     summary = json.loads((out / "summary.json").read_text())
     assert summary["all_passed"] and summary["crashed"] == []
+    assert summary["parked"] == PARK.n_agents and summary["rest_time"] is not None
+    # It stopped once all were parked, long before the scenario's duration.
+    assert summary["duration"] < PARK.duration
+    assert {v["state"] for v in summary["agent_diagnostics"].values()} == {"parked"}
     for name in ("snapshots.png", "distances.png"):
         assert (out / name).stat().st_size > 10_000
     logs = sorted(p.name for p in (out / "logs").iterdir())
@@ -64,6 +81,7 @@ def test_bag_holds_every_vtube_topic(lab_run):
     topics = {t["topic_metadata"]["name"]: t["message_count"]
               for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
     assert topics["/vtube/tube"] >= 1 and topics["/vtube/tube_markers"] >= 1
+    assert topics["/vtube/exit"] >= 1 and topics["/vtube/exit_slots"] >= 1
     assert topics["/vtube/poses"] > 500 and topics["/diagnostics"] > 10
     for name in LAB.names:
         assert topics[f"/{name}/pose"] > 500 and topics[f"/{name}/cmd_vel"] > 200

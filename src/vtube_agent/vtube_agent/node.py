@@ -8,7 +8,11 @@ Subscribes: the tube (latched), the own pose (``pose_topic``), the neighbours th
 chosen neighbour source (``vtube_agent.neighbours``: ``poses`` or ``topics``), the swarm
 command ``/vtube/command`` (latched: ``go`` | ``hold``) and the operator's
 ``/vtube/heartbeat``.
-Publishes ``cmd_topic`` (``geometry_msgs/Twist``) and ``/diagnostics``.
+Also the exit area (``/vtube/exit`` and ``/vtube/exit_slots``, latched), where it parks
+after the finishing line (``on_arrival``). Publishes ``cmd_topic`` (``geometry_msgs/Twist``),
+``/diagnostics`` and, once a ``land`` agent has parked, one ``std_msgs/Empty`` on
+``land_topic`` (``/<name>/land``: remap it to the driver's, e.g. tello_ros's ``land``
+service bridge or crazyswarm2's).
 
 Parameters, in this order: the node's own (:class:`AgentNodeParams`), what the agent is
 told (:class:`~vtube_msgs_py.settings.AgentSettings`), the law's settings (the law named by
@@ -24,23 +28,26 @@ from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PolygonStamped, PoseStamped, Twist
-from std_msgs.msg import String
+from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
+from std_msgs.msg import Empty, String
 
 from vtube_agent.agent_core import WARN, AgentCore, warm_up
 from vtube_agent.laws import law_class
 from vtube_agent.neighbours import source_class, stamp_age
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_pose_stamped, decode_string, encode_twist
-from vtube_msgs_py.conversions import diagnostics, polygon_to_tube
+from vtube_msgs_py.conversions import diagnostics, messages_to_exit, polygon_to_tube
 from vtube_msgs_py.node_support import TickingNode, declare_settings, freeze_heap, spin_node
 from vtube_msgs_py.settings import AgentSettings, Settings, setting
 from vtube_msgs_py.topics import (
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
+    EXIT_SLOTS_TOPIC,
+    EXIT_TOPIC,
     HEARTBEAT_TOPIC,
     TUBE_TOPIC,
     cmd_topic,
+    land_topic,
     pose_topic,
 )
 from vtube_msgs_py.tube import TubeError
@@ -66,6 +73,8 @@ class AgentNodeParams(Settings):
     pose_topic: str = setting("", "own pose topic; default /<name>/pose (e.g. "
                               "/vrpn_mocap/<body>/pose)")
     cmd_topic: str = setting("", "command topic; default /<name>/cmd_vel")
+    land_topic: str = setting("", "land request topic (std_msgs/Empty, on_arrival land); "
+                              "default /<name>/land")
     tube_topic: str = setting(TUBE_TOPIC, "tube topic (PolygonStamped, latched)")
     neighbours: str = setting("poses", "where neighbours come from: poses (one PoseArray) | "
                               "topics (one PoseStamped topic per body)")
@@ -94,9 +103,13 @@ class AgentNode(TickingNode):
         self.pose_topic = p.pose_topic or pose_topic(name)
         self.cmd_pub = self.create_publisher(Twist, p.cmd_topic or cmd_topic(name),
                                              qos.CMD_QOS)
+        self.land_pub = self.create_publisher(Empty, p.land_topic or land_topic(name),
+                                              qos.CMD_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
         self.subscribe(PolygonStamped, p.tube_topic, self._on_tube, qos.TUBE_QOS)
+        self.subscribe(PolygonStamped, EXIT_TOPIC, self._on_exit, qos.TUBE_QOS)
+        self.subscribe(PoseArray, EXIT_SLOTS_TOPIC, self._on_exit_slots, qos.TUBE_QOS)
         self.subscribe(String, COMMAND_TOPIC, self._on_command, qos.LATCHED_QOS, raw=True)
         self.subscribe(String, HEARTBEAT_TOPIC,
                        lambda data: self.core.on_heartbeat(time.monotonic()),
@@ -111,6 +124,9 @@ class AgentNode(TickingNode):
         self.last_tick = None
         self.last_step = None
         self.tube_error = None
+        self.exit_error = None
+        self.tube = None
+        self.exit_msgs = [None, None]  # the last /vtube/exit and /vtube/exit_slots
         self.warm = False
         # Compile (or load) the flight kernels first, before any command is sent: a first
         # call mid-flight would stall the loop for seconds.
@@ -132,7 +148,32 @@ class AgentNode(TickingNode):
             self.tube_error = f"rejected an invalid tube: {exc}"
             return
         self.tube_error = None
-        self.core.set_tube(tube)  # refuses a tube too narrow for this agent, and says why
+        self.tube = tube
+        self._use_tube()
+
+    def _on_exit(self, msg: PolygonStamped) -> None:
+        self.exit_msgs[0] = msg
+        self._use_tube()
+
+    def _on_exit_slots(self, msg: PoseArray) -> None:
+        self.exit_msgs[1] = msg
+        self._use_tube()
+
+    def _use_tube(self) -> None:
+        """The tube with its exit area, once both parts of the exit area agree (an exit
+        area this agent's radii do not fit is refused: none, and the reason reported)."""
+        if self.tube is None:
+            return
+        exit_area, self.exit_error = None, None
+        polygon, slots = self.exit_msgs
+        if polygon is not None and slots is not None:
+            try:
+                exit_area = messages_to_exit(self.tube, polygon, slots,
+                                             self.core.safety_radius,
+                                             self.core.avoidance_radius)
+            except TubeError as exc:
+                self.exit_error = f"refused the exit area: {exc}"
+        self.core.set_tube(self.tube, exit_area)  # refuses a tube too narrow, and says why
 
     def _on_command(self, data: bytes) -> None:
         now = time.monotonic()
@@ -157,6 +198,8 @@ class AgentNode(TickingNode):
         self.last_tick = now
         step = self.core.step(now)
         self.cmd_pub.publish(encode_twist(step.output[0], step.output[1]))
+        if step.land:
+            self.land_pub.publish(Empty())
         self.compute.append(time.monotonic() - now)
         if step.pose_age is not None:
             self.latencies.append(step.pose_age)
@@ -166,13 +209,17 @@ class AgentNode(TickingNode):
     def _publish_diagnostics(self, now: float) -> None:
         step = self.last_step
         level, message = (WARN, "starting") if step is None else (step.level, step.message)
-        if self.tube_error:
-            level, message = max(level, WARN), f"{message}; {self.tube_error}"
+        for error in (self.tube_error, self.exit_error):
+            if error:
+                level, message = max(level, WARN), f"{message}; {error}"
         values = {
             "state": step.state if step else "starting",
             "pose_topic": self.pose_topic,
             "safety_radius": self.core.safety_radius,
             "quadrangle": step.quadrangle if step else 0,
+            "on_arrival": self.core.flight.on_arrival if self.core.flight else "unknown",
+            "slot": "" if step is None or step.slot is None else
+            f"{step.slot[0]:.3f}, {step.slot[1]:.3f}",
             "neighbours": step.neighbours if step else 0,
             "rejected_inputs": self.core.rejected,
             "control_period_median_ms": _ms(self.periods, 50),

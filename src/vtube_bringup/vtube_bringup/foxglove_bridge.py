@@ -5,10 +5,11 @@ Room: node. Subscribes to the tube (latched), ``/diagnostics``, the swarm comman
 every agent that reports on ``/diagnostics``, the pose topic it says it reads. Serves:
 
 * ``/vtube/tube``: the tube's ``geometry_msgs/msg/PolygonStamped`` as received (CDR);
-* ``/vtube/scene/tube``: a ``foxglove.SceneUpdate`` of lines: outline and cross-sections;
+* ``/vtube/scene/tube``: a ``foxglove.SceneUpdate`` of lines: outline and cross-sections,
+  and the exit area (``/vtube/exit``) with a cross on each parking slot;
 * ``/vtube/scene/agents``: a ``foxglove.SceneUpdate`` at ``rate``: each agent's safety disc,
   coloured by its state (flying green, waiting blue, holding yellow, arrived grey,
-  hovering orange, error red), and its name;
+  parking teal, parked and landed dark grey, hovering orange, error red), and its name;
 * ``/vtube/agents``: JSON, each agent's last status (level, state, message, values);
 * ``/vtube/command``: JSON, the swarm command.
 
@@ -41,23 +42,31 @@ from foxglove.messages import (
     Timestamp,
     Vector3,
 )
-from geometry_msgs.msg import PolygonStamped, PoseStamped
+from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped
 from rclpy.serialization import deserialize_message
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import String
 
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_pose_stamped, decode_string
-from vtube_msgs_py.conversions import polygon_to_tube
+from vtube_msgs_py.conversions import messages_to_exit, polygon_to_tube
 from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
 from vtube_msgs_py.settings import Settings, setting
-from vtube_msgs_py.topics import COMMAND_TOPIC, DIAGNOSTICS_TOPIC, TUBE_TOPIC
+from vtube_msgs_py.topics import (
+    COMMAND_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    EXIT_SLOTS_TOPIC,
+    EXIT_TOPIC,
+    TUBE_TOPIC,
+)
 from vtube_msgs_py.tube import TubeError
 
 #: State colours (r, g, b) of the agents' discs.
 STATE_COLOURS = {"flying": (0.1, 0.7, 0.2), "waiting": (0.2, 0.4, 0.9),
                  "holding": (0.95, 0.8, 0.1), "arrived": (0.6, 0.6, 0.6),
-                 "hovering": (1.0, 0.5, 0.0), "error": (0.9, 0.1, 0.1)}
+                 "parking": (0.1, 0.6, 0.6), "parked": (0.35, 0.35, 0.35),
+                 "landed": (0.2, 0.2, 0.2), "hovering": (1.0, 0.5, 0.0),
+                 "error": (0.9, 0.1, 0.1)}
 LEVEL_NAMES = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 
 
@@ -75,8 +84,25 @@ def _stamp(ns: int) -> Timestamp:
     return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
-def tube_scene(tube, ns: int) -> SceneUpdate:
-    """The tube as lines: the outline and every cross-section."""
+def _exit_lines(exit_area) -> list:
+    """The exit area's outline and a cross on each slot (``r_a / 2`` wide arms: 0.1 m)."""
+    outline = [Point3(x=float(x), y=float(y), z=0.0) for x, y in exit_area.polygon]
+    outline.append(outline[0])
+    crosses = []
+    for x, y in exit_area.slots:
+        for dx, dy in ((0.1, 0.0), (0.0, 0.1)):
+            crosses += [Point3(x=float(x - dx), y=float(y - dy), z=0.0),
+                        Point3(x=float(x + dx), y=float(y + dy), z=0.0)]
+    green = Color(r=0.1, g=0.6, b=0.2, a=1.0)
+    return [LinePrimitive(type=LinePrimitiveLineType.LineStrip, points=outline, thickness=0.04,
+                          color=green),
+            LinePrimitive(type=LinePrimitiveLineType.LineList, points=crosses,
+                          thickness=0.02, color=green)]
+
+
+def tube_scene(tube, ns: int, exit_area=None) -> SceneUpdate:
+    """The tube as lines: the outline and every cross-section; the exit area and its
+    slots where there is one."""
     outline = [Point3(x=float(x), y=float(y), z=0.0) for x, y in tube.outline()]
     outline.append(outline[0])
     sections = []
@@ -88,7 +114,8 @@ def tube_scene(tube, ns: int) -> SceneUpdate:
             LinePrimitive(type=LinePrimitiveLineType.LineStrip, points=outline, thickness=0.05,
                           color=Color(r=0.1, g=0.1, b=0.1, a=1.0)),
             LinePrimitive(type=LinePrimitiveLineType.LineList, points=sections,
-                          thickness=0.02, color=Color(r=0.4, g=0.4, b=0.8, a=1.0))])])
+                          thickness=0.02, color=Color(r=0.4, g=0.4, b=0.8, a=1.0)),
+            *([] if exit_area is None else _exit_lines(exit_area))])])
 
 
 def agents_scene(agents: dict, frame_id: str, ns: int) -> SceneUpdate:
@@ -141,6 +168,8 @@ class FoxgloveBridge(TickingNode):
         self.command_channel = foxglove.Channel("/vtube/command")
         self.tube = None
         self.tube_raw = None
+        self.exit_msgs = [None, None]
+        self.exit_area = None
         self.command = None
         self.statuses = {}  # name: status dict
         self.poses = {}  # name: position
@@ -154,6 +183,9 @@ class FoxgloveBridge(TickingNode):
         self.get_logger().info(f"Foxglove WebSocket on ws://{p.host}:{self.port}")
         self.subscribe(PolygonStamped, TUBE_TOPIC, self._on_tube, qos.TUBE_QOS, raw=True)
         self.subscribe(String, COMMAND_TOPIC, self._on_command, qos.LATCHED_QOS, raw=True)
+        self.subscribe(PolygonStamped, EXIT_TOPIC, lambda m: self._on_exit(0, m), qos.TUBE_QOS)
+        self.subscribe(PoseArray, EXIT_SLOTS_TOPIC, lambda m: self._on_exit(1, m),
+                       qos.TUBE_QOS)
         self.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
                        qos.DIAGNOSTICS_QOS)
         self.every(1.0 / p.rate, self._publish_agents)
@@ -167,8 +199,25 @@ class FoxgloveBridge(TickingNode):
             return
         with self.lock:
             self.tube, self.tube_raw = tube, bytes(data)
+        self._on_exit(None, None)
         self.resend(TUBE_TOPIC)
         self.resend("/vtube/scene/tube")
+
+    def _on_exit(self, which, msg) -> None:
+        if which is not None:
+            self.exit_msgs[which] = msg
+        polygon, slots = self.exit_msgs
+        if self.tube is None or polygon is None or slots is None:
+            return
+        try:
+            area = messages_to_exit(self.tube, polygon, slots)
+        except TubeError as exc:
+            self.get_logger().error(f"an invalid exit area on {EXIT_TOPIC}: {exc}")
+            return
+        with self.lock:
+            self.exit_area = area
+        if which is not None:
+            self.resend("/vtube/scene/tube")
 
     def _on_command(self, data: bytes) -> None:
         with self.lock:
@@ -207,7 +256,8 @@ class FoxgloveBridge(TickingNode):
             if topic == TUBE_TOPIC and self.tube_raw is not None:
                 self.tube_channel.log(self.tube_raw, log_time=ns)
             elif topic == "/vtube/scene/tube" and self.tube is not None:
-                self.tube_scene_channel.log(tube_scene(self.tube, ns), log_time=ns)
+                self.tube_scene_channel.log(tube_scene(self.tube, ns, self.exit_area),
+                                            log_time=ns)
             elif topic == "/vtube/command" and self.command is not None:
                 self.command_channel.log({"command": self.command}, log_time=ns)
 

@@ -4,7 +4,8 @@ Room: orchestration. Validates the scenario (law, tube, agents' settings), picks
 ``ROS_DOMAIN_ID`` (``environment``), plans the processes (recorder, tube server, sim, one
 ``vtube-agent`` per agent or K per ``vtube-agent-container``, each agent started at a random
 time within the scenario's ``start_spread``), starts and watches them (``supervisor``),
-shows a live progress line (``monitor``), stops when every agent has passed (plus a margin)
+shows a live progress line (``monitor``), stops when every agent has passed (``fly_on``) or
+reports it is parked in its slot (plus a margin)
 or at ``--duration``, shuts every child down (SIGINT, then SIGTERM, then SIGKILL; children
 also die with the launcher through ``PR_SET_PDEATHSIG``), and writes the report of the
 recorded bag, judged on the simulator's ground truth.
@@ -33,6 +34,7 @@ from vtube_agent.laws import law_for
 from vtube_analysis.bag import read_agent_diagnostics
 from vtube_analysis.metrics import FINISH_MARGIN
 from vtube_analysis.report import summary_line, write_report
+from vtube_analysis.tube_check import arrival_line
 from vtube_bringup.environment import pick_domain_id, ros_environment, udp_port_is_free
 from vtube_bringup.monitor import Monitor
 from vtube_bringup.supervisor import Supervisor
@@ -234,6 +236,7 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         start, done_at, last_print, go_at = time.monotonic(), None, 0.0, None
         snapshot, snapshot_at = {}, start
         tty = opts.progress and sys.stderr.isatty()
+        print(f"vtube-launch: {arrival_line(scenario)}", file=sys.stderr)
         print(f"vtube-launch: ROS_DOMAIN_ID={domain}, {scenario.n_agents} agents, logs in "
               f"{out / 'logs'}", file=sys.stderr)
         if not opts.autostart:
@@ -261,7 +264,7 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
             elapsed = now - (go_at if go_at is not None else now)
             if not snapshot and go_at is not None and elapsed >= STEADY_AFTER:
                 snapshot, snapshot_at = sup.cpu_seconds(), time.monotonic()
-            if done_at is None and monitor.all_passed:
+            if done_at is None and monitor.all_done:
                 done_at = elapsed
             if go_at is not None and ((done_at is not None
                                        and elapsed >= done_at + FINISH_MARGIN)

@@ -25,6 +25,9 @@ from vtube_msgs_py.topics import (
     GROUND_TRUTH_TOPIC,
 )
 
+#: Agent states that mean "at rest in its parking slot".
+PARKED_STATES = ("parked", "landed")
+
 
 class Monitor(TickingNode):
     """Progress of a run from ``/vtube/ground_truth``."""
@@ -89,6 +92,18 @@ class Monitor(TickingNode):
     def all_passed(self) -> bool:
         return bool(self.passed.all())
 
+    @property
+    def parked_count(self) -> int:
+        """Agents that report they are parked (or landed) in their slot."""
+        return sum(self.states.get(n) in PARKED_STATES for n in self.scenario.names)
+
+    @property
+    def all_done(self) -> bool:
+        """Every agent has passed (``fly_on``) or reports it is parked or landed."""
+        if self.scenario.on_arrival == "fly_on":
+            return self.all_passed
+        return self.parked_count == self.scenario.n_agents
+
     def moved(self, tolerance: float = 1e-6) -> bool:
         """Whether any agent has left its first seen position."""
         if self.first_positions is None or self.latest is None:
@@ -100,5 +115,7 @@ class Monitor(TickingNode):
     def line(self, elapsed: float) -> str:
         pair = "n/a" if not np.isfinite(self.min_pair) else f"{self.min_pair:.3f} m"
         bound = "n/a" if not np.isfinite(self.min_boundary) else f"{self.min_boundary:.3f} m"
-        return (f"[{elapsed:6.1f} s] passed {self.passed_count}/{self.scenario.n_agents}  "
-                f"min pair {pair}  min boundary {bound}")
+        parked = "" if self.scenario.on_arrival == "fly_on" else \
+            f"  parked {self.parked_count}/{self.scenario.n_agents}"
+        return (f"[{elapsed:6.1f} s] passed {self.passed_count}/{self.scenario.n_agents}"
+                f"{parked}  min pair {pair}  min boundary {bound}")

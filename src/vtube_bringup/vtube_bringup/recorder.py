@@ -30,6 +30,8 @@ from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
+    EXIT_SLOTS_TOPIC,
+    EXIT_TOPIC,
     GROUND_TRUTH_TOPIC,
     HEARTBEAT_TOPIC,
     MARKERS_TOPIC,
@@ -61,6 +63,8 @@ RECORD_DEPTH = 50
 
 KNOWN = {
     TUBE_TOPIC: "geometry_msgs/msg/PolygonStamped",
+    EXIT_TOPIC: "geometry_msgs/msg/PolygonStamped",
+    EXIT_SLOTS_TOPIC: "geometry_msgs/msg/PoseArray",
     MARKERS_TOPIC: "visualization_msgs/msg/MarkerArray",
     POSES_TOPIC: "geometry_msgs/msg/PoseArray",
     GROUND_TRUTH_TOPIC: "geometry_msgs/msg/PoseArray",
@@ -70,7 +74,8 @@ KNOWN = {
     DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
 }
 #: Latched topics: subscribed transient-local and recorded as such.
-LATCHED = {TUBE_TOPIC: qos.TUBE_QOS, MARKERS_TOPIC: qos.MARKERS_QOS,
+LATCHED = {TUBE_TOPIC: qos.TUBE_QOS, EXIT_TOPIC: qos.TUBE_QOS, EXIT_SLOTS_TOPIC: qos.TUBE_QOS,
+           MARKERS_TOPIC: qos.MARKERS_QOS,
            AGENT_NAMES_TOPIC: qos.LATCHED_QOS, COMMAND_TOPIC: qos.LATCHED_QOS}
 
 

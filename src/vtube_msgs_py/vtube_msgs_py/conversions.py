@@ -30,7 +30,8 @@ from geometry_msgs.msg import (
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from vtube_msgs_py.tube import Tube
+from vtube_msgs_py.exit_area import ExitArea, make_exit_area
+from vtube_msgs_py.tube import Tube, TubeError
 
 # ------------------------------------------------------------------------------- time
 
@@ -70,6 +71,43 @@ def polygon_to_tube(msg) -> Tube:
         TubeError: the point count is odd or below four, or the geometry is invalid.
     """
     return Tube.from_outline([[p.x, p.y] for p in msg.polygon.points], msg.header.frame_id)
+
+
+def exit_to_messages(exit_area: ExitArea | None, frame_id: str,
+                     stamp: Time | None = None) -> tuple[PolygonStamped, PoseArray]:
+    """The exit area as ``/vtube/exit`` (its polygon) and ``/vtube/exit_slots`` (its slots in
+    fill order), both stamped alike; no exit area: an empty polygon and no slots."""
+    header = Header(frame_id=frame_id, stamp=stamp or Time())
+    polygon = PolygonStamped(header=header)
+    slots = PoseArray(header=header)
+    if exit_area is not None:
+        polygon.polygon.points = [Point32(x=float(x), y=float(y), z=0.0)
+                                  for x, y in exit_area.polygon]
+        slots.poses = [position_to_pose(p) for p in exit_area.slots]
+    return polygon, slots
+
+
+def messages_to_exit(tube: Tube, polygon, slots, safety_radius: float | None = None,
+                     avoidance_radius: float | None = None) -> ExitArea | None:
+    """The exit area of ``/vtube/exit`` and ``/vtube/exit_slots`` for a tube (None for an
+    empty polygon), checked for the radii where given.
+
+    Raises:
+        TubeError: the two disagree (stamps or frames), or the area does not suit the tube
+            or the radii; the message says why.
+    """
+    if not polygon.polygon.points:
+        return None
+    if (polygon.header.stamp.sec, polygon.header.stamp.nanosec) != (
+            slots.header.stamp.sec, slots.header.stamp.nanosec):
+        raise TubeError("exit: the area and its slots have different stamps (not one "
+                        "description)")
+    if polygon.header.frame_id != tube.frame_id:
+        raise TubeError(f"exit: frame {polygon.header.frame_id!r} is not the tube frame "
+                        f"{tube.frame_id!r}")
+    return make_exit_area(tube, [[p.x, p.y] for p in polygon.polygon.points],
+                          [[p.position.x, p.position.y] for p in slots.poses] or None,
+                          safety_radius=safety_radius, avoidance_radius=avoidance_radius)
 
 
 def tube_to_markers(tube: Tube, stamp: Time | None = None, positions=None,

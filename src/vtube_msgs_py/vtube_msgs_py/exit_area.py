@@ -25,6 +25,9 @@ from vtube_msgs_py.tube import Tube, TubeError, _convex_separated, _fmt, rot90_c
 
 #: Vertices closer than this are the same point [m].
 VERTEX_TOLERANCE = 1e-6
+#: Slack of the slot checks [m]: an area sent as ``PolygonStamped`` has float32 vertices
+#: (7.6e-6 m apart at 100 m from the origin).
+SLOT_TOLERANCE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -180,14 +183,14 @@ def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | No
 
 def _check_slots(area: ExitArea, spacing: float, inset: float) -> None:
     inside = area.inside_distance(area.slots)
-    for i in np.flatnonzero(inside < inset - 1e-9):
+    for i in np.flatnonzero(inside < inset - SLOT_TOLERANCE):
         raise TubeError(f"exit.slots: slot {_fmt(area.slots[i])} is {inside[i]:.6g} m inside "
                         f"the exit area; needs r_a = {inset:g} m")
     if len(area.slots) > 1:
         d = np.linalg.norm(area.slots[:, None] - area.slots[None], axis=2)
         np.fill_diagonal(d, np.inf)
         i, j = np.unravel_index(np.argmin(d), d.shape)
-        if d[i, j] < spacing - 1e-9:
+        if d[i, j] < spacing - SLOT_TOLERANCE:
             raise TubeError(f"exit.slots: slots {_fmt(area.slots[i])} and "
                             f"{_fmt(area.slots[j])} are {d[i, j]:.6g} m apart; need "
                             f"2 r_a = {spacing:g} m")

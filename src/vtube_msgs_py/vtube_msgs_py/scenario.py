@@ -143,6 +143,23 @@ def load_tube(path) -> Tube:
     return _with_source(str(path), tube_from_dict, data)
 
 
+def load_tube_and_exit(path) -> tuple[Tube, ExitArea | None]:
+    """The tube and the exit area (None without one) of a scenario file, or of a file
+    holding the ``tube`` mapping and optionally an ``exit`` mapping with explicit slots (a
+    tube file knows no radii to lay a grid for)."""
+    path = Path(path)
+    data = _read_yaml(path)
+    if isinstance(data, dict) and "agents" in data:
+        scenario = load_scenario(path)
+        return scenario.tube, scenario.exit_area
+    if isinstance(data, dict) and "tube" in data:
+        tube = _with_source(str(path), tube_from_dict, data["tube"])
+        if data.get("exit") is None:
+            return tube, None
+        return tube, _with_source(str(path), exit_from_dict, tube, data["exit"], None, None)
+    return _with_source(str(path), tube_from_dict, data), None
+
+
 def _with_source(source, fn, *args):
     try:
         return fn(*args)
@@ -242,9 +259,10 @@ def _scenario_from_dict(data, source: str) -> Scenario:
                     controller=controller, sim=sim, exit_area=exit_area, source=source)
 
 
-def exit_from_dict(tube: Tube, data, safety_radius: float, avoidance_radius: float,
-                   n_agents: int | None = None) -> ExitArea:
-    """The exit area from ``{polygon, slots?}``, validated for the tube, radii and agents."""
+def exit_from_dict(tube: Tube, data, safety_radius: float | None,
+                   avoidance_radius: float | None, n_agents: int | None = None) -> ExitArea:
+    """The exit area from ``{polygon, slots?}``, validated for the tube, radii and agents
+    (without radii the slots must be given)."""
     _check_keys("exit", data, required={"polygon"}, optional={"slots"})
     return make_exit_area(tube, data["polygon"], data.get("slots"),
                           safety_radius=safety_radius, avoidance_radius=avoidance_radius,

@@ -71,6 +71,13 @@ def run_cell(path: str, name: str, loop: dict, told: dict, out: str) -> dict:
         "min_boundary_ratio": s["min_boundary_distance"] / r_s,
         "pair_violation_samples": s["pair_violation_samples"],
         "boundary_violation_samples": s["boundary_violation_samples"],
+        # The whole flight: every pair and the airspace's walls from the first pose to the
+        # last, after arrival too; when all were at rest, how many parked.
+        "flight_min_pair_ratio": s["flight_min_pair_distance"] / (2 * r_s),
+        "flight_min_boundary_ratio": s["flight_min_boundary_distance"] / r_s,
+        "flight_pair_violation_samples": s["flight_pair_violation_samples"],
+        "flight_boundary_violation_samples": s["flight_boundary_violation_samples"],
+        "rest_time": s["rest_time"], "parked": s["parked"],
         "judged_on": s["judged_on"], "wall_time": time.perf_counter() - begin,
     }
 
@@ -127,14 +134,22 @@ def _f(x, digits=3):
 
 
 def print_table(rows: list[dict]) -> None:
+    """In the tube (pair, boundary, completion) and over the whole flight (pair, walls,
+    violations, time to rest, parked)."""
     print(f"{'scenario':11} {'loop':44} {'pair/2r_s':>9} {'bnd/r_s':>8} {'done [s]':>9} "
-          f"{'x ideal':>8} {'viol p/b':>9} {'passed':>7}")
+          f"{'x ideal':>8} {'viol p/b':>9} {'passed':>7} | {'flight pair':>11} "
+          f"{'walls':>6} {'viol p/b':>9} {'rest [s]':>8} {'parked':>6}")
     for r in rows:
+        parked = "-" if r["parked"] is None else str(r["parked"])
         print(f"{r['scenario']:11} {r['loop']:44} {_f(r['min_pair_ratio']):>9} "
               f"{_f(r['min_boundary_ratio']):>8} {_f(r['completion_time'], 2):>9} "
               f"{_f(r.get('completion_ratio'), 2):>8} "
               f"{r['pair_violation_samples']:>4}/{r['boundary_violation_samples']:<4} "
-              f"{r['passed']:>3}/{r['agents']:<3}")
+              f"{r['passed']:>3}/{r['agents']:<3} | {_f(r['flight_min_pair_ratio']):>11} "
+              f"{_f(r['flight_min_boundary_ratio']):>6} "
+              f"{r['flight_pair_violation_samples']:>4}/"
+              f"{r['flight_boundary_violation_samples']:<4} {_f(r['rest_time'], 2):>8} "
+              f"{parked:>6}")
 
 
 def verdict(rows: list[dict]) -> str:
@@ -142,13 +157,20 @@ def verdict(rows: list[dict]) -> str:
            or r["passed"] < r["agents"] or (r.get("completion_ratio") or 0) > COMPLETION_TARGET]
     worst_pair = min(rows, key=lambda r: r["min_pair_ratio"])
     worst_bnd = min(rows, key=lambda r: r["min_boundary_ratio"])
+    worst_flight = min(rows, key=lambda r: min(r["flight_min_pair_ratio"],
+                                               r["flight_min_boundary_ratio"]))
     slowest = max((r for r in rows if r.get("completion_ratio")),
                   key=lambda r: r["completion_ratio"])
     lines = [f"worst min pair {worst_pair['min_pair_ratio']:.3f} x 2 r_s "
              f"({worst_pair['scenario']}, {worst_pair['loop']}); worst min boundary "
              f"{worst_bnd['min_boundary_ratio']:.3f} x r_s ({worst_bnd['scenario']}, "
              f"{worst_bnd['loop']}); slowest {slowest['completion_ratio']:.2f} x ideal "
-             f"({slowest['scenario']}, {slowest['loop']})"]
+             f"({slowest['scenario']}, {slowest['loop']})",
+             f"whole flight, worst cell: {worst_flight['scenario']}, {worst_flight['loop']}: "
+             f"min pair {worst_flight['flight_min_pair_ratio']:.3f} x 2 r_s, min walls "
+             f"{worst_flight['flight_min_boundary_ratio']:.3f} x r_s, violations "
+             f"{worst_flight['flight_pair_violation_samples']}/"
+             f"{worst_flight['flight_boundary_violation_samples']}"]
     if bad:
         lines += [f"TARGET MISSED: {r['scenario']}, {r['loop']}" for r in bad]
     else:

@@ -1,7 +1,9 @@
 """``vtube-tube-server``: the ground station's latched state: the tube and the swarm command.
 
 Room: node. Loads the tube, validates it and publishes ``/vtube/tube`` (``PolygonStamped``,
-transient local) and ``/vtube/tube_markers`` (``MarkerArray``, transient local); serves
+transient local), ``/vtube/tube_markers`` (``MarkerArray``, transient local) and the exit
+area where arrived agents park, ``/vtube/exit`` (``PolygonStamped``, empty: none) and
+``/vtube/exit_slots`` (``PoseArray``, the slots in fill order), all stamped alike; serves
 ``~/reload`` (``std_srvs/Trigger``): re-reads ``tube_file`` and republishes, or refuses with the
 reason and keeps the previous tube. Holds the swarm command: every request on
 ``/vtube/command_request`` (``go`` | ``hold``, from ``vtube-ctl``) is republished latched on
@@ -11,8 +13,9 @@ that exits cannot keep a latched sample). Reports on ``/diagnostics`` at 1 Hz.
 With ``map_topic`` set (e.g. ``/map`` from nav2's ``map_server``) it plans the tube instead
 of reading a file: on each ``nav_msgs/OccupancyGrid`` it runs ``vtube-plan``'s planner from
 ``plan_start`` to ``plan_goal`` for ``safety_radius`` and ``avoidance_radius`` and publishes
-the result in the map's frame; a map it cannot plan on keeps the previous tube (if any)
-and is reported (ERROR) on ``/diagnostics``. ``~/reload`` plans again on the last map.
+the result in the map's frame, with an exit area past the goal for ``plan_agents`` agents
+(0: none); a map it cannot plan on keeps the previous tube (if any) and is reported
+(ERROR) on ``/diagnostics``. ``~/reload`` plans again on the last map.
 """
 
 from __future__ import annotations
@@ -21,29 +24,33 @@ import sys
 from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PolygonStamped
+from geometry_msgs.msg import PolygonStamped, PoseArray
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from vtube_analysis.occupancy import OccupancyMap
-from vtube_analysis.planner import PlanError, plan_tube
+from vtube_analysis.planner import PlanError, plan_exit, plan_tube
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_string, encode_string
 from vtube_msgs_py.conversions import (
     diagnostics,
+    exit_to_messages,
     occupancy_grid_to_arrays,
     tube_to_markers,
     tube_to_polygon,
 )
+from vtube_msgs_py.exit_area import make_exit_area
 from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
-from vtube_msgs_py.scenario import ScenarioError, load_tube
+from vtube_msgs_py.scenario import ScenarioError, load_tube_and_exit
 from vtube_msgs_py.settings import Settings, setting
 from vtube_msgs_py.topics import (
     COMMAND_REQUEST_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
+    EXIT_SLOTS_TOPIC,
+    EXIT_TOPIC,
     GO,
     HOLD,
     MARKERS_TOPIC,
@@ -67,6 +74,9 @@ class TubeServerParams(Settings):
                                             "in the map frame [m]")
     plan_goal: tuple = setting((0.0, 0.0), "map planning: [x, y] the finishing line passes "
                                            "through [m]")
+    plan_agents: int = setting(0, "map planning: also plan an exit area past the goal with a "
+                                  "parking slot for this many agents (0: none, they fly on)",
+                               "", 0, 10000)
 
     def check(self):
         if bool(self.tube_file) == bool(self.map_topic):
@@ -99,8 +109,10 @@ class TubeServer(TickingNode):
         self.map_frame = ""
         self.last_refusal = ""
         # An invalid tube file at start-up is fatal; a map arrives later, or never.
-        self.tube = None if self.params.map_topic else self._load()
+        self.tube, self.exit_area = (None, None) if self.params.map_topic else self._load()
         self.tube_pub = self.create_publisher(PolygonStamped, TUBE_TOPIC, qos.TUBE_QOS)
+        self.exit_pub = self.create_publisher(PolygonStamped, EXIT_TOPIC, qos.TUBE_QOS)
+        self.slots_pub = self.create_publisher(PoseArray, EXIT_SLOTS_TOPIC, qos.TUBE_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, qos.MARKERS_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
@@ -118,14 +130,15 @@ class TubeServer(TickingNode):
         self.every(1.0, self._publish_diagnostics)
 
     def _load(self):
+        """``(tube, exit area or None)``."""
         if self.params.map_topic:
             return self._plan()
-        tube = load_tube(self.params.tube_file)
+        tube, exit_area = load_tube_and_exit(self.params.tube_file)
         if self.params.safety_radius > 0:
             tube.check_clearance(self.params.safety_radius, self.params.avoidance_radius)
-        return tube
+        return tube, exit_area
 
-    def _plan(self) -> Tube:
+    def _plan(self):
         if self.map is None:
             raise ValueError(f"no map received on {self.params.map_topic} yet")
         p = self.params
@@ -133,14 +146,19 @@ class TubeServer(TickingNode):
                             p.avoidance_radius, where=("plan_start", "plan_goal"))
         tube = Tube(planned.left, planned.right, self.map_frame)
         tube.check_clearance(p.safety_radius, p.avoidance_radius)
-        return tube
+        if not p.plan_agents:
+            return tube, None
+        polygon = plan_exit(self.map, tube, p.plan_agents, p.avoidance_radius)
+        return tube, make_exit_area(tube, polygon, safety_radius=p.safety_radius,
+                                    avoidance_radius=p.avoidance_radius,
+                                    n_agents=p.plan_agents)
 
     def _on_map(self, msg) -> None:
         try:
             blocked, resolution, origin, frame_id = occupancy_grid_to_arrays(msg)
             self.map = OccupancyMap(blocked, resolution, origin, self.params.map_topic)
             self.map_frame = frame_id or "map"
-            self.tube = self._plan()
+            self.tube, self.exit_area = self._plan()
         except (PlanError, TubeError, ValueError) as exc:
             self.last_refusal = f"cannot plan on the map from {self.params.map_topic}: {exc}"
             self.get_logger().error(self.last_refusal)
@@ -153,11 +171,14 @@ class TubeServer(TickingNode):
     def _publish(self) -> None:
         stamp = self.get_clock().now().to_msg()
         self.tube_pub.publish(tube_to_polygon(self.tube, stamp))
+        area, slots = exit_to_messages(self.exit_area, self.tube.frame_id, stamp)
+        self.exit_pub.publish(area)
+        self.slots_pub.publish(slots)
         self.marker_pub.publish(tube_to_markers(self.tube, stamp))
 
     def _on_reload(self, request, response):
         try:
-            self.tube = self._load()
+            self.tube, self.exit_area = self._load()
         except (ScenarioError, ValueError) as exc:
             self.last_refusal = str(exc)
             response.success, response.message = False, f"refused, previous tube kept: {exc}"
@@ -195,6 +216,7 @@ class TubeServer(TickingNode):
         self.diag_pub.publish(diagnostics(
             self.get_clock().now().to_msg(), "vtube_tube_server", "tube", level, message,
             {"quadrangles": self.tube.n_quads if self.tube else 0,
+             "exit_slots": len(self.exit_area.slots) if self.exit_area is not None else 0,
              "frame_id": self.tube.frame_id if self.tube else "",
              "reloads": self.reloads, "swarm_command": self.command or "none"}))
 
