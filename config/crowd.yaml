@@ -49,3 +49,7 @@ agents:
   - [-0.95, 2.125]
   max_speed: [2.5, 2.5, 2.5, 2.5, 2.5, 2.5, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 1.5, 1.5, 1.5, 1.5, 1.5, 1.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
 sim: {dt: 0.001, duration: 90.0}
+# Past the finishing line every agent parks in the exit area (five rows of five slots, 2 r_a
+# apart) and comes to rest: the whole flight is judged, not only the tube.
+exit:
+  polygon: [[28.0, 3.5], [28.0, -3.5], [35.0, -3.5], [35.0, 3.5]]

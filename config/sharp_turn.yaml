@@ -31,3 +31,7 @@ agents:
   - [-0.5, 1.5]
   max_speed: [1.0, 2.0, 1.5, 1.0, 2.0, 1.5, 1.0, 2.0, 1.5, 1.0, 2.0, 1.5]
 sim: {dt: 0.001, duration: 60.0}
+# Past the finishing line every agent parks in the exit area (three rows of four slots, 2 r_a
+# apart) and comes to rest: the whole flight is judged, not only the tube.
+exit:
+  polygon: [[7.0, 16.0], [13.0, 16.0], [13.0, 20.2], [7.0, 20.2]]

@@ -331,3 +331,17 @@ def test_flight_commands_match_the_agent_core_row():
         one = flight.commands(pos[order], [1.0], rows=1)
         np.testing.assert_allclose(one.velocity[0], swarm.velocity[i], atol=1e-12)
         assert one.slot[0] == swarm.slot[i]
+
+
+@pytest.mark.parametrize("state", ["parking", "parked", "landed"])
+def test_vtube_ctl_status_shows_the_arrival_states(state):
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    from vtube_bringup.ctl import agent_line
+
+    status = DiagnosticStatus(level=DiagnosticStatus.OK, name="vtube_agent: a",
+                              message=f"{state} in slot 3", hardware_id="a",
+                              values=[KeyValue(key="state", value=state),
+                                      KeyValue(key="quadrangle", value="5")])
+    line = agent_line("a", status)
+    assert line.split()[:3] == ["a", "OK", state]

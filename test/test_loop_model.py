@@ -16,7 +16,7 @@ from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.settings import LoopSettings
 from vtube_sim.batch import simulate
 from vtube_sim.mocap import MocapModel, make_mocap
-from vtube_sim.vehicle import FirstOrderLag, VehicleState, make_vehicle
+from vtube_sim.vehicle import FirstOrderLag, SecondOrderLag, VehicleState, make_vehicle
 
 
 @pytest.mark.parametrize("steps", [1, 7, 1000])
@@ -38,6 +38,65 @@ def test_no_lag_is_forward_euler_bit_for_bit():
     state = make_vehicle(LoopSettings()).step(VehicleState(p, np.zeros_like(p)), u, 0.001)
     assert np.array_equal(state.position, p + 0.001 * u)
     assert np.array_equal(state.velocity, u)
+
+
+@pytest.mark.parametrize("lag", [0.0, 0.1, 0.25])
+def test_the_agents_lag_step_matches_the_worlds_first_order_vehicle(lag):
+    """The agents' model of their vehicle (vtube_agent.estimation.lag_step) and the world's
+    vehicle (vtube_sim.vehicle) are separate code: over random commands and steps they
+    give the same trajectory to 1e-12."""
+    rng = np.random.default_rng(7)
+    world = FirstOrderLag(lag)
+    state = VehicleState.at_rest([[0.0, 0.0], [1.0, -2.0]])
+    p, v = state.position.copy(), state.velocity.copy()
+    for _ in range(500):
+        u, dt = rng.uniform(-2.0, 2.0, (2, 2)), float(rng.uniform(1e-4, 0.05))
+        state = world.step(state, u, dt)
+        p, v = lag_step(p, v, u, dt, lag)
+        np.testing.assert_allclose(state.position, p, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(state.velocity, v, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("zeta", [0.4, 0.7, 1.0, 1.5])
+@pytest.mark.parametrize("steps", [1, 9, 600])
+def test_second_order_step_response_is_the_textbook_one(zeta, steps):
+    """From rest, a held 1 m/s command: the velocity of a damped second-order loop with
+    w = 1 / T, however the interval is cut; position is its integral."""
+    from scipy.integrate import quad
+
+    lag, t_end = 0.2, 0.9
+    w = 1.0 / lag
+    vehicle = SecondOrderLag(lag, zeta)
+
+    def v(t):
+        if zeta < 1.0:
+            wd = w * math.sqrt(1.0 - zeta * zeta)
+            return 1.0 - math.exp(-zeta * w * t) * (math.cos(wd * t) + zeta * w / wd
+                                                     * math.sin(wd * t))
+        if zeta == 1.0:
+            return 1.0 - math.exp(-w * t) * (1.0 + w * t)
+        r1 = -w * (zeta - math.sqrt(zeta * zeta - 1.0))
+        r2 = -w * (zeta + math.sqrt(zeta * zeta - 1.0))
+        return 1.0 + (r2 * math.exp(r1 * t) - r1 * math.exp(r2 * t)) / (r1 - r2)
+
+    state = VehicleState.at_rest([[0.0, 0.0]])
+    for _ in range(steps):
+        state = vehicle.step(state, np.array([[1.0, 0.0]]), t_end / steps)
+    np.testing.assert_allclose(state.velocity[0, 0], v(t_end), rtol=1e-10)
+    np.testing.assert_allclose(state.position[0, 0], quad(v, 0.0, t_end, epsabs=1e-13)[0],
+                               rtol=1e-9)
+    assert state.velocity[0, 1] == 0.0 and state.position[0, 1] == 0.0
+    # It starts by accelerating from zero (no jump), unlike a first-order lag.
+    first = vehicle.step(VehicleState.at_rest([[0.0, 0.0]]), np.array([[1.0, 0.0]]), 1e-3)
+    assert 0.0 < first.velocity[0, 0] < 1e-3 * 1.0 / lag
+
+
+def test_the_loop_chooses_the_vehicle():
+    second = make_vehicle(LoopSettings(vehicle="second_order", response_time=0.1, damping=0.5))
+    assert isinstance(second, SecondOrderLag) and second.damping == 0.5
+    assert isinstance(make_vehicle(LoopSettings(response_time=0.1)), FirstOrderLag)
+    with pytest.raises(ValueError, match="second_order vehicle needs one > 0"):
+        LoopSettings(vehicle="second_order")
 
 
 def test_lag_step_is_the_agents_model_too():

@@ -9,8 +9,14 @@ as Wang, Ames and Egerstedt's decentralised CBF does): with the gap
 ``h_ij = |p_i - p_j| - 2 r_s - e_i - e_j`` (``e`` the uncertainty of each position) the
 command must satisfy ``e_ij . u_i <= gamma max(h_ij, 0) / (2 H)``, towards a leg
 ``e_l . u_i <= gamma max(h_il, 0) / H`` with ``h_il = dist(p_i, leg) - r_s - e_i``. If both
-agents of a pair obey it over their own periods, ``h`` shrinks by at most ``gamma h`` per
-period; with ``gamma = 1/2`` it stays positive even if a period runs twice as long as ``H``.
+agents of a pair obey it, ``h`` shrinks by at most ``gamma h`` over ``H``. vtube uses
+``gamma = 1`` (:data:`GAIN`; every test and campaign ran with it): ``H`` is already the
+longest a vehicle can hold a command (``AgentCore`` takes the longer of the vehicle's
+``command_timeout``, after which it stops by itself, and the measured periods' 99th
+percentile), so the whole gap may be spent in ``H`` and no more: the gap reaches zero at
+worst, never below, and the margins in ``h`` (the uncertainties, the smaller of the lead
+and the current distance) stay. A smaller ``gamma`` (1/2 would keep the gap positive
+through a period twice as long as ``H``) costs throughput in every dense cell.
 Zero is always feasible, so a command is first projected onto the constraints (cyclically,
 which keeps as much of it as it can) and then, if need be, scaled towards zero.
 
@@ -25,7 +31,7 @@ from numba import njit
 
 from vtube_agent.neighbourhood import neighbour_pairs
 
-#: gamma: the fraction of a gap that one control period may close (see the module text).
+#: gamma: the fraction of a gap that one horizon H may close (see the module text).
 GAIN = 1.0
 #: Rounds of cyclic projection before the final scaling.
 PROJECTION_ROUNDS = 20

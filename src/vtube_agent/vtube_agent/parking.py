@@ -155,7 +155,7 @@ class Parking:
                  eps_m: float = 1e-6, eps_s: float = 1e-6, eps_t: float = 1e-6):
         self.tube, self.exit_area = tube, exit_area
         self.safety_radius, self.avoidance_radius = float(safety_radius), float(avoidance_radius)
-        self.walls = boundary_segments(tube, exit_area)
+        self.walls = boundary_segments(tube, exit_area, oriented=True)
         self.gains = np.array([safety_radius, avoidance_radius, k2, k3, eps_m, eps_s, eps_t],
                               dtype=float)
         self.t = exit_area.t

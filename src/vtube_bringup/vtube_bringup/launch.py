@@ -54,7 +54,7 @@ STARTUP_TIMEOUT = 60.0
 DEFAULT_CONTROL_RATE = 50.0
 #: Keys of the sim section that the sim node takes as parameters.
 SIM_NODE_KEYS = ("mocap_rate", "latency", "stamp_delay", "noise_std", "dropout",
-                 "response_time", "seed")
+                 "response_time", "vehicle", "damping", "seed")
 
 
 def _param(value) -> str:

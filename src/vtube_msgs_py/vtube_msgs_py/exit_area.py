@@ -196,14 +196,17 @@ def _check_slots(area: ExitArea, spacing: float, inset: float) -> None:
                             f"2 r_a = {spacing:g} m")
 
 
-def boundary_segments(tube: Tube, exit_area: ExitArea | None = None) -> np.ndarray:
-    """The airspace's walls, ``(K, 2, 2)`` [m]: the legs, the start section, and the exit
-    area's edges but the finishing line. Each segment runs with the airspace on its left
-    (its inward normal is ``rot90_ccw(b - a)``)."""
-    legs_l = np.stack([tube.left[1:], tube.left[:-1]], axis=1)     # backwards: inside on left
-    legs_r = np.stack([tube.right[:-1], tube.right[1:]], axis=1)
-    start = np.array([[tube.left[0], tube.right[0]]])
-    parts = [legs_l, legs_r, start]
+def boundary_segments(tube: Tube, exit_area: ExitArea | None = None,
+                      oriented: bool = False) -> np.ndarray:
+    """The airspace's walls, ``(K, 2, 2)`` [m]: the legs (``Tube.leg_segments``: left legs
+    1..N, then right legs 1..N), the start section, then the exit area's edges but the
+    finishing line. With ``oriented`` every segment runs with the airspace on its left (its
+    inward normal is ``rot90_ccw(b - a)``): the left legs backwards."""
+    legs = np.array(tube.leg_segments)
+    if oriented:
+        n = tube.n_quads
+        legs[:n] = legs[:n, ::-1]
+    parts = [legs, np.array([[tube.left[0], tube.right[0]]])]
     if exit_area is not None:
         parts.append(exit_area.walls)
     return np.ascontiguousarray(np.concatenate(parts))

@@ -20,6 +20,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import (
     InvalidHandle,
+    InvalidTopicNameException,
     ParameterException,
     ParameterUninitializedException,
 )
@@ -28,6 +29,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
+from rclpy.validate_topic_name import validate_topic_name
 
 from vtube_msgs_py import settings
 
@@ -61,6 +63,8 @@ def declare_settings(node, cls, defaults: dict | None = None, skip: tuple = ()):
         elif meta["low"] is not None and kind is int:
             descriptor.integer_range = [IntegerRange(
                 from_value=int(meta["low"]), to_value=int(meta["high"]), step=1)]
+        if kind is float or default is None:
+            _integer_as_float(node, f.name)
         if default is None:
             node.declare_parameter(f.name, Parameter.Type.DOUBLE, descriptor)
         elif isinstance(default, tuple):
@@ -73,10 +77,32 @@ def declare_settings(node, cls, defaults: dict | None = None, skip: tuple = ()):
         except ParameterUninitializedException:
             value = None
         values[f.name] = tuple(value) if isinstance(default, tuple) else value
+        if f.name.endswith("topic") and isinstance(value, str) and value:
+            _check_topic(f.name, value)
     try:
         return cls(**values)
     except ValueError as exc:
         raise ValueError(str(exc).replace(f"{cls.SECTION}.", "parameter ", 1)) from None
+
+
+def _integer_as_float(node, name: str) -> None:
+    """ROS users type ``-p max_speed:=1`` for metres and seconds: an integer given for a
+    float parameter is taken as that float (its range is still checked)."""
+    given = node._parameter_overrides.get(name)  # rclpy keeps the command line's here
+    if given is not None and given.type_ == Parameter.Type.INTEGER:
+        node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE,
+                                                    float(given.value))
+
+
+def _check_topic(name: str, value: str) -> None:
+    """A topic parameter must hold a valid ROS topic name (one line, not rclpy's
+    traceback when the publisher or subscription is made)."""
+    try:
+        validate_topic_name(value)
+    except InvalidTopicNameException as exc:
+        reason = str(exc).splitlines()[0].removeprefix("Invalid topic name: ").rstrip(":")
+        raise ValueError(f"parameter {name}: not a valid topic name ({reason}), got "
+                         f"{value!r}") from None
 
 
 #: Longest sleep of the spin loop; bounds how long a shutdown request goes unnoticed [s].

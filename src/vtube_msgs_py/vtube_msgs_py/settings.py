@@ -280,8 +280,14 @@ class LoopSettings(Settings):
     dropout: float = setting(0.0, "probability that one pose sample of one body is lost",
                              "", 0.0, 0.99)
     response_time: float = setting(
-        0.0, "time constant of each vehicle's first-order velocity lag (0: at once)", "s",
-        0.0, 10.0)
+        0.0, "each vehicle's velocity response: the time constant of a first-order lag, or "
+        "1 / natural frequency of a second-order one (0: at once)", "s", 0.0, 10.0)
+    vehicle: str = setting("first_order", "the simulated vehicles' velocity response: "
+                           "first_order | second_order (a damped velocity loop, as a "
+                           "quadrotor's; needs response_time > 0)",
+                           choices=("first_order", "second_order"))
+    damping: float = setting(0.7, "second_order: damping ratio of the velocity loop (1: "
+                             "critical, below: overshoot)", "", 0.0, 10.0, low_open=True)
     start_spread: float = setting(
         0.0, "each agent starts at a random time in [0, start_spread]", "s", 0.0, 600.0)
     seed: int = setting(0, "random seed of noise, dropout, start times and control phases",
@@ -291,6 +297,9 @@ class LoopSettings(Settings):
         if self.stamp_delay > self.latency:
             raise ValueError(f"sim.stamp_delay: {self.stamp_delay:g} s must not exceed the "
                              f"latency {self.latency:g} s")
+        if self.vehicle == "second_order" and self.response_time <= 0:
+            raise ValueError(f"sim.response_time: a second_order vehicle needs one > 0, got "
+                             f"{self.response_time:g}")
 
     @property
     def ideal(self) -> bool:

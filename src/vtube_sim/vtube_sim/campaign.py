@@ -44,6 +44,9 @@ LOOPS = {
 TOLD = {"latency_bound": 0.02, "response_time": 0.1}
 MISMATCH_LATENCY = (0.02, 0.05, 0.08, 0.12, 0.2, 0.3)
 MISMATCH_RESPONSE = (0.1, 0.2, 0.3, 0.5, 0.8)
+#: Truths of a model the agents do not have: second-order vehicles (a damped velocity loop)
+#: with the response time agents are told, at these damping ratios.
+MISMATCH_SECOND_ORDER = (1.0, 0.7, 0.4)
 #: Targets of the campaign (issue 7): no sample inside, every agent passes, and at most
 #: this much slower than the ideal run.
 COMPLETION_TARGET = 1.3
@@ -97,7 +100,8 @@ def campaign_jobs(paths, loops) -> list[tuple]:
 
 
 def mismatch_jobs(path: Path) -> list[tuple]:
-    """Told 20 ms and 0.1 s; the truth worse in one bound at a time; stamps blind."""
+    """Told 20 ms and 0.1 s (a first-order lag); the truth worse in one bound at a time,
+    or second order with the told response time; stamps blind."""
     base = {"control_rate": 50.0, "mocap_rate": 120.0}
     jobs = []
     for latency in MISMATCH_LATENCY:
@@ -108,6 +112,11 @@ def mismatch_jobs(path: Path) -> list[tuple]:
         loop = {**base, "latency": TOLD["latency_bound"],
                 "stamp_delay": TOLD["latency_bound"], "response_time": response}
         jobs.append((str(path), f"response {response:g} s", loop, TOLD))
+    for damping in MISMATCH_SECOND_ORDER:
+        loop = {**base, "latency": TOLD["latency_bound"], "stamp_delay": TOLD["latency_bound"],
+                "response_time": TOLD["response_time"], "vehicle": "second_order",
+                "damping": damping}
+        jobs.append((str(path), f"2nd order zeta {damping:g}", loop, TOLD))
     return jobs
 
 
