@@ -571,3 +571,36 @@ def test_the_tube_server_wants_a_file_or_a_map_with_radii(params, message):
     assert res.returncode == 2 and "Traceback" not in res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0]
+
+
+def test_an_integer_is_taken_for_a_float_parameter():
+    """ROS users type -p max_speed:=1: an integer where a float is declared is that float."""
+    node = AgentNode(parameter_overrides=[Parameter("max_speed", value=1),
+                                          Parameter("control_rate", value=20),
+                                          Parameter("latency_bound", value=0)])
+    try:
+        assert node.get_parameter("max_speed").value == 1.0
+        assert node.get_parameter("max_speed").type_ == Parameter.Type.DOUBLE
+        assert node.core.max_speed == 1.0 and node.core.control_period == 0.05
+        assert node.core.settings.latency_bound == 0.0
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("module, param, message", [
+    ("vtube_agent.node", "max_speed:=1000", "max_speed"),
+    ("vtube_agent.node", "pose_topic:=bad topic", "parameter pose_topic: not a valid topic "
+     "name (topic name must not contain characters other than alphanumerics, '_', '~', "
+     "'{', or '}'), got 'bad topic'"),
+    ("vtube_agent.node", "cmd_topic:=/a//b", "parameter cmd_topic: not a valid topic name"),
+    ("vtube_agent.node", "tube_topic:=9tube", "parameter tube_topic: not a valid topic name"),
+    ("vtube_agent.node", "land_topic:=x y", "parameter land_topic: not a valid topic name"),
+    ("vtube_agent.node", "poses_topic:=/p oses", "parameter poses_topic: not a valid topic"),
+    ("vtube_tube_server.node", "map_topic:=/m ap", "parameter map_topic: not a valid topic"),
+])
+def test_a_bad_number_or_topic_name_is_one_line_and_exit_2(module, param, message):
+    res = subprocess.run([sys.executable, "-m", module, "--ros-args", "-p", param],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], res.stderr

@@ -25,10 +25,12 @@ from rclpy.exceptions import (
     ParameterUninitializedException,
 )
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.expand_topic_name import expand_topic_name
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
+from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.validate_topic_name import validate_topic_name
 
 from vtube_msgs_py import settings
@@ -78,7 +80,7 @@ def declare_settings(node, cls, defaults: dict | None = None, skip: tuple = ()):
             value = None
         values[f.name] = tuple(value) if isinstance(default, tuple) else value
         if f.name.endswith("topic") and isinstance(value, str) and value:
-            _check_topic(f.name, value)
+            _check_topic(node, f.name, value)
     try:
         return cls(**values)
     except ValueError as exc:
@@ -94,13 +96,19 @@ def _integer_as_float(node, name: str) -> None:
                                                     float(given.value))
 
 
-def _check_topic(name: str, value: str) -> None:
-    """A topic parameter must hold a valid ROS topic name (one line, not rclpy's
-    traceback when the publisher or subscription is made)."""
+def _check_topic(node, name: str, value: str) -> None:
+    """A topic parameter must hold a valid ROS topic name, as the node would expand it (one
+    line, not rclpy's traceback when the publisher or subscription is made)."""
     try:
         validate_topic_name(value)
+        validate_full_topic_name(expand_topic_name(value, node.get_name(),
+                                                   node.get_namespace()))
     except InvalidTopicNameException as exc:
         reason = str(exc).splitlines()[0].removeprefix("Invalid topic name: ").rstrip(":")
+        raise ValueError(f"parameter {name}: not a valid topic name ({reason}), got "
+                         f"{value!r}") from None
+    except ValueError as exc:  # rcl's expansion: "topic name '...' is invalid: <why>, at ..."
+        reason = str(exc).split(" is invalid: ", 1)[-1].split(", at /", 1)[0]
         raise ValueError(f"parameter {name}: not a valid topic name ({reason}), got "
                          f"{value!r}") from None
 
