@@ -13,12 +13,8 @@ def _segment_distance(p, a, b):
     return np.linalg.norm(p - (a + lam[:, None] * ab), axis=1)
 
 
-def judge_bag(path, rate=100.0):
-    """Resample each agent's poses (zero-order hold) at ``rate`` and return ``(traj, passed
-    (M,) bool, min pair distance, min boundary distance)`` over agents not yet past the
-    finishing line."""
-    traj = read_trajectories(path)
-    tube = traj.tube
+def _resample(traj, rate):
+    """Each agent's poses, zero-order hold, on a grid at ``rate``: ``(grid, (T, M, 2))``."""
     end = max(traj.times[n][-1] for n in traj.names)
     grid = np.arange(0.0, end, 1.0 / rate)
     pos = np.full((len(grid), len(traj.names), 2), np.nan)
@@ -26,6 +22,16 @@ def judge_bag(path, rate=100.0):
         idx = np.searchsorted(traj.times[n], grid, side="right") - 1
         ok = idx >= 0
         pos[ok, a] = traj.positions[n][idx[ok]]
+    return grid, pos
+
+
+def judge_bag(path, rate=100.0):
+    """Resample each agent's poses (zero-order hold) at ``rate`` and return ``(traj, passed
+    (M,) bool, min pair distance, min boundary distance)`` over agents not yet past the
+    finishing line."""
+    traj = read_trajectories(path)
+    tube = traj.tube
+    grid, pos = _resample(traj, rate)
     t_n = tube.forward_normals[-1]
     crossed = np.nan_to_num(pos @ t_n, nan=-np.inf) >= t_n @ tube.left[-1]
     passed = np.logical_or.accumulate(crossed, axis=0)
@@ -54,13 +60,7 @@ def judge_flight(path, rate=100.0, slots=None, blocked_centres=None, cell=0.0):
     (smallest distance past the start line)."""
     traj = read_trajectories(path)
     tube = traj.tube
-    end = max(traj.times[n][-1] for n in traj.names)
-    grid = np.arange(0.0, end, 1.0 / rate)
-    pos = np.full((len(grid), len(traj.names), 2), np.nan)
-    for a, n in enumerate(traj.names):
-        idx = np.searchsorted(traj.times[n], grid, side="right") - 1
-        ok = idx >= 0
-        pos[ok, a] = traj.positions[n][idx[ok]]
+    grid, pos = _resample(traj, rate)
     walls = [(tube.left[q], tube.left[q + 1]) for q in range(tube.n_quads)]
     walls += [(tube.right[q], tube.right[q + 1]) for q in range(tube.n_quads)]
     walls.append((tube.left[0], tube.right[0]))

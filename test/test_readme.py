@@ -1,6 +1,8 @@
-"""The README's parameter tables are generated from the settings dataclasses (declared once):
-this test fails when one is out of date. ``python test/test_readme.py --write`` rewrites
-them in place."""
+"""The documentation stays true: the parameter tables (in ``docs/parameters.md``, or wherever
+a ``<!-- table: Name -->`` block stands in the README or ``docs/``) are generated from the
+settings dataclasses (declared once), and every link of the README resolves, to a file of
+the repository and, with ``#anchor``, to one of its headings. ``python test/test_readme.py
+--write`` rewrites the tables in place."""
 
 import re
 import sys
@@ -17,12 +19,15 @@ from vtube_msgs_py.settings import AgentSettings, LoopSettings, table
 from vtube_sim.sim_node import SimParams
 from vtube_tube_server.node import TubeServerParams
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = [README, *sorted((ROOT / "docs").glob("*.md"))]
 TABLES = {cls.__name__: cls for cls in (
     AgentNodeParams, AgentSettings, PaperSettings, CbfSettings, OrcaSettings,
     PoseArraySettings, PoseTopicsSettings, LoopSettings, SimParams, TubeServerParams,
     RecorderParams, FoxgloveParams)}
 BLOCK = re.compile(r"<!-- table: (\w+) -->\n(.*?)<!-- end table -->\n", re.S)
+LINK = re.compile(r"\]\(([^)\s]+)\)")
 
 
 def rendered(text: str) -> str:
@@ -30,11 +35,47 @@ def rendered(text: str) -> str:
                      f"<!-- end table -->\n", text)
 
 
-def test_readme_tables_are_generated_from_the_settings():
+def anchors(path: Path) -> set:
+    """GitHub's heading anchors of a Markdown file."""
+    out = set()
+    for line in path.read_text().splitlines():
+        if line.startswith("#"):
+            title = line.lstrip("#").strip().lower()
+            out.add(re.sub(r"\s", "-", re.sub(r"[^\w\s-]", "", title)))
+    return out
+
+
+def test_parameter_tables_are_generated_from_the_settings():
+    found = [name for path in DOCS for name, _ in BLOCK.findall(path.read_text())]
+    assert sorted(found) == sorted(TABLES), "every settings table exactly once"
+    for path in DOCS:
+        text = path.read_text()
+        assert text == rendered(text), f"{path.name}: run: python test/test_readme.py --write"
+
+
+def test_every_link_of_the_readme_and_docs_resolves():
+    for path in DOCS:
+        for target in LINK.findall(path.read_text()):
+            if target.startswith(("http://", "https://")):
+                continue
+            file, _, anchor = target.partition("#")
+            dest = (path.parent / file).resolve() if file else path
+            assert dest.exists(), f"{path.name}: link to {target}: no such file"
+            if anchor:
+                assert anchor in anchors(dest), f"{path.name}: link to {target}: no heading"
+
+
+def test_the_readme_is_a_front_door():
+    """What vtube does, the two commands, the architecture and how to fly, in a page a
+    newcomer reads in ten minutes; the depth lives in docs/."""
     text = README.read_text()
-    assert set(BLOCK.findall(text) and [m[0] for m in BLOCK.findall(text)]) == set(TABLES)
-    assert text == rendered(text), "run: python test/test_readme.py --write"
+    for heading in ("## Two commands", "## Architecture", "### Where to change what",
+                    "## Topics", "## Running a scenario", "## Running a real lab",
+                    "## Flying real drones", "## Headline figures"):
+        assert heading in text
+    assert len(text.splitlines()) <= 300
 
 
 if __name__ == "__main__" and "--write" in sys.argv:
-    README.write_text(rendered(README.read_text()))
+    for doc in DOCS:
+        doc.write_text(rendered(doc.read_text()))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 _SQRT2 = math.sqrt(2.0)
@@ -178,3 +179,28 @@ def panel_potential_gradient(px: float, py: float, ax: float, ay: float, bx: flo
     rho_b = max(dist_b - d, MIN_DISTANCE)
     along_e = math.log(rho_a) - math.log(rho_b)
     return along_e * ex + along_n * nx, along_e * ey + along_n * ny
+
+
+@njit(cache=True)
+def saturate(x: float, y: float, v_max: float) -> tuple[float, float]:
+    """Eq. (sat) on a vector: ``(x, y)`` scaled down to length ``v_max`` if longer [m/s]."""
+    norm = math.sqrt(x * x + y * y)
+    if norm > v_max:
+        return x * (v_max / norm), y * (v_max / norm)
+    return x, y
+
+
+@njit(cache=True)
+def avoidance_sums(pos, pair_i, pair_j, rows, r_s, r_a, k2, eps_m, eps_s):
+    """``sum_j b_ij (p_i - p_j)`` for rows ``0..rows-1``, over the pairs in the order given
+    (so one agent's call and the swarm's agree bit for bit), ``(rows, 2)`` [m/s]."""
+    out = np.zeros((rows, 2))
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        if i >= rows:
+            continue
+        dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
+        b = avoidance_gain(math.sqrt(dx * dx + dy * dy), r_s, r_a, k2, eps_m, eps_s)
+        out[i, 0] += b * dx
+        out[i, 1] += b * dy
+    return out

@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 from scipy.optimize import linear_sum_assignment
 
-from vtube_agent.barrier import MIN_DISTANCE, avoidance_gain, barrier
+from vtube_agent.barrier import MIN_DISTANCE, avoidance_sums, barrier, saturate
 from vtube_agent.neighbourhood import neighbour_pairs
 from vtube_msgs_py.exit_area import ExitArea, boundary_segments
 from vtube_msgs_py.tube import Tube
@@ -92,23 +92,13 @@ def _park(pos, vm, targets, rows, pair_i, pair_j, walls, gains, spring):
     slot ``(2,)``: ``targets`` is ``(rows, 3)``: x, y, flag)."""
     r_s, r_a, k2, k3, eps_m, eps_s, eps_t = (gains[0], gains[1], gains[2], gains[3],
                                              gains[4], gains[5], gains[6])
-    out = np.zeros((rows, 2))
-    for p in range(pair_i.shape[0]):
-        i, j = pair_i[p], pair_j[p]
-        if i >= rows or targets[i, 2] == 0.0:
-            continue
-        dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
-        b = avoidance_gain(np.sqrt(dx * dx + dy * dy), r_s, r_a, k2, eps_m, eps_s)
-        out[i, 0] += b * dx
-        out[i, 1] += b * dy
+    out = avoidance_sums(pos, pair_i, pair_j, rows, r_s, r_a, k2, eps_m, eps_s)
     for a in range(rows):
         if targets[a, 2] == 0.0:
+            out[a, 0], out[a, 1] = 0.0, 0.0
             continue
         px, py, v_max = pos[a, 0], pos[a, 1], vm[a]
-        gx, gy = spring * (targets[a, 0] - px), spring * (targets[a, 1] - py)
-        g = np.sqrt(gx * gx + gy * gy)
-        if g > v_max:
-            gx, gy = gx * v_max / g, gy * v_max / g
+        gx, gy = saturate(spring * (targets[a, 0] - px), spring * (targets[a, 1] - py), v_max)
         out[a, 0] += gx
         out[a, 1] += gy
         for w in range(walls.shape[0]):
@@ -132,10 +122,7 @@ def _park(pos, vm, targets, rows, pair_i, pair_j, walls, gains, spring):
             _, dv = barrier(d, r_s, r_a, k3, eps_t, eps_s)
             out[a, 0] -= dv * cx
             out[a, 1] -= dv * cy
-        norm = np.sqrt(out[a, 0] * out[a, 0] + out[a, 1] * out[a, 1])
-        if norm > v_max:
-            out[a, 0] *= v_max / norm
-            out[a, 1] *= v_max / norm
+        out[a, 0], out[a, 1] = saturate(out[a, 0], out[a, 1], v_max)
     return out
 
 

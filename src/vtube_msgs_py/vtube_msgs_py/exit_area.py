@@ -146,7 +146,7 @@ def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | No
     Raises:
         TubeError: one line naming what is wrong and the values.
     """
-    poly = _as_polygon(polygon)
+    poly = _as_points("polygon", polygon, 3, "vertices")
     finish = np.array([tube.left[-1], tube.right[-1]])
     poly = _starting_at_finish(poly, finish)
     turns = _turns(poly)
@@ -166,7 +166,7 @@ def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | No
     if slots is None:
         chosen = grid_slots(poly, finish, 2.0 * avoidance_radius, avoidance_radius)
     else:
-        chosen = fill_order(_as_slots(slots), finish)
+        chosen = fill_order(_as_points("slots", slots, 1, "slots"), finish)
     area = ExitArea(poly, chosen, finish)
     for p in area.polygon, area.slots, area.finish:
         p.setflags(write=False)
@@ -253,30 +253,18 @@ def _turns(poly: np.ndarray) -> np.ndarray:
     return e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
 
 
-def _as_polygon(value) -> np.ndarray:
+def _as_points(key: str, value, least: int, what: str) -> np.ndarray:
+    """``(K, 2)`` finite floats, ``K >= least``; a ``TubeError`` naming ``exit.<key>``."""
     try:
-        poly = np.array(value, dtype=float)
+        points = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise TubeError(f"exit.polygon: not a list of [x, y] pairs: {value!r}"[:200]) from None
-    if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
-        raise TubeError(f"exit.polygon: expected at least three [x, y] vertices, got shape "
-                        f"{poly.shape}")
-    if not np.isfinite(poly).all():
-        raise TubeError(f"exit.polygon: non-finite vertex in {poly.tolist()}")
-    return poly
-
-
-def _as_slots(value) -> np.ndarray:
-    try:
-        slots = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise TubeError(f"exit.slots: not a list of [x, y] pairs: {value!r}"[:200]) from None
-    if slots.ndim != 2 or slots.shape[1] != 2 or slots.shape[0] == 0:
-        raise TubeError(f"exit.slots: expected a non-empty list of [x, y] pairs, got shape "
-                        f"{slots.shape}")
-    if not np.isfinite(slots).all():
-        raise TubeError(f"exit.slots: non-finite slot in {slots.tolist()}")
-    return slots
+        raise TubeError(f"exit.{key}: not a list of [x, y] pairs: {value!r}"[:200]) from None
+    if points.ndim != 2 or points.shape[1] != 2 or points.shape[0] < least:
+        raise TubeError(f"exit.{key}: expected at least {least} [x, y] {what}, got shape "
+                        f"{points.shape}")
+    if not np.isfinite(points).all():
+        raise TubeError(f"exit.{key}: non-finite value in {points.tolist()}")
+    return points
 
 
 def _starting_at_finish(poly: np.ndarray, finish: np.ndarray) -> np.ndarray:

@@ -28,7 +28,13 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from vtube_agent.barrier import MIN_DISTANCE, avoidance_gain, barrier, panel_potential_gradient
+from vtube_agent.barrier import (
+    MIN_DISTANCE,
+    avoidance_sums,
+    barrier,
+    panel_potential_gradient,
+    saturate,
+)
 from vtube_agent.laws import Commands, Law, as_points, as_speeds
 from vtube_agent.neighbourhood import neighbour_pairs
 from vtube_msgs_py.settings import Settings, setting
@@ -138,15 +144,7 @@ def _commands(pos, vm, k, arrived, pair_i, pair_j, rows, geo, gains, panel_law):
                                                   gains[4], gains[5], gains[6], gains[7])
     t, u, lat, margin, outer, panels = geo.t, geo.u, geo.lat, geo.margin, geo.outer, geo.panels
     t_last = geo.sections[-1, :2]
-    out = np.zeros((rows, 2))
-    for p in range(pair_i.shape[0]):
-        i, j = pair_i[p], pair_j[p]
-        if i >= rows:
-            continue
-        dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
-        b = avoidance_gain(np.sqrt(dx * dx + dy * dy), r_s, r_a, k2, eps_m, eps_s)
-        out[i, 0] += b * dx
-        out[i, 1] += b * dy
+    out = avoidance_sums(pos, pair_i, pair_j, rows, r_s, r_a, k2, eps_m, eps_s)
     for a in range(rows):
         px, py, v_max = pos[a, 0], pos[a, 1], vm[a]
         if arrived[a]:
@@ -191,10 +189,7 @@ def _commands(pos, vm, k, arrived, pair_i, pair_j, rows, geo, gains, panel_law):
                             eps_s)
             out[a, 0] -= dv * t0x
             out[a, 1] -= dv * t0y
-        norm = np.sqrt(out[a, 0] * out[a, 0] + out[a, 1] * out[a, 1])
-        if norm > v_max:
-            out[a, 0] *= v_max / norm
-            out[a, 1] *= v_max / norm
+        out[a, 0], out[a, 1] = saturate(out[a, 0], out[a, 1], v_max)
     return out
 
 
