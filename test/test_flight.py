@@ -345,3 +345,22 @@ def test_vtube_ctl_status_shows_the_arrival_states(state):
                                       KeyValue(key="quadrangle", value="5")])
     line = agent_line("a", status)
     assert line.split()[:3] == ["a", "OK", state]
+
+
+def test_the_live_view_draws_the_exit_area_and_a_cross_on_each_slot():
+    import struct
+
+    from vtube_bringup.foxglove_bridge import STATE_COLOURS, tube_scene
+    from vtube_msgs_py.conversions import exit_to_messages, messages_to_exit
+
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)
+    # Through the wire form, as the bridge gets it.
+    back = messages_to_exit(tube, *exit_to_messages(area, tube.frame_id))
+    np.testing.assert_allclose(back.slots, area.slots)
+    # The scene (protobuf doubles) holds the exit's far edge and each slot's cross.
+    with_exit, without = tube_scene(tube, 0, back).encode(), tube_scene(tube, 0).encode()
+    far, arm = struct.pack("<d", 16.8), struct.pack("<d", 16.2 - 0.1)
+    assert far in with_exit and far not in without
+    assert arm in with_exit and arm not in without
+    assert {"parking", "parked", "landed"} <= set(STATE_COLOURS)

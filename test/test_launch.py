@@ -41,6 +41,7 @@ def test_lab_scenario_through_dds_is_complete_and_safe(lab_run):
     out, res = lab_run
     assert res.returncode == 0, res.stderr
     assert "after the finishing line: park in the exit area, 4 slots for 4 agents" in res.stderr
+    assert res.stderr.count("agents ready after") == 1  # said once, however long the echo
     traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
     assert traj.names == list(LAB.names)
     assert passed.all()

@@ -234,6 +234,7 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         for p in rest:
             sup.start(p.name, p.cmd, p.critical)
         start, done_at, last_print, go_at = time.monotonic(), None, 0.0, None
+        asked = False  # said go, waiting for the tube server's latched echo
         snapshot, snapshot_at = {}, start
         tty = opts.progress and sys.stderr.isatty()
         print(f"vtube-launch: {arrival_line(scenario)}", file=sys.stderr)
@@ -251,8 +252,10 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
             if go_at is None:
                 if opts.autostart and monitor.ready() and monitor.command != GO:
                     monitor.request(GO)
-                    print(f"vtube-launch: all {scenario.n_agents} agents ready after "
-                          f"{now - start:.1f} s: go", file=sys.stderr)
+                    if not asked:
+                        print(f"vtube-launch: all {scenario.n_agents} agents ready after "
+                              f"{now - start:.1f} s: go", file=sys.stderr)
+                    asked = True
                 if monitor.command == GO:
                     go_at = now
                 elif now - start > STARTUP_TIMEOUT and opts.autostart:
