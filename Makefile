@@ -10,7 +10,7 @@ DEMO_OUT ?= runs/demo
 DEMO_FLAGS ?= --agents-per-process 5
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: setup demo test lint bench bench-graph campaign clean
+.PHONY: setup demo test lint bench bench-graph bench-flight campaign clean
 
 setup: $(STAMP)
 
@@ -39,6 +39,9 @@ bench: setup
 
 bench-graph: setup
 	$(PY) test/bench/bench_graph.py
+
+bench-flight: setup
+	$(PY) test/bench/bench_flight.py
 
 campaign: setup
 	$(VENV)/bin/vtube-campaign --out runs/campaign
