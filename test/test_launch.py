@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -125,14 +126,26 @@ def test_killed_agent_the_others_go_on_and_the_sim_holds_it(tmp_path):
 
 
 def test_ctrl_c_stops_everything_and_keeps_a_complete_bag(tmp_path):
+    """Ctrl-C in flight: once the launcher has said go (on a loaded machine that may take
+    long: poll for it, do not sleep a fixed time), everything stops and the bag holds
+    what was received, the latched tube included."""
     out = tmp_path / "run"
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(10.0)
+    lines = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 120
+    while not any("ready after" in line for line in lines) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert any("ready after" in line for line in lines), "".join(lines)
+    time.sleep(2.0)  # in flight
     kids = [pid for pid, _ in children(proc.pid)]
     assert len(kids) == 3 + LAB.n_agents
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    proc.wait(timeout=120)
+    reader.join(timeout=10)
+    err = "".join(lines)
     assert proc.returncode == 130, err
     for pid in kids:
         assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(
