@@ -76,6 +76,26 @@ def test_lab_scenario_through_dds_is_complete_and_safe(lab_run):
         assert np.isfinite(float(values["control_period_median_ms"]))
 
 
+def test_the_lab_lands_each_drone_once_in_its_slot(tmp_path):
+    """on_arrival land, live: each agent parks, asks its vehicle to land exactly once
+    (std_msgs/Empty on /<name>/land, recorded), and reports landed."""
+    out = tmp_path / "run"
+    res = subprocess.run([*LAUNCH, "config/lab_park.yaml", "--out", str(out), "--quiet",
+                          "--set", "agents.on_arrival=land"], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    import yaml
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())
+    topics = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
+    assert {n: topics.get(f"/{n}/land") for n in PARK.names} == {n: 1 for n in PARK.names}
+    summary = json.loads((out / "summary.json").read_text())
+    assert {v["state"] for v in summary["agent_diagnostics"].values()} == {"landed"}
+    area = PARK.exit_area
+    j = judge_flight(out / "bag", slots=(area.polygon, area.slots, PARK.safety_radius))
+    assert j["min_pair"] > 2 * PARK.safety_radius and j["parked"] == PARK.n_agents
+
+
 def test_bag_holds_every_vtube_topic(lab_run):
     out, _ = lab_run
     import yaml
@@ -234,6 +254,7 @@ def test_lab_scenario_in_a_real_loop_through_dds_is_safe(tmp_path):
     ("sim.warp=2", "sim: unknown key 'warp'"),
     ("latency=0.1", "--set: expected sim.KEY=VALUE or agents.KEY=VALUE, got 'latency=0.1'"),
     ("agents.response_time=fast", "agents.response_time: must be a number, got 'fast'"),
+    ("agents.on_arrival=park", "agents.on_arrival: 'park' needs an exit area"),
 ])
 def test_launch_overrides_are_checked(tmp_path, item, message):
     res = subprocess.run([*LAUNCH, "config/paper_lab.yaml", "--out", str(tmp_path / "x"),

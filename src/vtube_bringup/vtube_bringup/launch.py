@@ -31,6 +31,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from vtube_agent.agent_core import AgentCore, warm_up
 from vtube_agent.laws import law_for
+from vtube_agent.parking import resolve_on_arrival
 from vtube_analysis.bag import read_agent_diagnostics
 from vtube_analysis.metrics import FINISH_MARGIN
 from vtube_analysis.report import summary_line, write_report
@@ -183,6 +184,7 @@ def validate(scenario: Scenario) -> None:
     """Everything the agents would refuse, before any process starts; also compiles (or
     loads) the agents' kernels once, so that they find them cached."""
     law_for(scenario)
+    resolve_on_arrival(scenario.agent.on_arrival, scenario.exit_area is not None)
     for i, name in enumerate(scenario.names):
         AgentCore(name, float(scenario.max_speeds[i]), scenario.safety_radius,
                   scenario.avoidance_radius, scenario.agent, scenario.law, scenario.controller)

@@ -49,7 +49,7 @@ class RecorderParams(Settings):
     out: str = setting("", "bag directory to create (must not exist)")
     agents: tuple = setting((), "agent names whose pose and cmd_vel topics are recorded from "
                             "the start")
-    patterns: tuple = setting(("/*/pose", "/*/cmd_vel", "/vtube/*", "/diagnostics"),
+    patterns: tuple = setting(("/*/pose", "/*/cmd_vel", "/*/land", "/vtube/*", "/diagnostics"),
                               "globs of further topics to record when discovery finds them")
     discovery_period: float = setting(0.5, "how often to look for new topics", "s", 0.05, 60.0)
     flush_period: float = setting(1.0, "how often the bag is written through to disk: a crash "
