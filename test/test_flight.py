@@ -320,6 +320,18 @@ def test_an_arrived_agent_sees_and_avoids_every_parked_one():
     assert step.neighbours == 6
 
 
+def test_an_arrived_agent_without_a_free_slot_stays_and_says_so():
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), [[15.0, 0.0]], avoidance_radius=R_A)
+    core = AgentCore("a", 1.0, R_S, R_A, AgentSettings())
+    core.set_tube(tube, area)
+    for k in range(30):  # another agent is parked on the only slot
+        step = _step_at(core, 0.02 * k, [12.3, 2.0], [[12.3, 2.0], [15.0, 0.0]])
+    assert step.state == "hovering" and "no free slot in the exit area (1 slots" in \
+        step.message
+    assert not np.any(step.velocity)
+
+
 def test_flight_commands_match_the_agent_core_row():
     tube = straight()
     area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)

@@ -420,6 +420,12 @@ class AgentCore:
         slot = int(planned.slot[0])
         if self.arrived and slot >= 0:
             return self._parking(velocity, own, slot, level, message, info)
+        if self.arrived and flight.parks:
+            # More agents past the finishing line than the exit area has slots (the area
+            # was made for fewer): stay, rather than fly on into whatever lies beyond.
+            return self._hover(WARN, f"hovering: no free slot in the exit area "
+                                     f"({len(flight.parking.slots)} slots, all taken)",
+                               "hovering", **info)
         return self._flying(velocity, level, message, "flying", info)
 
     def _parking(self, velocity, own, slot: int, level, message, info) -> Step:

@@ -78,7 +78,9 @@ def assign_slots(positions: np.ndarray, parking: np.ndarray, slots: np.ndarray,
         return out
     n = min(idx.size, len(slots))
     p = positions[idx]
-    order = np.lexsort((p @ np.array([t[1], -t[0]]), np.round(p @ t, 9)))
+    # Deepest first (then left to right): with more agents than slots the deepest keep
+    # theirs, and the order is the same whatever the rows.
+    order = np.lexsort((p @ np.array([t[1], -t[0]]), -np.round(p @ t, 9)))
     idx, p = idx[order][:n], p[order][:n]
     cost = np.linalg.norm(p[:, None, :] - slots[None, :n, :], axis=2)
     rows, cols = linear_sum_assignment(cost)
