@@ -25,7 +25,7 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xm
 # A previous demo run is kept, renamed with its time, never overwritten.
 demo: setup
 	@if [ -e $(DEMO_OUT) ]; then mv $(DEMO_OUT) $(DEMO_OUT).$$(date -r $(DEMO_OUT) +%Y%m%d-%H%M%S); fi
-	$(VENV)/bin/vtube-launch config/paper_sim.yaml --out $(DEMO_OUT) $(DEMO_FLAGS)
+	$(VENV)/bin/vtube-launch config/paper_sim_park.yaml --out $(DEMO_OUT) $(DEMO_FLAGS)
 	@echo "bag: $(DEMO_OUT)/bag  summary: $(DEMO_OUT)/summary.json  figures: $(DEMO_OUT)/snapshots.png $(DEMO_OUT)/distances.png"
 
 test: setup
