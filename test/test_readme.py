@@ -79,3 +79,15 @@ def test_the_readme_is_a_front_door():
 if __name__ == "__main__" and "--write" in sys.argv:
     for doc in DOCS:
         doc.write_text(rendered(doc.read_text()))
+
+
+def test_the_readme_scenario_example_is_a_valid_scenario():
+    import yaml
+
+    from vtube_msgs_py.scenario import scenario_from_dict
+
+    text = README.read_text()
+    block = text[text.index("## Running a scenario"):]
+    block = block[block.index("```yaml") + len("```yaml"):]
+    scenario = scenario_from_dict(yaml.safe_load(block[:block.index("```")]), "README")
+    assert scenario.on_arrival == "park" and len(scenario.exit_area.slots) >= scenario.n_agents
