@@ -58,8 +58,9 @@ def test_lab_scenario_through_dds_is_complete_and_safe(lab_run):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["all_passed"] and summary["crashed"] == []
     assert summary["parked"] == PARK.n_agents and summary["rest_time"] is not None
-    # It stopped once all were parked, long before the scenario's duration.
-    assert summary["duration"] < PARK.duration
+    # It stopped once all were parked, long before the scenario's duration after go (the
+    # bag also holds the start-up before go, long on a loaded machine).
+    assert summary["duration"] - summary["go_time"] < PARK.duration
     assert {v["state"] for v in summary["agent_diagnostics"].values()} == {"parked"}
     for name in ("snapshots.png", "distances.png"):
         assert (out / name).stat().st_size > 10_000
