@@ -376,3 +376,17 @@ def test_the_live_view_draws_the_exit_area_and_a_cross_on_each_slot():
     assert far in with_exit and far not in without
     assert arm in with_exit and arm not in without
     assert {"parking", "parked", "landed"} <= set(STATE_COLOURS)
+
+
+@pytest.mark.parametrize("path, line", [
+    ("config/paper_sim.yaml", "after the finishing line: nothing stops the agents (no exit "
+                              "area: they fly on along t_c,N; add an exit section to park "
+                              "them)"),
+    ("config/lab_park.yaml", "after the finishing line: park in the exit area, 4 slots for 4 "
+                             "agents, filled deepest first"),
+])
+def test_vtube_tube_says_what_happens_after_the_finishing_line(tmp_path, path, line):
+    res = subprocess.run([sys.executable, "-m", "vtube_analysis.tube_check", path, "--out",
+                          str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert line in res.stdout.splitlines()
