@@ -17,9 +17,17 @@ from judge import judge_bag
 from procs import children
 from rosbags.highlevel import AnyReader
 
-from vtube_analysis.bag import BagWriter, is_complete, qos_metadata, read_trajectories, recover
+from vtube_analysis.bag import (
+    BagError,
+    BagWriter,
+    is_complete,
+    qos_metadata,
+    read_trajectories,
+    recover,
+)
 from vtube_msgs_py import cdr
 from vtube_msgs_py.scenario import load_scenario
+from vtube_msgs_py.topics import TUBE_TOPIC
 
 LAB = load_scenario("config/paper_lab.yaml")
 LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
@@ -122,6 +130,20 @@ def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
 
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("mount") is None,
                     reason="mounting a small tmpfs needs root")
+def _bag_has(bag, topic: str, probe) -> bool:
+    """Whether the bag being written already holds a message on ``topic`` (read from a
+    recovered copy of what is on disk so far)."""
+    if not bag.exists():
+        return False
+    try:
+        recover(bag, probe)
+    except BagError:
+        return False  # no MCAP file yet
+    with AnyReader([probe]) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return bool(conns) and any(True for _ in reader.messages(connections=conns))
+
+
 def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(tmp_path):
     from vtube_bringup.environment import pick_domain_id, ros_environment
 
@@ -135,12 +157,19 @@ def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(tmp_path):
                                 "-p", f"out:={disk / 'bag'}", "-p",
                                 "agents:=[agent_0,agent_1,agent_2,agent_3]"], env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        procs = [rec,
-                 subprocess.Popen([sys.executable, "-m", "vtube_sim.sim_node", "--ros-args",
-                                   "-p", "scenario_file:=config/paper_lab.yaml"], env=env),
-                 subprocess.Popen([sys.executable, "-m", "vtube_tube_server.node",
-                                   "--ros-args", "-p", "tube_file:=config/paper_lab.yaml"],
-                                  env=env)]
+        procs = [rec, subprocess.Popen([sys.executable, "-m", "vtube_tube_server.node",
+                                        "--ros-args", "-p", "tube_file:=config/paper_lab.yaml"],
+                                       env=env)]
+        # The poses fill 256 kB in a second or two: let the latched tube reach the bag
+        # first (on a loaded machine the tube server may start later than the sim).
+        deadline, probes = time.monotonic() + 90, 0
+        while not _bag_has(disk / "bag", TUBE_TOPIC, tmp_path / f"probe{probes}"):
+            probes += 1
+            assert time.monotonic() < deadline, "the recorder never got the tube"
+            time.sleep(0.5)
+        procs.append(subprocess.Popen([sys.executable, "-m", "vtube_sim.sim_node",
+                                       "--ros-args", "-p",
+                                       "scenario_file:=config/paper_lab.yaml"], env=env))
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and shutil.disk_usage(disk).free > 16_384:
             time.sleep(0.5)
