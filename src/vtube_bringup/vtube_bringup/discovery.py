@@ -19,12 +19,15 @@ import os
 import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 #: GUID prefix of discovery server 0 in ROS_DISCOVERY_SERVER (Fast DDS's convention).
 SERVER_PREFIX = "44.53.00.5f.45.50.52.4f.53.49.4d.41"
 DEFAULT_PORT = 11811
+#: How long a stopping server may take to shut down before it exits regardless [s].
+SHUTDOWN_GRACE = 3.0
 
 PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 <dds>
@@ -57,6 +60,23 @@ def server_profile(address: str, port: int) -> str:
     return PROFILE.format(prefix=SERVER_PREFIX, address=address, port=port)
 
 
+def _exit_with_parent() -> None:
+    """A server started by a launcher that is killed outright must not outlive it: the
+    launcher's PDEATHSIG asks it to stop, and if it is still there SHUTDOWN_GRACE later (its
+    shutdown hung, or the request never reached Python), a watch thread ends it."""
+    parent = os.getppid()
+    if parent == 1:
+        return  # started by init or a service manager: no launcher to outlive
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        time.sleep(SHUTDOWN_GRACE)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="vtube-discovery-server",
                                      description=__doc__.split("\n")[0])
@@ -69,6 +89,7 @@ def main(argv=None) -> int:
         print(f"vtube-discovery-server: error: --port: must be in 1..65535, got {args.port}",
               file=sys.stderr)
         return 2
+    _exit_with_parent()
     with tempfile.TemporaryDirectory() as tmp:
         profile = Path(tmp) / "discovery_server.xml"
         profile.write_text(server_profile(args.address, args.port))
@@ -102,8 +123,17 @@ def main(argv=None) -> int:
             while not stop:
                 time.sleep(0.2)
         finally:
-            node.destroy_node()
-            rclpy.try_shutdown()
+            # Fast DDS's server can hang in its shutdown when told to stop as its parent
+            # dies (PDEATHSIG): give it SHUTDOWN_GRACE, then leave regardless, so that no
+            # server outlives the lab it served.
+            closer = threading.Thread(target=lambda: (node.destroy_node(),
+                                                      rclpy.try_shutdown()), daemon=True)
+            closer.start()
+            closer.join(SHUTDOWN_GRACE)
+            if closer.is_alive():
+                print("vtube-discovery-server: shutdown hung; exiting", file=sys.stderr,
+                      flush=True)
+                os._exit(0)
     return 0
 
 
