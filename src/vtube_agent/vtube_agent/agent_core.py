@@ -42,8 +42,8 @@ from vtube_agent.estimation import NeighbourTracker, OwnModel
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.guard import Guard
 from vtube_agent.laws import Law, law_class
-from vtube_agent.parking import PARK_TOLERANCE, REST_SPEED
 from vtube_msgs_py.exit_area import (
+    REST_SPEED,
     ExitArea,
     airspace_distance,
     boundary_segments,
@@ -136,7 +136,6 @@ class AgentCore:
         self.control_period = float(control_period)
         self.law: Law | None = None
         self.flight: Flight | None = None
-        self.exit_area: ExitArea | None = None
         self.exit_missing: str | None = None
         self.landed = False
         s = self.settings
@@ -189,7 +188,7 @@ class AgentCore:
         except ValueError as exc:
             flight = Flight(law, None, "fly_on")
             self.exit_missing = str(exc)
-        self.law, self.flight, self.exit_area, self.tube_refusal = law, flight, exit_area, None
+        self.law, self.flight, self.tube_refusal = law, flight, None
         self.frame_id = tube.frame_id
         self.guard = Guard(boundary_segments(tube, exit_area), self.safety_radius)
         return True
@@ -385,14 +384,14 @@ class AgentCore:
             return self._flying(velocity, OK, "arrived: leaving the tube along t_c,N",
                                 "arrived", info)
         level, message = OK, f"flying in quadrangle {q}"
-        inside = violation <= 0.0 or (self.arrived and bool(
-            self.exit_area.contains(own.position[None])[0]))
+        exit_area = flight.exit_area if self.arrived else None
+        inside = violation <= 0.0 or (exit_area is not None and bool(
+            exit_area.contains(own.position[None])[0]))
         if not inside:
             if tube.in_start_extension(own.position[None])[0]:
                 message = "behind the start line: flying into the tube"
             else:
-                beyond = -float(airspace_distance(tube, self.exit_area if self.arrived else
-                                                  None, own.position[None])[0])
+                beyond = -float(airspace_distance(tube, exit_area, own.position[None])[0])
                 where = f"outside the tube at ({own.position[0]:.3f}, {own.position[1]:.3f})" \
                         f", {beyond:.3f} m beyond its boundary"
                 if beyond > s.recover_distance:
@@ -431,12 +430,13 @@ class AgentCore:
     def _parking(self, velocity, own, slot: int, level, message, info) -> Step:
         """Past the finishing line: fly to the slot; parked once near it and at rest; a
         ``land`` agent then asks its vehicle to land, once, and stays landed."""
-        target = self.flight.parking.slots[slot]
+        parking = self.flight.parking
+        target = parking.slots[slot]
         off = float(np.hypot(*(own.position - target)))
         info["slot"] = target.copy()
-        at_rest = float(np.hypot(*own.velocity)) <= REST_SPEED and \
-            float(np.hypot(*velocity)) <= REST_SPEED
-        if off <= PARK_TOLERANCE * self.safety_radius and at_rest:
+        # Parked when its estimate is, and it no longer asks to move either.
+        if parking.parked(own.position[None], own.velocity[None], np.array([slot]))[0] and \
+                float(np.hypot(*velocity)) <= REST_SPEED:
             if self.flight.on_arrival == LAND:
                 self.landed = True
                 return self._hover(level, f"landing in slot {slot} at ({target[0]:.2f}, "

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vtube_agent.laws import Law
-from vtube_agent.parking import FLY_ON, LAND, PARK, Parking, resolve_on_arrival
-from vtube_msgs_py.exit_area import ExitArea
+from vtube_agent.parking import Parking
+from vtube_msgs_py.exit_area import FLY_ON, LAND, PARK, ExitArea, resolve_on_arrival
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class Flight:
         law: The tube's law.
         exit_area: The exit area, or None.
         on_arrival: ``auto``, ``park``, ``land`` or ``fly_on`` (see
-            :func:`~vtube_agent.parking.resolve_on_arrival`).
+            :func:`~vtube_msgs_py.exit_area.resolve_on_arrival`).
 
     Raises:
         ValueError: ``park`` or ``land`` without an exit area.

@@ -32,35 +32,12 @@ from scipy.optimize import linear_sum_assignment
 
 from vtube_agent.barrier import MIN_DISTANCE, avoidance_sums, barrier, saturate
 from vtube_agent.neighbourhood import neighbour_pairs
-from vtube_msgs_py.exit_area import ExitArea, boundary_segments
+from vtube_msgs_py.exit_area import PARK_TOLERANCE, REST_SPEED, ExitArea, boundary_segments
 from vtube_msgs_py.tube import Tube
 
 #: Gain of the spring towards the slot [1/s]: within ``v_m / PARK_GAIN`` of its slot an
 #: agent slows down, its distance shrinking as ``exp(-PARK_GAIN t)``.
 PARK_GAIN = 2.0
-#: An agent within this fraction of ``r_s`` of its slot and slower than REST_SPEED is parked.
-PARK_TOLERANCE = 0.25
-#: Slower than this is at rest [m/s].
-REST_SPEED = 0.05
-
-#: The arrival behaviours (``on_arrival``).
-PARK, LAND, FLY_ON, AUTO = "park", "land", "fly_on", "auto"
-
-
-def resolve_on_arrival(on_arrival: str, has_exit: bool) -> str:
-    """``auto`` is ``park`` where there is an exit area, else ``fly_on``.
-
-    Raises:
-        ValueError: ``park`` or ``land`` without an exit area.
-    """
-    if on_arrival == AUTO:
-        return PARK if has_exit else FLY_ON
-    if on_arrival in (PARK, LAND) and not has_exit:
-        raise ValueError(f"agents.on_arrival: {on_arrival!r} needs an exit area, and there is "
-                         f"none (add an exit section, or use fly_on)")
-    return on_arrival
-
-
 def assign_slots(positions: np.ndarray, parking: np.ndarray, slots: np.ndarray,
                  t: np.ndarray) -> np.ndarray:
     """The slot of each parking agent: index into ``slots`` (fill order), -1 for the others.

@@ -32,18 +32,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vtube_msgs_py.exit_area import ExitArea, airspace_distance
+from vtube_msgs_py.exit_area import PARK_TOLERANCE, REST_SPEED, ExitArea, airspace_distance
 from vtube_msgs_py.tube import Tube
 
 #: Time a run goes on after every agent has passed [s] (batch and live).
 FINISH_MARGIN = 1.0
 #: Grid rate of the metrics [Hz].
 DEFAULT_RATE = 100.0
-#: Slower than this is at rest [m/s] (as ``vtube_agent.parking.REST_SPEED``, which the
-#: analysis does not import: it judges, it does not fly).
-REST_SPEED = 0.05
-#: Parked: within this fraction of r_s of a slot.
-PARK_TOLERANCE = 0.25
 #: Speeds are measured over this window [s].
 SPEED_WINDOW = 0.1
 

@@ -31,7 +31,6 @@ from rclpy.signals import SignalHandlerOptions
 
 from vtube_agent.agent_core import AgentCore, warm_up
 from vtube_agent.laws import law_for
-from vtube_agent.parking import resolve_on_arrival
 from vtube_analysis.bag import read_agent_diagnostics
 from vtube_analysis.metrics import FINISH_MARGIN
 from vtube_analysis.report import summary_line, write_report
@@ -39,6 +38,7 @@ from vtube_analysis.tube_check import arrival_line
 from vtube_bringup.environment import pick_domain_id, ros_environment, udp_port_is_free
 from vtube_bringup.monitor import Monitor
 from vtube_bringup.supervisor import Supervisor
+from vtube_msgs_py.exit_area import resolve_on_arrival
 from vtube_msgs_py.node_support import make_executor, step_nodes
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.settings import AgentSettings, LoopSettings

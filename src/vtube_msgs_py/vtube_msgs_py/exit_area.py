@@ -21,10 +21,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vtube_msgs_py.tube import Tube, TubeError, _convex_separated, _fmt, rot90_ccw, rot90_cw
+from vtube_msgs_py.tube import (
+    Tube,
+    TubeError,
+    _convex_separated,
+    _fmt,
+    rot90_ccw,
+    rot90_cw,
+    segment_distance,
+)
 
 #: Vertices closer than this are the same point [m].
 VERTEX_TOLERANCE = 1e-6
+#: An agent within this fraction of ``r_s`` of its slot and slower than REST_SPEED is
+#: parked (the agents decide it, and the analysis judges it, by these).
+PARK_TOLERANCE = 0.25
+#: Slower than this is at rest [m/s].
+REST_SPEED = 0.05
+#: The arrival behaviours (``on_arrival``).
+PARK, LAND, FLY_ON, AUTO = "park", "land", "fly_on", "auto"
 #: Slack of the slot checks [m]: an area sent as ``PolygonStamped`` has float32 vertices
 #: (7.6e-6 m apart at 100 m from the origin).
 SLOT_TOLERANCE = 1e-4
@@ -78,6 +93,20 @@ class ExitArea:
     def contains(self, points, tol: float = 1e-9) -> np.ndarray:
         """Whether each point ``(M, 2)`` is in the closed polygon."""
         return self.inside_distance(points) >= -tol
+
+
+def resolve_on_arrival(on_arrival: str, has_exit: bool) -> str:
+    """``auto`` is ``park`` where there is an exit area, else ``fly_on``.
+
+    Raises:
+        ValueError: ``park`` or ``land`` without an exit area.
+    """
+    if on_arrival == AUTO:
+        return PARK if has_exit else FLY_ON
+    if on_arrival in (PARK, LAND) and not has_exit:
+        raise ValueError(f"agents.on_arrival: {on_arrival!r} needs an exit area, and there is "
+                         f"none (add an exit section, or use fly_on)")
+    return on_arrival
 
 
 def grid_slots(polygon: np.ndarray, finish: np.ndarray, spacing: float,
@@ -210,17 +239,6 @@ def boundary_segments(tube: Tube, exit_area: ExitArea | None = None,
     if exit_area is not None:
         parts.append(exit_area.walls)
     return np.ascontiguousarray(np.concatenate(parts))
-
-
-def segment_distance(points, segments) -> np.ndarray:
-    """Distance of each point ``(M, 2)`` to its nearest segment ``(K, 2, 2)``, ``(M,)`` [m]."""
-    pts = np.atleast_2d(np.asarray(points, dtype=float))
-    a, b = segments[:, 0], segments[:, 1]
-    ab = b - a
-    ap = pts[:, None, :] - a[None]
-    lam = np.clip(np.einsum("mkd,kd->mk", ap, ab) / np.einsum("kd,kd->k", ab, ab), 0.0, 1.0)
-    closest = a[None] + lam[..., None] * ab[None]
-    return np.linalg.norm(pts[:, None, :] - closest, axis=2).min(axis=1)
 
 
 def in_airspace(tube: Tube, exit_area: ExitArea | None, points) -> np.ndarray:

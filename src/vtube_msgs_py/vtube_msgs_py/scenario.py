@@ -40,9 +40,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from vtube_msgs_py.exit_area import ExitArea, boundary_segments, make_exit_area, segment_distance
+from vtube_msgs_py.exit_area import (
+    ExitArea,
+    boundary_segments,
+    make_exit_area,
+    resolve_on_arrival,
+)
 from vtube_msgs_py.settings import AgentSettings, LoopSettings
-from vtube_msgs_py.tube import Tube, TubeError
+from vtube_msgs_py.tube import Tube, TubeError, segment_distance
 
 #: The control law when a scenario names none.
 DEFAULT_LAW = "modified"
@@ -104,9 +109,7 @@ class Scenario:
     def on_arrival(self) -> str:
         """What agents do past the finishing line, ``auto`` resolved: ``park``, ``land``
         or ``fly_on``."""
-        if self.agent.on_arrival != "auto":
-            return self.agent.on_arrival
-        return "park" if self.exit_area is not None else "fly_on"
+        return resolve_on_arrival(self.agent.on_arrival, self.exit_area is not None)
 
 
 def _read_yaml(path: Path):
@@ -248,9 +251,7 @@ def _scenario_from_dict(data, source: str) -> Scenario:
     exit_area = None
     if data.get("exit") is not None:
         exit_area = exit_from_dict(tube, data["exit"], r_s, r_a, m)
-    if agent.on_arrival in ("park", "land") and exit_area is None:
-        raise ScenarioError(f"agents.on_arrival: {agent.on_arrival!r} needs an exit area, and "
-                            f"the scenario has no exit section (add one, or use fly_on)")
+    resolve_on_arrival(agent.on_arrival, exit_area is not None)
     check_initial_positions(tube, positions, r_s, names)
     positions.setflags(write=False)
     max_speeds.setflags(write=False)

@@ -450,12 +450,7 @@ class Tube:
         start and finishing lines are open), as in the paper's ``dist(p_i, dQ)``.
         """
         pts = np.atleast_2d(np.asarray(points, dtype=float))
-        a, b = self.leg_segments[:, 0], self.leg_segments[:, 1]
-        ab = b - a
-        ap = pts[:, None, :] - a[None, :, :]
-        lam = np.clip(np.einsum("mkd,kd->mk", ap, ab) / np.einsum("kd,kd->k", ab, ab), 0, 1)
-        closest = a[None] + lam[..., None] * ab[None]
-        dist = np.linalg.norm(pts[:, None, :] - closest, axis=2).min(axis=1)
+        dist = segment_distance(pts, self.leg_segments)
         return np.where(self.contains(pts), dist, -dist)
 
     # ---------------------------------------------------------------------- validation
@@ -509,6 +504,17 @@ class Tube:
                         f"quadrangles {a + 1} and {b + 1} overlap or touch; only neighbours "
                         f"may share a section"
                     )
+
+
+def segment_distance(points, segments) -> np.ndarray:
+    """Distance of each point ``(M, 2)`` to its nearest segment ``(K, 2, 2)``, ``(M,)`` [m]."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    a, b = segments[:, 0], segments[:, 1]
+    ab = b - a
+    ap = pts[:, None, :] - a[None, :, :]
+    lam = np.clip(np.einsum("mkd,kd->mk", ap, ab) / np.einsum("kd,kd->k", ab, ab), 0, 1)
+    closest = a[None] + lam[..., None] * ab[None]
+    return np.linalg.norm(pts[:, None, :] - closest, axis=2).min(axis=1)
 
 
 @njit(cache=True)
