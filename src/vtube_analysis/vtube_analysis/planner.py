@@ -28,8 +28,8 @@ Room: pure maths (numpy, scipy; no ROS). The steps, each a function below:
    quadrangle, the back row ``r_a`` ahead of the start line (the entry is a wall whose
    barrier starts at ``r_a``).
 6. ``plan_exit``: an exit area past the goal, obstacle-free, with a parking slot for every
-   agent: a quadrangle on the finishing line, grown in depth or to either side, ``r_a`` at
-   a time, where it gains the most slots, until it holds them.
+   agent: the smallest quadrangle on the finishing line, deeper or wider on either side on
+   a grid of ``2 r_a``, that holds them.
 
 The result is checked as any scenario is (``scenario_from_dict``: the tube, Assumption 1)
 and against Theorem 2 (iii) (``Tube.check_clearance``).
@@ -51,7 +51,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from vtube_analysis.occupancy import MapError, OccupancyMap, read_map
-from vtube_msgs_py.exit_area import make_exit_area
+from vtube_msgs_py.exit_area import ExitArea, make_exit_area
 from vtube_msgs_py.scenario import Scenario, ScenarioError, scenario_from_dict
 from vtube_msgs_py.tube import Tube, TubeError
 
@@ -420,7 +420,7 @@ def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
     positions = place_agents(points[0], headings[0], (widths[0], widths[1] * math.cos(turn)),
                              length0, n_agents, safety_radius, avoidance_radius)
     left, right = np.array(_rounded(tube.left)), np.array(_rounded(tube.right))
-    area = plan_exit(occ, Tube(left, right, frame_id), n_agents, avoidance_radius)
+    area = plan_exit(occ, Tube(left, right, frame_id), n_agents, avoidance_radius).polygon
     scenario = {
         "tube": {"frame_id": frame_id, "left": _rounded(left), "right": _rounded(right)},
         "agents": {"safety_radius": float(safety_radius),
@@ -452,11 +452,11 @@ def exit_polygon(tube: Tube, reach) -> np.ndarray:
 
 
 def plan_exit(occ: OccupancyMap, tube: Tube, n_agents: int,
-              avoidance_radius: float) -> np.ndarray:
+              avoidance_radius: float) -> ExitArea:
     """The smallest exit area past the finishing line, of the quadrangles
     :func:`exit_polygon` makes (depths and widenings on a grid of ``2 r_a``), that is free of
     blocked cells, clear of the tube and holds a slot for every agent (the default grid,
-    ``2 r_a`` apart, ``r_a`` inside), ``(4, 2)`` [m].
+    ``2 r_a`` apart, ``r_a`` inside).
 
     Raises:
         PlanError: none of the ``EXIT_TRIES`` smallest fits.
@@ -469,11 +469,11 @@ def plan_exit(occ: OccupancyMap, tube: Tube, n_agents: int,
     for _, *reach in reaches[:EXIT_TRIES]:
         poly = exit_polygon(tube, np.array(reach, dtype=float) * r_a)
         try:
-            count = len(make_exit_area(tube, poly, avoidance_radius=r_a).slots)
+            area = make_exit_area(tube, poly, avoidance_radius=r_a)
         except TubeError:
             continue  # not convex, or over the tube
-        if count >= n_agents and quad_is_free(occ, poly):
-            return poly
+        if len(area.slots) >= n_agents and quad_is_free(occ, poly):
+            return area
     raise PlanError(f"no room past the goal for {n_agents} agents: move --goal or fly fewer")
 
 

@@ -41,7 +41,6 @@ from vtube_msgs_py.conversions import (
     tube_to_markers,
     tube_to_polygon,
 )
-from vtube_msgs_py.exit_area import make_exit_area
 from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
 from vtube_msgs_py.scenario import ScenarioError, load_tube_and_exit
 from vtube_msgs_py.settings import Settings, setting
@@ -148,10 +147,7 @@ class TubeServer(TickingNode):
         tube.check_clearance(p.safety_radius, p.avoidance_radius)
         if not p.plan_agents:
             return tube, None
-        polygon = plan_exit(self.map, tube, p.plan_agents, p.avoidance_radius)
-        return tube, make_exit_area(tube, polygon, safety_radius=p.safety_radius,
-                                    avoidance_radius=p.avoidance_radius,
-                                    n_agents=p.plan_agents)
+        return tube, plan_exit(self.map, tube, p.plan_agents, p.avoidance_radius)
 
     def _on_map(self, msg) -> None:
         try:
