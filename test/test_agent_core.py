@@ -49,14 +49,19 @@ def test_stale_neighbours_are_dropped_and_self_is_excluded():
     # The array holds the agent itself (within r_s of its own pose) and one neighbour.
     c.on_pose_frame([[5.01, 0.0], [5.0 + 0.7, 0.1]], "world", 0.0, received=0.0)
     c.on_neighbour_pose("/other/pose", [4.4, 0.0], "world", 0.0, received=0.3)
-    np.testing.assert_allclose(c.tracker.estimates(0.4).position, [[5.7, 0.1], [4.4, 0.0]])
-    np.testing.assert_allclose(c.tracker.estimates(0.6).position, [[4.4, 0.0]])
-    assert len(c.tracker.estimates(0.9)) == 0
-    c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    # Every entry is tracked, the agent's own too; its own is never its neighbour.
+    np.testing.assert_allclose(c.tracker.estimates(0.4).position,
+                               [[5.01, 0.0], [5.7, 0.1], [4.4, 0.0]])
     s = c.step(0.4)
     expected = velocity_command(LAW, [5.0, 0.0], 1.0, [[5.7, 0.1], [4.4, 0.0]])
     np.testing.assert_array_equal(s.velocity, expected)
     assert s.neighbours == 2
+    for t, left in ((0.6, [[4.4, 0.0]]), (0.9, np.zeros((0, 2)))):
+        c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=t)
+        s = c.step(t)
+        assert s.neighbours == len(left)
+        np.testing.assert_array_equal(s.velocity, velocity_command(LAW, [5.0, 0.0], 1.0,
+                                                                   left))
 
 
 def test_the_step_guards_the_laws_command_for_the_vehicles_hold():
@@ -77,15 +82,19 @@ def test_the_step_guards_the_laws_command_for_the_vehicles_hold():
     assert s.guarded == pytest.approx(np.hypot(*(law - guarded)))
 
 
-def test_frames_before_the_own_pose_are_not_tracked():
-    """Live, /vtube/poses can arrive before the agent's first own pose: then it cannot tell
-    which entry is itself, and a track of itself would repel it from its own position."""
-    c = core()
+def test_frames_before_the_own_pose_never_make_it_its_own_neighbour():
+    """Live, /vtube/poses can arrive before the agent's first own pose. Its own entry is
+    tracked like any other, and at each step the track nearest its own position within
+    r_s is itself: a track of itself would repel it from its own position."""
+    c = core(guard=False)
     c.on_pose_frame([[5.0, 0.0], [5.7, 0.0]], "world", 0.0, received=0.0)
-    assert len(c.tracker) == 0
+    assert len(c.tracker) == 2
     c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.01)
     c.on_pose_frame([[5.0, 0.0], [5.7, 0.0]], "world", 0.0, received=0.01)
-    np.testing.assert_allclose(c.tracker.estimates(0.01).position, [[5.7, 0.0]])
+    s = c.step(0.01)
+    assert s.neighbours == 1
+    np.testing.assert_array_equal(s.velocity, velocity_command(LAW, [5.0, 0.0], 1.0,
+                                                               [[5.7, 0.0]]))
 
 
 def test_non_finite_and_foreign_frame_poses_are_ignored_and_reported():
@@ -203,8 +212,10 @@ def test_neighbours_are_carried_to_now_with_their_velocity():
         t = k / 120
         c.on_pose_frame([[1.0, 0.0], [3.0, -1.0 + 2.0 * t]], "world", 0.03, received=t + 0.03)
     est = c.tracker.estimates(0.2)
-    np.testing.assert_allclose(est.velocity, [[0.0, 2.0]], atol=1e-9)
-    np.testing.assert_allclose(est.position, [[3.0, -1.0 + 2.0 * 0.2]], atol=1e-9)
+    theirs = c.neighbour_mask(c.own.estimate(0.2).position, est)
+    assert theirs.tolist() == [False, True]  # the first track is the agent itself
+    np.testing.assert_allclose(est.velocity[theirs], [[0.0, 2.0]], atol=1e-9)
+    np.testing.assert_allclose(est.position[theirs], [[3.0, -1.0 + 2.0 * 0.2]], atol=1e-9)
 
 
 def test_arrival_flies_on_then_hovers_at_exit_distance():

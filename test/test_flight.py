@@ -227,7 +227,12 @@ def packed():
 @pytest.mark.parametrize("loop", [None, HARSHEST], ids=["ideal", "harshest"])
 def test_a_packed_start_never_backs_out_through_the_start_line(tmp_path, loop):
     sc, summary, j = _fly(tmp_path, packed(), loop)
-    assert j["min_start"] >= R_S + 0.01 - 1e-9  # not one step back from where they stood
+    # The entry is a wall at r_s. In the ideal loop nobody even steps back from where it
+    # stood. In the harsh loop a back-row agent may step back within the wall's gap: its
+    # law pushes it back from the agent ahead about as hard as the wall pushes it on, and
+    # backward commands occur in every realisation; by how much depends on the noise
+    # (0 to 1.3 mm of the 1 cm gap in the realisations seen).
+    assert j["min_start"] >= (R_S + 0.01 - 1e-9 if loop is None else R_S)
     assert j["min_pair"] > 2 * R_S
     assert j["min_walls"] > R_S
     assert j["parked"] == sc.n_agents and j["final_speed"] < 0.05

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vtube_agent.estimation import NeighbourTracker, OwnModel
+from vtube_agent.estimation import NeighbourTracker, OwnEstimate, OwnModel
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.guard import Guard
 from vtube_agent.laws import Law, law_class
@@ -64,6 +64,16 @@ TRACK_RANGE = 4.0
 #: the last PERIOD_WINDOW measured periods: on a loaded machine a period runs long, and the
 #: command is held that long.
 PERIOD_QUANTILE, PERIOD_WINDOW = 99.0, 250
+#: Laws, flights and guards shared by agents flying the same tube (stateless laws only).
+_SHARED: dict = {}
+SHARED_LIMIT = 64
+
+
+def _exit_key(exit_area: ExitArea | None):
+    if exit_area is None:
+        return None
+    return (exit_area.polygon.tobytes(), exit_area.slots.tobytes())
+
 
 
 @dataclass
@@ -98,6 +108,19 @@ class Step:
     slot: np.ndarray | None = None
 
 
+@dataclass
+class _Plan:
+    """An agent's step between its failsafes and its law: who, its own estimate now,
+    whether it is inside the airspace, the status so far and the Step's extra fields."""
+
+    core: AgentCore
+    own: OwnEstimate
+    inside: bool
+    level: int
+    message: str
+    info: dict
+
+
 class AgentCore:
     """Cached inputs and the control step of one agent.
 
@@ -111,12 +134,18 @@ class AgentCore:
         law_settings: The law's settings mapping.
         control_period: Nominal time between two steps [s]; the guard's horizon is this or
             the measured periods' 99th percentile, whichever is longer.
+        tracker: A neighbour tracker shared with the other agents of one host
+            (``vtube_agent.hosting``), made with :meth:`make_tracker` for the same settings;
+            default its own.
+        own_key: The key of its own pose among keyed neighbour poses (its pose topic),
+            which is never a neighbour.
     """
 
     def __init__(self, name: str, max_speed: float, safety_radius: float,
                  avoidance_radius: float, settings: AgentSettings | None = None,
                  law: str = "modified", law_settings: dict | None = None,
-                 control_period: float = 0.02):
+                 control_period: float = 0.02, tracker: NeighbourTracker | None = None,
+                 own_key: str | None = None):
         if not name:
             raise ValueError("name: must not be empty")
         for key, value in (("max_speed", max_speed), ("control_period", control_period)):
@@ -142,9 +171,12 @@ class AgentCore:
         self.own = OwnModel(s.response_time, s.jump_threshold, s.jump_confirm,
                             s.command_timeout, s.pose_timeout)
         self.track_range = TRACK_RANGE * (self.avoidance_radius + self.safety_radius)
-        self.tracker = NeighbourTracker(gate=min(s.jump_threshold, self.safety_radius),
-                                        timeout=s.neighbour_timeout,
-                                        response_time=s.response_time)
+        if tracker is not None and tracker_key(tracker) != self.tracker_settings():
+            raise ValueError(f"{name}: a shared neighbour tracker needs the same gate, "
+                             f"neighbour_timeout and response_time: {tracker_key(tracker)} "
+                             f"against {self.tracker_settings()}")
+        self.tracker = tracker if tracker is not None else self.make_tracker()
+        self.own_key = own_key
         self.guard: Guard | None = None
         self.frame_id: str | None = None
         self.yaw = 0.0
@@ -174,6 +206,16 @@ class AgentCore:
         the agent's radii do not fit it: then it is refused, the last good tube stays, and
         :attr:`tube_refusal` says why. Returns whether it was taken. An agent told to
         ``park`` or ``land`` waits while it has no exit area."""
+        key = None
+        if self.law_class.neighbour_lists:
+            # Agents of one host that fly the same tube share one law, flight and guard,
+            # and are stepped in one call (step_cores).
+            key = (self.law_class, tube, self.safety_radius, self.avoidance_radius,
+                   self.law_settings, self.settings.on_arrival, _exit_key(exit_area))
+            if key in _SHARED:
+                self.law, self.flight, self.guard, self.exit_missing = _SHARED[key]
+                self.frame_id, self.tube_refusal = tube.frame_id, None
+                return True
         try:
             law = self.law_class(tube, self.safety_radius, self.avoidance_radius,
                                  self.law_settings)
@@ -191,6 +233,10 @@ class AgentCore:
         self.law, self.flight, self.tube_refusal = law, flight, None
         self.frame_id = tube.frame_id
         self.guard = Guard(boundary_segments(tube, exit_area), self.safety_radius)
+        if key is not None:
+            if len(_SHARED) >= SHARED_LIMIT:
+                _SHARED.clear()
+            _SHARED[key] = (self.law, self.flight, self.guard, self.exit_missing)
         return True
 
     def on_command(self, command: str, now: float) -> None:
@@ -275,35 +321,45 @@ class AgentCore:
     def _own_at(self, capture: float) -> np.ndarray | None:
         return self.own.position_at(capture) if self.own.has_pose else None
 
-    def on_pose_frame(self, positions, frame_id: str, age: float, received: float) -> None:
-        """Every agent's position ``(K, 2)`` [m] in one anonymous frame (a ``PoseArray``);
-        non-finite entries are dropped, the entry within ``r_s`` of the own predicted
-        position is the agent itself."""
-        positions = np.asarray(positions, dtype=float).reshape(-1, 2)
-        if not np.isfinite(positions).all():
-            bad = int((~np.isfinite(positions).all(axis=1)).sum())
+    def tracker_settings(self) -> tuple[float, float, float]:
+        """``(gate, neighbour_timeout, response_time)`` of its neighbour tracker: agents
+        with the same ones can share one (``vtube_agent.hosting``)."""
+        s = self.settings
+        return (min(s.jump_threshold, self.safety_radius), s.neighbour_timeout,
+                s.response_time)
+
+    def make_tracker(self) -> NeighbourTracker:
+        gate, timeout, response_time = self.tracker_settings()
+        return NeighbourTracker(gate=gate, timeout=timeout, response_time=response_time)
+
+    def frame_capture(self, positions: np.ndarray, frame_id: str, age: float,
+                      received: float, bad: int = 0) -> float | None:
+        """Check a pose frame for this agent (``bad`` non-finite entries, its frame):
+        report what is wrong; its capture time on the receive clock, or None if it must
+        not be used."""
+        if bad:
             self.reject(f"pose array: {bad} non-finite entries", received)
         if self.frame_id is not None and frame_id and frame_id != self.frame_id:
             self.reject(f"pose array: frame {frame_id!r} is not the tube frame "
                         f"{self.frame_id!r}", received)
-            return
-        capture = self._capture_time(age, received)
-        own = self._own_at(capture)
-        if own is None:
-            return  # which entry is the agent itself is not known before its own pose
-        reach = self.track_range
-        if self.flight is not None and self.flight.parks:
-            # Whose slot is whose depends on every agent past the finishing line: track
-            # those whatever their distance, and the others within reach.
-            near = np.hypot(*(positions - own).T) <= reach
-            positions = positions[near | self.flight.parking.past_finish(positions)]
-            reach = math.inf
-        self.tracker.observe_frame(capture, positions, exclude=own,
-                                   exclude_radius=self.safety_radius, reach=reach)
+            return None
+        return self._capture_time(age, received)
+
+    def on_pose_frame(self, positions, frame_id: str, age: float, received: float) -> None:
+        """Every agent's position ``(K, 2)`` [m] in one anonymous frame (a ``PoseArray``):
+        all of them tracked (non-finite entries dropped), the agent itself among them; at
+        each step the track nearest its own position within ``r_s`` is the agent itself,
+        and the others within reach are its neighbours."""
+        positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+        bad = int((~np.isfinite(positions).all(axis=1)).sum())
+        capture = self.frame_capture(positions, frame_id, age, received, bad)
+        if capture is not None:
+            self.tracker.observe_frame(capture, positions)
 
     def on_neighbour_pose(self, key: str, position, frame_id: str, age: float,
                           received: float) -> None:
-        """One neighbour's position from its own topic ``key``."""
+        """One neighbour's position from its own topic ``key`` (its own, ``own_key``, is
+        tracked but never a neighbour)."""
         p = self._usable(position, frame_id, received, key)
         if p is not None and not self.tracker.observe_keyed(
                 key, self._capture_time(age, received), p):
@@ -317,25 +373,19 @@ class AgentCore:
 
     def step(self, now: float) -> Step:
         """The command for this instant ``now`` [s, the receive clock]; it is remembered as
-        sent (the own model integrates it)."""
+        sent (the own model integrates it). A host of several agents steps them together
+        with :func:`step_cores`, which gives each what this gives it alone."""
+        return step_cores([self], now)[0]
+
+    def _begin(self, now: float) -> Step | _Plan:
+        """First half of a step: the failsafes and gates (a final Step), or what the law
+        needs (a plan)."""
         self._step_times.append(now)
         self.steps += 1
         if self.steps % 10 == 0:
             gaps = np.diff(self._step_times)
             self.horizon = max(self.control_period,
                                float(np.percentile(gaps, PERIOD_QUANTILE)))
-        result = self._step(now)
-        notes = [text for text, at in (self.last_reject, self.clock_note, self.jump_note)
-                 if text is not None and now - at <= REJECT_MEMORY]
-        if self.tube_refusal:
-            notes.append(self.tube_refusal)
-        if notes:
-            result.level = max(result.level, WARN)
-            result.message = "; ".join([result.message, *notes])
-        self.own.command(now, self._world(result.output))
-        return result
-
-    def _step(self, now: float) -> Step:
         if self.law is None:
             return self._hover(WARN, "hovering: no tube received yet", "waiting")
         if not self.own.has_pose:
@@ -355,26 +405,15 @@ class AgentCore:
             return self._hover(WARN, f"hovering: own pose is {age:.3f} s old "
                                      f"(pose_timeout {s.pose_timeout:g} s){suspect}",
                                pose_age=age)
-        law, tube, flight = self.law, self.law.tube, self.flight
+        tube, flight = self.law.tube, self.flight
         own = self.own.estimate(now)
-        others = self.tracker.estimates(now)
-        eps_0 = getattr(law.settings, "eps_0", 0.0)
+        eps_0 = getattr(self.law.settings, "eps_0", 0.0)
         q, violation = tube.locate_with_violation(own.position, eps_0)
         q, violation = int(q[0]), float(violation[0])
         self.arrived = self.arrived or q > tube.n_quads
-        if flight.parks:  # arrived agents stay everyone's neighbours
-            gone = np.zeros(len(others), bool)
-        else:
-            gone = tube.locate(others.position, eps_0) > tube.n_quads if len(others) else \
-                np.zeros(0, bool)
-        info = {"pose_age": age, "neighbours": int((~gone).sum()), "quadrangle": q}
-        if self.own.suspect_since is not None:
-            note = (f"own pose suspect for {now - self.own.suspect_since:.2f} s "
-                    f"({self.own.residual:.2f} m from its prediction, more than "
-                    f"{s.jump_threshold:g} m): flying on the model")
-        else:
-            note = ""
+        info = {"pose_age": age, "quadrangle": q}
         if self.arrived and not flight.parks:
+            info["neighbours"] = 0
             t_n = tube.forward_normals[-1]
             past = float(t_n @ (own.position - tube.left[-1]))
             if past >= s.exit_distance:
@@ -398,34 +437,44 @@ class AgentCore:
                     return self._hover(ERROR, f"hovering: {where} (recover_distance "
                                               f"{s.recover_distance:g} m)", "error", **info)
                 level, message = WARN, f"{where}: flying back in"
-        lead = np.vstack([own.lead[None], others.lead[~gone]])
-        current = np.vstack([own.position[None], others.position[~gone]])
-        arrived = np.zeros(len(lead), bool)
-        arrived[0] = self.arrived
-        planned = flight.commands(lead, [self.max_speed], rows=1, arrived=arrived)
-        nominal = planned.velocity
-        velocity = nominal[0]
-        guarded = 0.0
-        if s.guard:
-            uncertainty = np.concatenate([[own.uncertainty], others.uncertainty[~gone]])
-            velocity = self.guard.apply(nominal, lead, current,
-                                        max(self.horizon, s.command_timeout),
-                                        inside=np.array([inside]),
-                                        uncertainty=uncertainty)[0]
-            guarded = float(np.hypot(*(nominal[0] - velocity)))
-        if note:
+        if self.own.suspect_since is not None:
+            note = (f"own pose suspect for {now - self.own.suspect_since:.2f} s "
+                    f"({self.own.residual:.2f} m from its prediction, more than "
+                    f"{s.jump_threshold:g} m): flying on the model")
             level, message = max(level, WARN), f"{message}; {note}"
-        info["guarded"] = guarded
-        slot = int(planned.slot[0])
+        return _Plan(self, own, inside, level, message, info)
+
+    def _end(self, result: Step, now: float) -> Step:
+        """Last half: the notes that keep the status at WARN, and the command remembered."""
+        notes = [text for text, at in (self.last_reject, self.clock_note, self.jump_note)
+                 if text is not None and now - at <= REJECT_MEMORY]
+        if self.tube_refusal:
+            notes.append(self.tube_refusal)
+        if notes:
+            result.level = max(result.level, WARN)
+            result.message = "; ".join([result.message, *notes])
+        self.own.command(now, self._world(result.output))
+        return result
+
+    def neighbour_mask(self, own_position: np.ndarray, others) -> np.ndarray:
+        """Which of the tracker's estimates ``others`` are this agent's neighbours now
+        (see :func:`neighbour_masks`)."""
+        return neighbour_masks([self], np.asarray(own_position, float)[None], others)[0]
+
+    def _finish(self, plan: _Plan, velocity: np.ndarray, nominal: np.ndarray,
+                slot: int) -> Step:
+        """The step of a plan, given the guarded command, the law's and the slot."""
+        info = plan.info
+        info["guarded"] = float(np.hypot(*(nominal - velocity)))
         if self.arrived and slot >= 0:
-            return self._parking(velocity, own, slot, level, message, info)
-        if self.arrived and flight.parks:
+            return self._parking(velocity, plan.own, slot, plan.level, plan.message, info)
+        if self.arrived and self.flight.parks:
             # More agents past the finishing line than the exit area has slots (the area
             # was made for fewer): stay, rather than fly on into whatever lies beyond.
             return self._hover(WARN, f"hovering: no free slot in the exit area "
-                                     f"({len(flight.parking.slots)} slots, all taken)",
+                                     f"({len(self.flight.parking.slots)} slots, all taken)",
                                "hovering", **info)
-        return self._flying(velocity, level, message, "flying", info)
+        return self._flying(velocity, plan.level, plan.message, "flying", info)
 
     def _parking(self, velocity, own, slot: int, level, message, info) -> Step:
         """Past the finishing line: fly to the slot; parked once near it and at rest; a
@@ -466,6 +515,109 @@ class AgentCore:
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         body = output / self.settings.body_scale
         return np.array([c * body[0] - s * body[1], s * body[0] + c * body[1]])
+
+
+def tracker_key(tracker: NeighbourTracker) -> tuple[float, float, float]:
+    """``(gate, timeout, response_time)`` of a tracker (see ``AgentCore.tracker_settings``)."""
+    return (tracker.gate, tracker.timeout, tracker.response_time)
+
+
+def neighbour_masks(cores: list[AgentCore], own_positions: np.ndarray,
+                    others) -> np.ndarray:
+    """``(len(cores), len(others))``: which of the shared tracker's estimates ``others``
+    are each agent's neighbours now. Not itself (its own key; among anonymous tracks, the
+    one nearest its own position ``own_positions[a]`` within ``r_s``); within
+    ``track_range``, or, where agents park, past the finishing line (whose slot is whose
+    depends on all of those); and not arrived where arrived agents leave the tube. The
+    cores share one flight."""
+    rows, n = len(cores), len(others)
+    if n == 0:
+        return np.zeros((rows, 0), bool)
+    d = np.hypot(others.position[None, :, 0] - own_positions[:, 0, None],
+                 others.position[None, :, 1] - own_positions[:, 1, None])
+    keys = cores[0].tracker.keys
+    track_keys = [keys[r] for r in others.rows]
+    anonymous = np.array([k is None for k in track_keys], bool)
+    mask = np.ones((rows, n), bool)
+    if any(not a for a in anonymous):
+        column = {k: c for c, k in enumerate(track_keys) if k is not None}
+        for a, core in enumerate(cores):
+            if core.own_key in column:
+                mask[a, column[core.own_key]] = False
+    if anonymous.any():
+        masked = np.where(anonymous[None], d, np.inf)
+        nearest = np.argmin(masked, axis=1)
+        mine = masked[np.arange(rows), nearest] < np.array([c.safety_radius for c in cores])
+        mask[np.flatnonzero(mine), nearest[mine]] = False
+    near = d <= np.array([c.track_range for c in cores])[:, None]
+    first = cores[0]
+    if first.flight.parks:  # arrived agents stay everyone's neighbours
+        near |= first.flight.parking.past_finish(others.position)[None]
+    else:
+        eps_0 = getattr(first.law.settings, "eps_0", 0.0)
+        near &= (first.law.tube.locate(others.position, eps_0) <= first.law.tube.n_quads)[None]
+    return mask & near
+
+
+def step_cores(cores: list[AgentCore], now: float) -> list[Step]:
+    """One control step of several agents at ``now`` [s]: each its failsafes, then one law
+    call and one guard call for all that fly with the same tube, law and tracker (their
+    rows: each agent's own estimate, then the tracks, each agent seeing only its own
+    neighbours), then each its Step. Every agent gets exactly what it gets stepped alone."""
+    results: list = [core._begin(now) for core in cores]
+    batches: dict = {}
+    for k, result in enumerate(results):
+        if isinstance(result, _Plan):
+            core = result.core
+            batches.setdefault((id(core.flight), id(core.guard), id(core.tracker)),
+                               []).append(k)
+    for ks in batches.values():
+        for k, step in zip(ks, _fly([results[k] for k in ks], now), strict=True):
+            results[k] = step
+    return [core._end(result, now) for core, result in zip(cores, results, strict=True)]
+
+
+def _fly(plans: list[_Plan], now: float) -> list[Step]:
+    """The law and the guard for plans that share a flight, a guard and a tracker."""
+    first = plans[0].core
+    flight, guard = first.flight, first.guard
+    others = first.tracker.estimates(now)
+    rows = len(plans)
+    own_positions = np.array([p.own.position for p in plans])
+    masks = neighbour_masks([p.core for p in plans], own_positions, others)
+    lead = np.vstack([np.array([p.own.lead for p in plans]), others.lead])
+    current = np.vstack([own_positions, others.position])
+    uncertainty = np.concatenate([[p.own.uncertainty for p in plans], others.uncertainty])
+    arrived = np.zeros(len(lead), bool)
+    arrived[:rows] = [p.core.arrived for p in plans]
+    speeds = np.array([p.core.max_speed for p in plans])
+    pair_i, pair_j = np.nonzero(masks)
+    pair_j = pair_j + rows
+    if flight.law.neighbour_lists:
+        planned = flight.commands(lead, speeds, rows=rows, arrived=arrived,
+                                  candidates=(pair_i, pair_j))
+        nominal, slots = planned.velocity, planned.slot
+    else:  # a law with state or its own neighbour search: one agent at a time
+        nominal, slots = np.zeros((rows, 2)), np.full(rows, -1, np.int64)
+        for a in range(rows):
+            view = np.concatenate([[a], pair_j[pair_i == a]])
+            one = flight.commands(lead[view], speeds[a:a + 1], rows=1,
+                                  arrived=arrived[view])
+            nominal[a], slots[a] = one.velocity[0], one.slot[0]
+    velocity = nominal
+    guarded = np.array([p.core.settings.guard for p in plans])
+    if guarded.any():
+        horizon = np.array([max(p.core.horizon, p.core.settings.command_timeout)
+                            for p in plans])
+        safe = guard.apply(nominal, lead, current, horizon,
+                           inside=np.array([p.inside for p in plans]),
+                           uncertainty=uncertainty, candidates=(pair_i, pair_j))
+        velocity = np.where(guarded[:, None], safe, nominal)
+    steps = []
+    for a, plan in enumerate(plans):
+        plan.info["neighbours"] = int(masks[a].sum())
+        steps.append(plan.core._finish(plan, velocity[a], nominal[a], int(slots[a])))
+    return steps
 
 
 def warm_up(law: str = "modified", law_settings: dict | None = None) -> None:

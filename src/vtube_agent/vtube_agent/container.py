@@ -1,10 +1,15 @@
-"""``vtube-agent-container --names A B ...``: several agent nodes in one process.
+"""``vtube-agent-container --names A B ...``: several agent nodes in one process, computed
+together.
 
 Room: process hosting. Each agent is still its own ``AgentNode`` with its own parameters
-(from ``--ros-args --params-file``, keyed by node name = agent name), its own inputs and
-its own command; only the process, the DDS participant and the spin loop are shared. This
-is the option for machines where one process per agent cannot hold the control rate (on a
-2-core machine 20 agent processes saturate the CPU: see the README's measurements).
+(from ``--ros-args --params-file``, keyed by node name = agent name), its own pose, its own
+state, failsafes, diagnostics and command topic. The process shares the DDS participant,
+the spin loop, one subscription to the neighbours' poses (each ``/vtube/poses`` frame
+decoded and tracked once) and one control job that steps every agent in one law call and
+one guard call (``vtube_agent.hosting``): what each agent gets is what it would get alone.
+The agents must share ``control_rate`` and the neighbour source. This is how one computer
+flies many agents (on a 2-core machine 20 agent processes saturate the CPU: see
+docs/speed.md).
 """
 
 from __future__ import annotations
@@ -12,16 +17,22 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vtube_agent.node import AgentNode
+from vtube_agent.node import AgentNode, host
 from vtube_msgs_py.node_support import spin_node
 from vtube_msgs_py.tube import TubeError
+
+
+def _nodes(names: list[str]) -> list[AgentNode]:
+    nodes = [AgentNode(node_name=name, hosted=True) for name in names]
+    host(nodes[0], nodes)
+    return nodes
 
 
 def main(args=None) -> int:
     parser = argparse.ArgumentParser(prog="vtube-agent-container",
                                      description="Several vtube agent nodes in one process.")
     parser.add_argument("--names", nargs="+", required=True, help="agent (node) names")
-    return spin_node(lambda opts: [AgentNode(node_name=name) for name in opts.names],
+    return spin_node(lambda opts: _nodes(opts.names),
                      "vtube-agent-container", args, errors=(ValueError, TubeError),
                      parser=parser)
 

@@ -222,12 +222,14 @@ class NeighbourEstimates:
         velocity: ``(K, 2)`` [m/s] (zero until a track has enough samples).
         lead: ``position + T velocity`` ``(K, 2)`` [m].
         uncertainty: ``(K,)`` [m].
+        rows: ``(K,)`` each one's track (an index into the tracker's ``keys``).
     """
 
     position: np.ndarray
     velocity: np.ndarray
     lead: np.ndarray
     uncertainty: np.ndarray
+    rows: np.ndarray
 
     def __len__(self) -> int:
         return self.position.shape[0]
@@ -345,7 +347,8 @@ class NeighbourTracker:
                                + (ahead + self.response_time) ** 2 / s)
         return NeighbourEstimates(position=position, velocity=v,
                                   lead=position + self.response_time * v,
-                                  uncertainty=UNCERTAINTY_SIGMAS * spread)
+                                  uncertainty=UNCERTAINTY_SIGMAS * spread,
+                                  rows=np.flatnonzero(fresh))
 
 
 @njit(cache=True)
@@ -411,19 +414,25 @@ def _assign(det, pred, gate):
     indices)``. Agents are at least ``2 r_s`` apart and the gate is below ``r_s``, so the
     nearest match is the right one."""
     k, n = det.shape[0], pred.shape[0]
+    # Only distances under the gate can match: sort those (a frame of every agent against
+    # every track is K n distances, of which about K are under the gate).
     d = np.empty(k * n)
+    flat_of = np.empty(k * n, np.int64)
+    c = 0
     for i in range(k):
         for r in range(n):
-            d[i * n + r] = np.hypot(det[i, 0] - pred[r, 0], det[i, 1] - pred[r, 1])
-    order = np.argsort(d)
+            dist = np.hypot(det[i, 0] - pred[r, 0], det[i, 1] - pred[r, 1])
+            if dist <= gate:
+                d[c], flat_of[c] = dist, i * n + r
+                c += 1
+    order = np.argsort(d[:c], kind="mergesort")
     free_det = np.ones(k, np.bool_)
     free_track = np.ones(n, np.bool_)
     tracks = np.empty(min(k, n), np.int64)
     dets = np.empty(min(k, n), np.int64)
     m = 0
-    for flat in order:
-        if d[flat] > gate:
-            break
+    for o in order:
+        flat = flat_of[o]
         i, r = flat // n, flat % n
         if free_det[i] and free_track[r]:
             free_det[i] = False

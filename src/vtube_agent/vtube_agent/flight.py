@@ -65,13 +65,19 @@ class Flight:
         return self.law.tube
 
     def commands(self, positions, max_speeds, rows: int | None = None, arrived=None,
-                 velocities=None, dt: float | None = None) -> FlightCommands:
+                 velocities=None, dt: float | None = None,
+                 candidates=None) -> FlightCommands:
         """Commands of rows ``0..rows-1`` (see :meth:`vtube_agent.laws.Law.commands`);
-        ``arrived`` marks agents known to have arrived (sticky), ``(M,)``."""
+        ``arrived`` marks agents known to have arrived (sticky), ``(M,)``. With
+        ``candidates`` (laws with ``neighbour_lists`` only) each row sees only its own
+        neighbours, and takes its parking slot from that view: a host's agents in one call
+        get what each would get alone."""
         pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
         rows = pos.shape[0] if rows is None else rows
+        extra = {} if candidates is None else {"candidates": candidates}
         out = self.law.commands(pos, max_speeds, rows=rows, arrived=arrived,
-                                velocities=velocities, dt=dt, keep_arrived=self.parks)
+                                velocities=velocities, dt=dt, keep_arrived=self.parks,
+                                **extra)
         slot = np.full(rows, -1, np.int64)
         velocity = out.velocity
         if self.parks:
@@ -80,9 +86,22 @@ class Flight:
                 parking |= np.asarray(arrived, dtype=bool)
             parking[:rows] |= out.arrived
             if parking.any():
-                park, slot = self.parking.commands(pos, max_speeds, parking, rows)
+                own = None if candidates is None else \
+                    self._own_slots(pos, parking, rows, candidates)
+                park, slot = self.parking.commands(pos, max_speeds, parking, rows,
+                                                   candidates, own)
                 velocity = np.where((slot >= 0)[:, None], park, velocity)
         return FlightCommands(velocity, out.quadrangle, out.arrived, slot)
+
+    def _own_slots(self, pos, parking, rows: int, candidates) -> np.ndarray:
+        """Each parking row's slot, assigned among itself and its own neighbours."""
+        pair_i, pair_j = candidates
+        starts = np.searchsorted(pair_i, np.arange(rows + 1))
+        slot = np.full(rows, -1, np.int64)
+        for a in np.flatnonzero(parking[:rows]):
+            view = np.concatenate([[a], pair_j[starts[a]:starts[a + 1]]])
+            slot[a] = self.parking.targets(pos[view], parking[view])[0]
+        return slot
 
 
 __all__ = ["FLY_ON", "LAND", "PARK", "Flight", "FlightCommands"]

@@ -39,6 +39,9 @@ PROJECTION_ROUNDS = 20
 
 @njit(cache=True)
 def _guard(u, lead, now, pair_i, pair_j, rows, legs, inside, uncert, r_s, horizon, gain):
+    """Rows' commands ``u`` guarded over their pairs (sorted by i) and the legs; ``horizon``
+    ``(rows,)``. A constraint whose limit is at least the row's speed cannot bind (the
+    projections onto sets that hold zero never lengthen the command) and is left out."""
     out = u.copy()
     n_legs = legs.shape[0]
     start = 0
@@ -54,15 +57,19 @@ def _guard(u, lead, now, pair_i, pair_j, rows, legs, inside, uncert, r_s, horizo
         dirs = np.empty((count, 2))
         lims = np.empty(count)
         c = 0
+        speed = np.hypot(u[a, 0], u[a, 1])
         for p in range(start, end):
             j = pair_j[p]
             dx, dy = lead[j, 0] - lead[a, 0], lead[j, 1] - lead[a, 1]
             dist = np.sqrt(dx * dx + dy * dy)
             cur = np.hypot(now[j, 0] - now[a, 0], now[j, 1] - now[a, 1])
             gap = min(dist, cur) - 2.0 * r_s - uncert[a] - uncert[j]
+            lim = gain * max(gap, 0.0) / (2.0 * horizon[a])
+            if lim >= speed:
+                continue
             dist = max(dist, 1e-9)
             dirs[c, 0], dirs[c, 1] = dx / dist, dy / dist
-            lims[c] = gain * max(gap, 0.0) / (2.0 * horizon)
+            lims[c] = lim
             c += 1
         if inside[a]:
             for leg in range(n_legs):
@@ -80,8 +87,10 @@ def _guard(u, lead, now, pair_i, pair_j, rows, legs, inside, uncert, r_s, horizo
                         norm = max(gaps[0], 1e-9)
                         dirs[c, 0], dirs[c, 1] = cx / norm, cy / norm
                 gap = min(gaps[0], gaps[1]) - r_s - uncert[a]
-                lims[c] = gain * max(gap, 0.0) / horizon
-                c += 1
+                lims[c] = gain * max(gap, 0.0) / horizon[a]
+                if lims[c] < speed:
+                    c += 1
+        count = c
         x, y = out[a, 0], out[a, 1]
         for _ in range(PROJECTION_ROUNDS):
             worst = 0.0
@@ -117,8 +126,8 @@ class Guard:
         self.safety_radius = float(safety_radius)
         self.gain = float(gain)
 
-    def apply(self, commands, lead, now=None, horizon: float = 1e-3, inside=None,
-              uncertainty=None, active=None) -> np.ndarray:
+    def apply(self, commands, lead, now=None, horizon=1e-3, inside=None,
+              uncertainty=None, active=None, candidates=None) -> np.ndarray:
         """Guarded commands of rows ``0..rows-1``.
 
         Args:
@@ -126,11 +135,15 @@ class Guard:
             lead: Where each agent is heading to be controlled ``(M, 2)`` [m]: its position,
                 or its lead point when the vehicle lags (see ``vtube_agent.estimation``).
             now: Current position estimates ``(M, 2)`` [m] (default: ``lead``).
-            horizon: ``H``, the time until this agent's next command [s].
+            horizon: ``H``, the time until this agent's next command [s]: one for every
+                row, or ``(rows,)``.
             inside: ``(rows,)`` whether each commanded agent is inside the tube (legs are
                 guarded only then; default all).
             uncertainty: ``(M,)`` uncertainty of each position [m] (default 0).
             active: ``(M,)`` agents that count (default all; arrived ones do not).
+            candidates: ``(pair_i, pair_j)`` sorted by i then j: each row's own
+                neighbours (a host guarding several agents, each with its own view);
+                default every agent near enough to matter.
         """
         u = np.ascontiguousarray(commands, dtype=float).reshape(-1, 2)
         rows = u.shape[0]
@@ -141,11 +154,18 @@ class Guard:
             uncertainty, dtype=float)
         active = np.ones(m, bool) if active is None else np.asarray(active, dtype=bool)
         inside = np.ones(rows, bool) if inside is None else np.asarray(inside, dtype=bool)
-        if not horizon > 0:
+        horizons = np.ascontiguousarray(np.broadcast_to(np.asarray(horizon, dtype=float),
+                                                        (rows,)))
+        if not np.all(horizons > 0):
             raise ValueError(f"guard horizon: must be > 0, got {horizon!r}")
-        speed = float(np.sqrt((u * u).sum(axis=1)).max()) if rows else 0.0
-        reach = (2.0 * self.safety_radius + 2.0 * float(uncert.max(initial=0.0))
-                 + 2.0 * horizon * speed / self.gain + 1e-9)
-        pair_i, pair_j = neighbour_pairs(lead, reach, active, rows)
+        if candidates is None:
+            speed = float(np.sqrt((u * u).sum(axis=1)).max()) if rows else 0.0
+            reach = (2.0 * self.safety_radius + 2.0 * float(uncert.max(initial=0.0))
+                     + 2.0 * float(horizons.max(initial=0.0)) * speed / self.gain + 1e-9)
+            pair_i, pair_j = neighbour_pairs(lead, reach, active, rows)
+        else:
+            pair_i, pair_j = (np.ascontiguousarray(c, np.int64) for c in candidates)
+            keep = active[pair_i] & active[pair_j]
+            pair_i, pair_j = pair_i[keep], pair_j[keep]
         return _guard(u, lead, now, pair_i, pair_j, rows, self.legs, inside & active[:rows],
-                      uncert, self.safety_radius, float(horizon), self.gain)
+                      uncert, self.safety_radius, horizons, self.gain)

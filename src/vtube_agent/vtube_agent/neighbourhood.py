@@ -2,7 +2,9 @@
 
 Room: layer 1. One function for the laws and the guard: a dense scan for few agents (in
 the same order the compiled kernels sum them, so that a node's single-agent call and the
-simulator's swarm call agree bit for bit) and ``scipy.spatial.cKDTree`` beyond that.
+simulator's swarm call agree bit for bit) and ``scipy.spatial.cKDTree`` beyond that. A host
+that commands several agents at once, each seeing its own neighbours, gives each row its
+candidates instead (:func:`pairs_within`).
 """
 
 from __future__ import annotations
@@ -62,3 +64,29 @@ def neighbour_pairs(positions: np.ndarray, reach: float, active: np.ndarray,
     i, j = i[first], j[first]
     order = np.lexsort((j, i))
     return i[order], j[order]
+
+
+@njit(cache=True)
+def filter_pairs(pos, cand_i, cand_j, reach, active):
+    """The candidate pairs ``(i, j)`` (in their order) with both agents active and
+    ``|p_i - p_j| < reach`` [m]: the pairs :func:`dense_pairs` would find among them."""
+    keep = np.zeros(cand_i.shape[0], np.bool_)
+    r2 = reach * reach
+    for p in range(cand_i.shape[0]):
+        i, j = cand_i[p], cand_j[p]
+        if active[i] and active[j]:
+            dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
+            keep[p] = dx * dx + dy * dy < r2
+    return cand_i[keep], cand_j[keep]
+
+
+def pairs_within(positions: np.ndarray, reach: float, active: np.ndarray, rows: int,
+                 candidates=None):
+    """:func:`neighbour_pairs`, or, with ``candidates`` ``(pair_i, pair_j)`` (each row's
+    own neighbours, sorted by i then j: a host's agents each with their own view), those of
+    them within ``reach`` and active."""
+    if candidates is None:
+        return neighbour_pairs(positions, reach, active, rows)
+    return filter_pairs(positions, np.ascontiguousarray(candidates[0], np.int64),
+                        np.ascontiguousarray(candidates[1], np.int64), reach,
+                        np.ascontiguousarray(active, np.bool_))

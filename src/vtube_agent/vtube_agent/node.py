@@ -31,7 +31,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
 from std_msgs.msg import Empty, String
 
-from vtube_agent.agent_core import WARN, AgentCore, warm_up
+from vtube_agent.agent_core import WARN, AgentCore, Step, warm_up
+from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import law_class
 from vtube_agent.neighbours import source_class, stamp_age
 from vtube_msgs_py import qos
@@ -87,9 +88,15 @@ class AgentNodeParams(Settings):
 
 class AgentNode(TickingNode):
     """One agent: callbacks cache poses and the tube; a fixed-rate job computes and
-    publishes the command."""
+    publishes the command.
 
-    def __init__(self, node_name: str = "vtube_agent", **kwargs):
+    Alone (``vtube-agent``) it hosts itself: a group of one (``vtube_agent.hosting``) with
+    its neighbour source and control job. ``hosted=True``: a container
+    (``vtube-agent-container``) feeds one neighbour source to the group of all its agents
+    and steps them in one job; the node keeps its parameters, own pose, tube, publishers
+    and diagnostics."""
+
+    def __init__(self, node_name: str = "vtube_agent", hosted: bool = False, **kwargs):
         super().__init__(node_name, **kwargs)
         p = declare_settings(self, AgentNodeParams)
         told = declare_settings(self, AgentSettings)
@@ -97,10 +104,12 @@ class AgentNode(TickingNode):
         source = source_class(p.neighbours)
         source_settings = declare_settings(self, source.Settings)
         name = p.name or self.get_name()
-        self.core = AgentCore(name, p.max_speed, p.safety_radius, p.avoidance_radius, told,
-                              p.law, law_settings.as_dict(), 1.0 / p.control_rate)
-        self.agent_name = name
         self.pose_topic = p.pose_topic or pose_topic(name)
+        self.core = AgentCore(name, p.max_speed, p.safety_radius, p.avoidance_radius, told,
+                              p.law, law_settings.as_dict(), 1.0 / p.control_rate,
+                              own_key=self.pose_topic)
+        self.agent_name = name
+        self.params, self.source_class, self.source_settings = p, source, source_settings
         self.cmd_pub = self.create_publisher(Twist, p.cmd_topic or cmd_topic(name),
                                              qos.CMD_QOS)
         self.land_pub = self.create_publisher(Empty, p.land_topic or land_topic(name),
@@ -116,7 +125,6 @@ class AgentNode(TickingNode):
                        qos.HEARTBEAT_QOS, raw=True)
         self.subscribe(PoseStamped, self.pose_topic, self._on_own_pose, qos.POSE_QOS,
                        raw=True)
-        self.source = source(self, self.core, source_settings, self.pose_topic)
         self.periods = deque(maxlen=STATS_WINDOW)
         self.latencies = deque(maxlen=STATS_WINDOW)
         self.compute = deque(maxlen=STATS_WINDOW)
@@ -128,17 +136,23 @@ class AgentNode(TickingNode):
         self.tube = None
         self.exit_msgs = [None, None]  # the last /vtube/exit and /vtube/exit_slots
         self.warm = False
-        # Compile (or load) the flight kernels first, before any command is sent: a first
-        # call mid-flight would stall the loop for seconds.
-        self.once(0.0, lambda now: self._warm_up(p.law, law_settings.as_dict(),
-                                                p.control_rate))
         self.every(1.0, self._publish_diagnostics)
+        if not hosted:
+            host(self, [self])
 
-    def _warm_up(self, law: str, law_settings: dict, rate: float) -> None:
-        warm_up(law, law_settings)
-        freeze_heap()  # the compiled kernels too
-        self.warm = True
-        self.every(1.0 / rate, self._on_control)
+    def publish_step(self, step: Step, now: float) -> None:
+        """Publish a control step computed at ``now`` and keep its statistics."""
+        if self.last_tick is not None:
+            self.periods.append(now - self.last_tick)
+        self.last_tick = now
+        self.cmd_pub.publish(encode_twist(step.output[0], step.output[1]))
+        if step.land:
+            self.land_pub.publish(Empty())
+        self.compute.append(time.monotonic() - now)
+        if step.pose_age is not None:
+            self.latencies.append(step.pose_age)
+        self.guarded.append(step.guarded)
+        self.last_step = step
 
     # ------------------------------------------------------------------ callbacks
     def _on_tube(self, msg: PolygonStamped) -> None:
@@ -192,20 +206,6 @@ class AgentNode(TickingNode):
             return
         self.core.on_own_pose(position, yaw, frame, stamp_age(sec, nanosec), received)
 
-    def _on_control(self, now: float) -> None:
-        if self.last_tick is not None:
-            self.periods.append(now - self.last_tick)
-        self.last_tick = now
-        step = self.core.step(now)
-        self.cmd_pub.publish(encode_twist(step.output[0], step.output[1]))
-        if step.land:
-            self.land_pub.publish(Empty())
-        self.compute.append(time.monotonic() - now)
-        if step.pose_age is not None:
-            self.latencies.append(step.pose_age)
-        self.guarded.append(step.guarded)
-        self.last_step = step
-
     def _publish_diagnostics(self, now: float) -> None:
         step = self.last_step
         level, message = (WARN, "starting") if step is None else (step.level, step.message)
@@ -235,6 +235,47 @@ class AgentNode(TickingNode):
         self.diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
                                           f"vtube_agent: {self.agent_name}", self.agent_name,
                                           level, message, values))
+
+
+def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
+    """Host ``nodes`` in one group, driven by ``node``: one neighbour source for all (on
+    ``node``), one control job that steps them together and publishes each one's command.
+    The kernels are compiled (or loaded) first, before any command is sent: a first call
+    mid-flight would stall the loop for seconds.
+
+    Raises:
+        ValueError: the nodes differ in what they must share (control rate, neighbour
+            source and its settings), naming the agent and the value.
+    """
+    first = nodes[0]
+    for other in nodes[1:]:
+        for what, mine, theirs in (
+                ("control_rate", first.params.control_rate, other.params.control_rate),
+                ("neighbours", first.params.neighbours, other.params.neighbours),
+                ("neighbour source settings", first.source_settings,
+                 other.source_settings)):
+            if mine != theirs:
+                raise ValueError(f"parameter {what}: agents of one process must share it: "
+                                 f"{other.agent_name} has {theirs!r}, {first.agent_name} "
+                                 f"{mine!r}")
+    group = AgentGroup([n.core for n in nodes])
+    own = first.pose_topic if len(nodes) == 1 else None  # alone: never its own topic
+    node.source = first.source_class(node, group, first.source_settings, own)
+    rate = first.params.control_rate
+
+    def control(now: float) -> None:
+        for n, step in zip(nodes, group.step(now), strict=True):
+            n.publish_step(step, now)
+
+    def warm(now: float) -> None:
+        warm_up(first.params.law, first.core.law_settings.as_dict())
+        freeze_heap()  # the compiled kernels too
+        for n in nodes:
+            n.warm = True
+        node.every(1.0 / rate, control)
+
+    node.once(0.0, warm)
+    return group
 
 
 def _ms(values, percentile: float) -> str:

@@ -31,7 +31,7 @@ from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 from vtube_agent.barrier import MIN_DISTANCE, avoidance_sums, barrier, saturate
-from vtube_agent.neighbourhood import neighbour_pairs
+from vtube_agent.neighbourhood import pairs_within
 from vtube_msgs_py.exit_area import PARK_TOLERANCE, REST_SPEED, ExitArea, boundary_segments
 from vtube_msgs_py.tube import Tube
 
@@ -144,7 +144,8 @@ class Parking:
         return assign_slots(np.asarray(positions, dtype=float), np.asarray(parking, bool),
                             self.slots, self.t)
 
-    def commands(self, positions, max_speeds, parking, rows: int | None = None):
+    def commands(self, positions, max_speeds, parking, rows: int | None = None,
+                 candidates=None, slot=None):
         """Parking commands of rows ``0..rows-1`` ``(rows, 2)`` [m/s] (zero for rows that are
         not parking), and each row's slot index (-1: none).
 
@@ -153,17 +154,20 @@ class Parking:
             max_speeds: ``(rows,)`` or a scalar [m/s].
             parking: ``(M,)`` bool, the agents that park (see :func:`assign_slots`).
             rows: How many leading rows to command (default all).
+            candidates: Each row's own neighbours (see ``Law.commands``); default all.
+            slot: ``(rows,)`` the rows' slots, if the caller assigned them (each from its
+                own view); default from ``positions``.
         """
         pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
         rows = pos.shape[0] if rows is None else rows
         vm = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speeds, float), (rows,)))
-        slot = self.targets(pos, parking)[:rows]
+        slot = self.targets(pos, parking)[:rows] if slot is None else slot
         targets = np.zeros((rows, 3))
         has = slot >= 0
         targets[has, :2] = self.slots[slot[has]]
         targets[has, 2] = 1.0
         reach = self.avoidance_radius + self.safety_radius
-        pair_i, pair_j = neighbour_pairs(pos, reach, np.ones(len(pos), bool), rows)
+        pair_i, pair_j = pairs_within(pos, reach, np.ones(len(pos), bool), rows, candidates)
         return _park(pos, vm, targets, rows, pair_i, pair_j, self.walls, self.gains,
                      PARK_GAIN), slot
 

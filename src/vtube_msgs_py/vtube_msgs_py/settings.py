@@ -290,6 +290,10 @@ class LoopSettings(Settings):
                              "critical, below: overshoot)", "", 0.0, 10.0, low_open=True)
     start_spread: float = setting(
         0.0, "each agent starts at a random time in [0, start_spread]", "s", 0.0, 600.0)
+    agents_per_process: int = setting(
+        1, "batch: agents hosted by one process, stepped together at one control phase "
+        "(1: each agent its own process and phase; as vtube-launch --agents-per-process)",
+        "", 1, 100000)
     seed: int = setting(0, "random seed of noise, dropout, start times and control phases",
                         "", 0, 2**31 - 1)
 

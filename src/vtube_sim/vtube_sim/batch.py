@@ -11,10 +11,12 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   the law alone.
 * **A real loop** (any of ``control_rate``, ``mocap_rate``, ``latency``, ``noise_std``,
   ``dropout``, ``response_time``, ``start_spread`` set): every agent is its own
-  :class:`~vtube_agent.agent_core.AgentCore`, the same class as in the agent node, fed by
-  the motion capture model's frames when they arrive, stepping at its own control rate
-  with a random phase, holding its command in between; vehicles follow their commands
-  through the vehicle model, integrated exactly between events. Deterministic for a seed.
+  :class:`~vtube_agent.agent_core.AgentCore`, the same class as in the agent node, hosted
+  as the agent nodes host them (``vtube_agent.hosting``: one tracker of the motion capture
+  model's frames when they arrive, the agents due stepped in one call), stepping at the
+  control rate with a random phase per process (``agents_per_process`` agents share one),
+  holding its command in between; vehicles follow their commands through the vehicle
+  model, integrated exactly between events. Deterministic for a seed.
 
 Bags hold ``/vtube/tube`` and, at 100 Hz, every agent's true position (``/<name>/pose``)
 and command (``/<name>/cmd_vel``), stamped with the run's start (wall clock, whole
@@ -35,6 +37,7 @@ from tqdm import tqdm
 
 from vtube_agent.agent_core import AgentCore
 from vtube_agent.flight import LAND, Flight
+from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import available_laws, law_for
 from vtube_agent.parking import Parking
 from vtube_analysis.bag import BagError, BagWriter, qos_metadata
@@ -170,7 +173,10 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
     period = 1.0 / loop.control_rate if loop.control_rate else loop.dt
     frame_period = 1.0 / loop.mocap_rate if loop.mocap_rate else loop.dt
     start = start_rng.uniform(0.0, loop.start_spread, m) if loop.start_spread else np.zeros(m)
-    phase = phase_rng.uniform(0.0, period, m) if loop.control_rate else np.zeros(m)
+    # One control phase per process: agents a // agents_per_process share one.
+    host = np.arange(m) // loop.agents_per_process
+    phase = (phase_rng.uniform(0.0, period, host[-1] + 1)[host] if loop.control_rate
+             else np.zeros(m))
     mocap = make_mocap(loop, mocap_rng)
     vehicle = make_vehicle(loop)
     cores = [AgentCore(name, float(vm), scenario.safety_radius, scenario.avoidance_radius,
@@ -178,14 +184,16 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
              for name, vm in zip(scenario.names, scenario.max_speeds, strict=True)]
     for core in cores:
         core.set_tube(scenario.tube, scenario.exit_area)
+    group = AgentGroup(cores)  # one tracker of every pose, steps in one call
     frame_id = scenario.tube.frame_id
     state = VehicleState.at_rest(scenario.positions)
     commands = np.zeros((m, 2))
-    ticks = np.zeros(m, np.int64)
+    # A process ticks at phase + k period; each agent from its first tick after its start.
+    ticks = np.maximum(np.ceil((start - phase) / period - EPSILON), 0).astype(np.int64)
     frames = records = 0
     t = 0.0
     while True:
-        next_tick = start + phase + ticks * period
+        next_tick = phase + ticks * period
         t_next = min(frames * frame_period, records / RECORD_RATE, float(next_tick.min()),
                      mocap.pending[0].arrival if mocap.pending else math.inf, run.duration)
         if t_next > t:
@@ -197,15 +205,16 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
         for frame in mocap.deliver(t):
             age = t - frame.stamp
             seen = frame.positions[frame.visible]
-            for i in np.flatnonzero(start <= t + EPSILON):
-                if frame.visible[i]:
-                    cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, t)
-                cores[i].on_pose_frame(seen, frame_id, age, t)
-        for i in np.flatnonzero(next_tick <= t + EPSILON):
+            for i in np.flatnonzero(frame.visible & (start <= t + EPSILON)):
+                cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, t)
+            group.on_pose_frame(seen, frame_id, age, t)
+        due = np.flatnonzero(next_tick <= t + EPSILON)
+        if len(due):
             begin = time.perf_counter()
-            commands[i] = cores[i].step(t).velocity
-            run.step_times.append(time.perf_counter() - begin)
-            ticks[i] += 1
+            steps = group.step(t, due)
+            run.step_times.extend([(time.perf_counter() - begin) / len(due)] * len(due))
+            commands[due] = [s.velocity for s in steps]
+            ticks[due] += 1
         if records / RECORD_RATE <= t + EPSILON:
             rec.write(t, state.position, commands)
             records += 1

@@ -169,12 +169,15 @@ def verdict(rows: list[dict]) -> str:
     worst_flight = min(rows, key=lambda r: min(r["flight_min_pair_ratio"],
                                                r["flight_min_boundary_ratio"]))
     slowest = max((r for r in rows if r.get("completion_ratio")),
-                  key=lambda r: r["completion_ratio"])
+                  key=lambda r: r["completion_ratio"], default=None)
+    # Without the ideal loop there is nothing to compare completion with.
+    speed = "no ideal loop to compare completion with" if slowest is None else \
+        f"slowest {slowest['completion_ratio']:.2f} x ideal ({slowest['scenario']}, " \
+        f"{slowest['loop']})"
     lines = [f"worst min pair {worst_pair['min_pair_ratio']:.3f} x 2 r_s "
              f"({worst_pair['scenario']}, {worst_pair['loop']}); worst min boundary "
              f"{worst_bnd['min_boundary_ratio']:.3f} x r_s ({worst_bnd['scenario']}, "
-             f"{worst_bnd['loop']}); slowest {slowest['completion_ratio']:.2f} x ideal "
-             f"({slowest['scenario']}, {slowest['loop']})",
+             f"{worst_bnd['loop']}); {speed}",
              f"whole flight, worst cell: {worst_flight['scenario']}, {worst_flight['loop']}: "
              f"min pair {worst_flight['flight_min_pair_ratio']:.3f} x 2 r_s, min walls "
              f"{worst_flight['flight_min_boundary_ratio']:.3f} x r_s, violations "

@@ -55,6 +55,10 @@ class Law:
 
     name: ClassVar[str] = ""
     Settings: ClassVar[type[Settings]] = Settings
+    #: The law takes ``candidates`` (each commanded row's own neighbours, see
+    #: :meth:`commands`) and keeps no state between calls: a host then commands all its
+    #: agents in one call, and agents with the same tube share one instance.
+    neighbour_lists: ClassVar[bool] = False
 
     def __init__(self, tube: Tube, safety_radius: float, avoidance_radius: float,
                  settings: Settings):
@@ -91,6 +95,10 @@ class Law:
             keep_arrived: Arrived agents stay neighbours (they park past the finishing
                 line, ``vtube_agent.parking``) instead of leaving the others' avoidance.
                 Arrived rows' commands are the fly-on command either way.
+            candidates: Only where :attr:`neighbour_lists`: ``(pair_i, pair_j)`` int
+                arrays sorted by i then j, the rows each commanded row may count as
+                neighbours (it still counts only those in range); default: every row is a
+                neighbour of every other.
         """
         raise NotImplementedError
 

@@ -36,7 +36,7 @@ from vtube_agent.barrier import (
     saturate,
 )
 from vtube_agent.laws import Commands, Law, as_points, as_speeds
-from vtube_agent.neighbourhood import neighbour_pairs
+from vtube_agent.neighbourhood import pairs_within
 from vtube_msgs_py.settings import Settings, setting
 from vtube_msgs_py.tube import Tube, TubeError, locate_points, rot90_cw
 
@@ -198,6 +198,7 @@ class _PaperLaw(Law):
 
     Settings = PaperSettings
     panel = False
+    neighbour_lists = True
 
     def __init__(self, tube, safety_radius, avoidance_radius, settings=None):
         super().__init__(tube, safety_radius, avoidance_radius, settings or PaperSettings())
@@ -227,7 +228,7 @@ class _PaperLaw(Law):
         return k // 2 + 1, (k % 2 == 1) & present, q > self.tube.n_quads
 
     def commands(self, positions, max_speeds, rows=None, arrived=None, velocities=None,
-                 dt=None, keep_arrived=False) -> Commands:
+                 dt=None, keep_arrived=False, candidates=None) -> Commands:
         pos = as_points("positions", positions)
         rows = pos.shape[0] if rows is None else rows
         vm = as_speeds(max_speeds, rows)
@@ -236,7 +237,7 @@ class _PaperLaw(Law):
         if arrived is not None:
             done = done | np.asarray(arrived, dtype=bool)
         active = np.ones(len(pos), bool) if keep_arrived else ~done
-        pair_i, pair_j = neighbour_pairs(pos, self.reach, active, rows)
+        pair_i, pair_j = pairs_within(pos, self.reach, active, rows, candidates)
         out = _commands(pos, vm, k, done, pair_i, pair_j, rows, self.geometry, self.gains,
                         self.panel)
         return Commands(out, np.where(done, self.tube.n_quads + 1, q)[:rows], done[:rows])

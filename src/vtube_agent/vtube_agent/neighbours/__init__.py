@@ -28,7 +28,8 @@ class NeighbourSource:
 
     Args:
         node: The agent node (a ``TickingNode``: ``subscribe`` and ``every``).
-        core: The agent core.
+        core: Where the positions go: an agent's core, or the group of a host's agents
+            (``vtube_agent.hosting``), which has the same input methods.
         settings: This source's settings (declared as node parameters).
         own_topic: The agent's own pose topic, never a neighbour.
     """

@@ -1,0 +1,91 @@
+"""Several agents hosted by one process, stepped together (no ROS).
+
+Room: layer 1 logic behind the agent container node (``vtube-agent-container``) and the
+batch simulator's real-loop agents. An :class:`AgentGroup` holds the
+:class:`~vtube_agent.agent_core.AgentCore` of every agent a process hosts and gives them:
+
+* **one tracker** of every pose in the frames (one per distinct tracker setting, in
+  practice one), fed once per frame instead of once per agent; each agent picks its
+  neighbours from it at each step (``AgentCore.neighbour_mask``);
+* **one step** (:func:`~vtube_agent.agent_core.step_cores`): each agent's failsafes, then
+  one law call and one guard call with a row per agent that flies, each row seeing only
+  its own neighbours.
+
+Each agent keeps its own own-model, failsafes, gates, notes and Step. A group of one is what
+``vtube-agent`` runs: an agent hosted with others gets exactly the commands it gets alone,
+fed the same inputs (``test/test_hosting.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vtube_agent.agent_core import AgentCore, Step, step_cores
+
+
+class AgentGroup:
+    """The agents of one host.
+
+    Args:
+        cores: Their cores, each with its own (still empty) tracker; agents with the same
+            tracker settings are given one shared tracker.
+
+    Raises:
+        ValueError: two agents with one name, or no agent.
+    """
+
+    def __init__(self, cores: list[AgentCore]):
+        if not cores:
+            raise ValueError("a host needs at least one agent")
+        names = [c.name for c in cores]
+        if len(set(names)) != len(names):
+            twice = sorted({n for n in names if names.count(n) > 1})
+            raise ValueError(f"agent names: each once, got {', '.join(twice)} twice")
+        self.cores = list(cores)
+        shared: dict = {}
+        for core in self.cores:
+            tracker = shared.setdefault(core.tracker_settings(), core.tracker)
+            core.tracker = tracker
+        #: (tracker, the cores that share it)
+        self.trackers = [(t, [c for c in self.cores if c.tracker is t])
+                         for t in {id(t): t for t in shared.values()}.values()]
+
+    def __len__(self) -> int:
+        return len(self.cores)
+
+    def on_pose_frame(self, positions, frame_id: str, age: float, received: float) -> None:
+        """One anonymous frame of every agent's position ``(K, 2)`` [m] (see
+        ``AgentCore.on_pose_frame``), decoded once and tracked once per tracker."""
+        positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+        bad = int((~np.isfinite(positions).all(axis=1)).sum())
+        for tracker, cores in self.trackers:
+            captures = [c.frame_capture(positions, frame_id, age, received, bad)
+                        for c in cores]
+            capture = next((c for c in captures if c is not None), None)
+            if capture is not None:
+                tracker.observe_frame(capture, positions)
+
+    def on_neighbour_pose(self, key: str, position, frame_id: str, age: float,
+                          received: float) -> None:
+        """One body's position from its own topic ``key`` (see
+        ``AgentCore.on_neighbour_pose``), tracked once per tracker."""
+        for tracker, cores in self.trackers:
+            usable = [c for c in cores if c._usable(position, frame_id, received, key)
+                      is not None]
+            if not usable:
+                continue
+            capture = usable[0]._capture_time(age, received)
+            if not tracker.observe_keyed(key, capture, np.asarray(position, dtype=float)):
+                for c in cores:
+                    c.jump_note = (f"{key} jumped by more than {tracker.gate:g} m: its "
+                                   f"track starts over", received)
+
+    def reject(self, reason: str, now: float) -> None:
+        """An input of the whole host could not be used: every agent reports it."""
+        for core in self.cores:
+            core.reject(reason, now)
+
+    def step(self, now: float, which=None) -> list[Step]:
+        """The Steps of the agents ``which`` (indices; default all) at ``now`` [s]."""
+        cores = self.cores if which is None else [self.cores[k] for k in which]
+        return step_cores(cores, now)

@@ -1,0 +1,150 @@
+"""Hosting many agents on one computer (prints figures, asserts nothing).
+
+* **A hosted agent's cost per control step**: a group of K agents (``vtube_agent.hosting``)
+  in a wide tube, each period one own pose per agent, one ``/vtube/poses`` frame and one
+  step of the group; microseconds per agent and step, K = 1, 5, 25, 100.
+* **The real-loop batch**: wall time against simulated time for the harshest campaign loop
+  (50 Hz, 30 ms, 0.25 s lag, 5 mm, 10 % dropout, 1 s start spread), 60 agents hosted 1, 15
+  and 60 per process, and 1000 agents in one process over a short flight.
+* ``--live``: ``vtube-launch`` on this machine, 20, 60 and 100 agents, N per process: CPU
+  of all vtube processes, control period p99, stamp-to-command p99, whole-flight min pair
+  and walls on ground truth, completion against the batch's ideal run. These are the
+  figures of docs/speed.md's hosting table.
+
+    .venv/bin/python test/bench/bench_hosting.py [--live] [--sizes 20 60 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from vtube_agent.agent_core import AgentCore, warm_up
+from vtube_agent.hosting import AgentGroup
+from vtube_msgs_py.scenario import load_scenario
+from vtube_msgs_py.settings import AgentSettings
+from vtube_sim.batch import simulate
+from vtube_sim.campaign import LOOPS, _told
+
+HARSHEST = "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"
+#: Agents per process for each live size (two processes' worth of agents per core).
+LIVE_HOSTING = {20: 5, 60: 15, 100: 25}
+
+
+def wide(n: int, path: Path) -> Path:
+    """``n`` agents (r_s 0.4 m, r_a 0.8 m, 1 m/s) on a grid 1 m apart behind x = 0 in a
+    10 m wide straight tube 20 m long, parking in a widening exit area past it (up to 119
+    agents; more fly on)."""
+    cols = 8
+    positions = [[-0.6 - 1.0 * (i // cols), -3.5 + 1.0 * (i % cols)] for i in range(n)]
+    back = min(p[0] for p in positions) - 0.8
+    data = {
+        "tube": {"left": [[back, 5.0], [20.0, 5.0]], "right": [[back, -5.0], [20.0, -5.0]]},
+        "agents": {"safety_radius": 0.4, "avoidance_radius": 0.8, "max_speed": 1.0,
+                   "positions": positions},
+        "sim": {"dt": 0.002, "duration": 150.0}}
+    if n <= 119:
+        data["exit"] = {"polygon": [[20.0, 5.0], [20.0, -5.0], [40.0, -12.0], [40.0, 12.0]]}
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def hosted_cost(k: int, periods: int = 300) -> float:
+    """Microseconds per agent and control step for a group of ``k`` agents."""
+    with tempfile.TemporaryDirectory() as tmp:
+        sc = load_scenario(wide(max(k, 2), Path(tmp) / "s.yaml"))
+    told = AgentSettings(response_time=0.25, latency_bound=0.03)
+    cores = [AgentCore(f"agent_{i}", 1.0, sc.safety_radius, sc.avoidance_radius, told)
+             for i in range(k)]
+    for c in cores:
+        c.set_tube(sc.tube, sc.exit_area)
+    group = AgentGroup(cores)
+    pos = sc.positions[:k].copy()
+    rng = np.random.default_rng(0)
+    elapsed = 0.0
+    for step in range(periods):
+        t = 0.02 * step
+        frame = pos + rng.normal(0.0, 0.005, pos.shape)
+        begin = time.perf_counter()
+        for i, c in enumerate(cores):
+            c.on_own_pose(frame[i], 0.0, "world", 0.03, t)
+        group.on_pose_frame(frame, "world", 0.03, t)
+        steps = group.step(t)
+        if step >= 20:  # after the first tracks have formed
+            elapsed += time.perf_counter() - begin
+        pos += 0.02 * np.array([s.velocity for s in steps])
+    return elapsed / (periods - 20) / k * 1e6
+
+
+def batch_speed(n: int, per_process: int, duration: float | None = None) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        sc = load_scenario(wide(n, Path(tmp) / "s.yaml"))
+        loop = {**LOOPS[HARSHEST], "agents_per_process": per_process}
+        sc = replace(sc, agent=replace(sc.agent, **_told(LOOPS[HARSHEST])))
+        begin = time.perf_counter()
+        summary = simulate(sc, Path(tmp) / "run", progress=False,
+                           loop=replace(sc.sim, **loop, **(
+                               {"duration": duration} if duration else {})))
+        wall = time.perf_counter() - begin
+    return {"wall": wall, "simulated": summary["duration"], "summary": summary}
+
+
+def live(n: int) -> None:
+    from vtube_bringup.launch import Options, run
+
+    per = LIVE_HOSTING.get(n, 25)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = wide(n, Path(tmp) / f"wide{n}.yaml")
+        ideal = simulate(load_scenario(path), Path(tmp) / "ideal", progress=False)
+        code, summary = run(path, Path(tmp) / "live",
+                            Options(progress=False, agents_per_process=per))
+        (Path(tmp) / "summary.json").write_text(json.dumps(summary))
+    usage = summary["process_usage"]
+    cpu = sum(v["cpu_percent"] for v in usage.values())
+    diags = summary["agent_diagnostics"].values()
+    p99 = max(float(d["control_period_p99_ms"]) for d in diags)
+    lat = max(float(d["stamp_to_command_p99_ms"]) for d in diags)
+    r_s = summary["safety_radius"]
+    done = summary.get("rest_time") or summary["completion_time"]
+    ideal_done = ideal.get("rest_time") or ideal["completion_time"]
+    print(f"  {n:4d} agents, {n // per} processes x {per}: exit {code}, all vtube processes "
+          f"{cpu:.0f} % CPU (of 200 %), period p99 {p99:.1f} ms (worst agent), "
+          f"stamp->command p99 {lat:.1f} ms, whole-flight min pair "
+          f"{summary['flight_min_pair_distance'] / (2 * r_s):.3f} x 2 r_s, walls "
+          f"{summary['flight_min_boundary_distance'] / r_s:.3f} x r_s, samples inside "
+          f"{summary['flight_pair_violation_samples']}/"
+          f"{summary['flight_boundary_violation_samples']}, parked {summary['parked']}/{n}, "
+          f"at rest {done} s against {ideal_done} s in the batch's ideal run "
+          f"({(done or np.nan) / ideal_done:.2f} x)", flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--live", action="store_true", help="also fly live (minutes)")
+    parser.add_argument("--sizes", nargs="+", type=int, default=[20, 60, 100])
+    args = parser.parse_args()
+    warm_up()
+    print("a hosted agent, per control step (own pose, its share of one frame, one step):")
+    for k in (1, 5, 25, 100):
+        print(f"  {k:4d} agents in one process: {hosted_cost(k):7.1f} us per agent", flush=True)
+    print(f"real-loop batch, {HARSHEST}:")
+    for n, per, duration in ((60, 1, None), (60, 15, None), (60, 60, None), (1000, 1000, 5.0)):
+        r = batch_speed(n, per, duration)
+        print(f"  {n:4d} agents, {per:4d} per process: {r['wall']:6.1f} s wall for "
+              f"{r['simulated']:.1f} s simulated ({r['wall'] / r['simulated']:.2f} x real "
+              f"time)", flush=True)
+    if args.live:
+        print("live on this machine (vtube-launch, N per process):")
+        for n in args.sizes:
+            live(n)
+
+
+if __name__ == "__main__":
+    main()
