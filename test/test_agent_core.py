@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from vtube_agent.agent_core import ERROR, OK, REJECT_MEMORY, WARN, AgentCore
+from vtube_agent.agent_core import ERROR, OK, PERIOD_WINDOW, REJECT_MEMORY, WARN, AgentCore
 from vtube_agent.guard import Guard
 from vtube_agent.laws import make_law, velocity_command
 from vtube_msgs_py.scenario import load_scenario
@@ -261,3 +261,20 @@ def test_core_validation():
         AgentCore("a", 1.0, 0.6, 0.3)
     with pytest.raises(ValueError, match="controller: unknown key 'gain'"):
         AgentCore("a", 1.0, 0.3, 0.6, law_settings={"gain": 2.0})
+
+
+def test_a_host_that_falls_behind_slows_its_agent_down():
+    """Periods far longer than nominal (an overloaded host): the speed limit shrinks with
+    the measured period, so that the distance flown per period stays bounded, and the
+    status says why."""
+    c = core(max_speed=1.0, guard=False, jump_threshold=10.0)  # control_period 0.02 s
+    t = 0.0
+    for k in range(20 + PERIOD_WINDOW):
+        c.on_own_pose([2.0 + 0.01 * k, 0.0], 0.0, "world", 0.0, received=t)
+        s = c.step(t)
+        if k == 19:
+            assert s.level == OK and np.hypot(*s.velocity) == pytest.approx(1.0)
+        t += 0.02 if k < 19 else 0.1  # then five times the nominal period
+    assert c.horizon == pytest.approx(0.1)
+    assert s.state == "flying" and np.hypot(*s.velocity) == pytest.approx(2 * 0.02 / 0.1)
+    assert s.level == WARN and "slowed to 0.40 m/s" in s.message

@@ -64,6 +64,11 @@ TRACK_RANGE = 4.0
 #: the last PERIOD_WINDOW measured periods: on a loaded machine a period runs long, and the
 #: command is held that long.
 PERIOD_QUANTILE, PERIOD_WINDOW = 99.0, 250
+#: A process that falls behind slows its agents: while the measured periods' 99th
+#: percentile exceeds this many nominal periods, an agent's speed limit is scaled by
+#: ``OVERLOAD_SLACK * control_period / p99`` (what it would fly per period at this slack),
+#: so that an overloaded host turns into slowness, not contact.
+OVERLOAD_SLACK = 2.0
 #: Laws, flights and guards shared by agents flying the same tube (stateless laws only).
 _SHARED: dict = {}
 SHARED_LIMIT = 64
@@ -442,6 +447,12 @@ class AgentCore:
                     f"({self.own.residual:.2f} m from its prediction, more than "
                     f"{s.jump_threshold:g} m): flying on the model")
             level, message = max(level, WARN), f"{message}; {note}"
+        limit = self.speed_limit()
+        if limit < self.max_speed:
+            level = max(level, WARN)
+            message = (f"{message}; slowed to {limit:.2f} m/s: control period p99 "
+                       f"{self.horizon * 1e3:.0f} ms, nominal {self.control_period * 1e3:.0f}"
+                       f" ms (the host falls behind)")
         return _Plan(self, own, inside, level, message, info)
 
     def _end(self, result: Step, now: float) -> Step:
@@ -455,6 +466,11 @@ class AgentCore:
             result.message = "; ".join([result.message, *notes])
         self.own.command(now, self._world(result.output))
         return result
+
+    def speed_limit(self) -> float:
+        """``v_m``, scaled down while this agent's process falls behind (see
+        :data:`OVERLOAD_SLACK`) [m/s]."""
+        return self.max_speed * min(1.0, OVERLOAD_SLACK * self.control_period / self.horizon)
 
     def neighbour_mask(self, own_position: np.ndarray, others) -> np.ndarray:
         """Which of the tracker's estimates ``others`` are this agent's neighbours now
@@ -590,7 +606,7 @@ def _fly(plans: list[_Plan], now: float) -> list[Step]:
     uncertainty = np.concatenate([[p.own.uncertainty for p in plans], others.uncertainty])
     arrived = np.zeros(len(lead), bool)
     arrived[:rows] = [p.core.arrived for p in plans]
-    speeds = np.array([p.core.max_speed for p in plans])
+    speeds = np.array([p.core.speed_limit() for p in plans])
     pair_i, pair_j = np.nonzero(masks)
     pair_j = pair_j + rows
     if flight.law.neighbour_lists:
