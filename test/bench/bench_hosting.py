@@ -123,14 +123,26 @@ def live(n: int) -> None:
           f"{summary['flight_boundary_violation_samples']}, parked {summary['parked']}/{n}, "
           f"at rest {done} s against {ideal_done} s in the batch's ideal run "
           f"({(done or np.nan) / ideal_done:.2f} x)", flush=True)
+    by_kind: dict = {}
+    for name, v in usage.items():
+        kind = "agent containers" if name.startswith("agent") else name
+        by_kind[kind] = by_kind.get(kind, 0.0) + v["cpu_percent"]
+    print("        CPU by process: " + ", ".join(f"{k} {v:.0f} %" for k, v in by_kind.items()),
+          flush=True)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--live", action="store_true", help="also fly live (minutes)")
     parser.add_argument("--sizes", nargs="+", type=int, default=[20, 60, 100])
+    parser.add_argument("--live-only", action="store_true", help="only the live runs")
     args = parser.parse_args()
     warm_up()
+    if args.live_only:
+        print("live on this machine (vtube-launch, N per process):")
+        for n in args.sizes:
+            live(n)
+        return
     print("a hosted agent, per control step (own pose, its share of one frame, one step):")
     for k in (1, 5, 25, 100):
         print(f"  {k:4d} agents in one process: {hosted_cost(k):7.1f} us per agent", flush=True)

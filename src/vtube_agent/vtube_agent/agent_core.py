@@ -323,9 +323,6 @@ class AgentCore:
                               f"{self.settings.jump_threshold:g} m) and stayed: believed "
                               f"after {self.settings.jump_confirm:g} s", received)
 
-    def _own_at(self, capture: float) -> np.ndarray | None:
-        return self.own.position_at(capture) if self.own.has_pose else None
-
     def tracker_settings(self) -> tuple[float, float, float]:
         """``(gate, neighbour_timeout, response_time)`` of its neighbour tracker: agents
         with the same ones can share one (``vtube_agent.hosting``)."""
@@ -551,12 +548,12 @@ def neighbour_masks(cores: list[AgentCore], own_positions: np.ndarray,
         return np.zeros((rows, 0), bool)
     d = np.hypot(others.position[None, :, 0] - own_positions[:, 0, None],
                  others.position[None, :, 1] - own_positions[:, 1, None])
-    keys = cores[0].tracker.keys
-    track_keys = [keys[r] for r in others.rows]
-    anonymous = np.array([k is None for k in track_keys], bool)
+    tracker = cores[0].tracker
+    anonymous = tracker.anonymous[others.rows]
     mask = np.ones((rows, n), bool)
-    if any(not a for a in anonymous):
-        column = {k: c for c, k in enumerate(track_keys) if k is not None}
+    if not anonymous.all():
+        column = {tracker.keys[r]: c for c, r in enumerate(others.rows)
+                  if tracker.keys[r] is not None}
         for a, core in enumerate(cores):
             if core.own_key in column:
                 mask[a, column[core.own_key]] = False

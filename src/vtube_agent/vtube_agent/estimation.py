@@ -101,38 +101,54 @@ class OwnModel:
         self.jump_confirm = float(jump_confirm)
         self.command_timeout = float(command_timeout)
         self.pose_timeout = float(pose_timeout)
-        # Command segments: start time, displacement and velocity there, command.
+        # Command segments: start time, then (Phi_x, Phi_y, v_x, v_y, u_x, u_y) there, on
+        # plain floats (this runs for every agent at every pose and step).
         self._t: list[float] = []
-        self._seg: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self._poses: list[tuple[float, np.ndarray]] = []  # (capture, offset)
+        self._seg: list[tuple[float, float, float, float, float, float]] = []
+        self._poses: list[tuple[float, float, float]] = []  # (capture, offset x, offset y)
         self._stats = None  # (mean offset, spread, newest capture) of _poses
-        self._suspect: list[tuple[float, np.ndarray]] = []
+        self._suspect: list[tuple[float, float, float]] = []
         self.jumps = 0  # poses believed after a jump
         self.suspect_since: float | None = None
         self.residual = 0.0  # distance of the newest pose from the model's prediction [m]
 
     # ------------------------------------------------------------------------ model
-    def displacement(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(Phi(t), v(t))``: displacement since the first command and velocity [m, m/s]."""
+    def _lag(self, px, py, vx, vy, ux, uy, dt):
+        """:func:`lag_step` on floats, operation for operation."""
+        tau = self.response_time
+        if tau <= 0.0:
+            return px + dt * ux, py + dt * uy, ux, uy
+        decay = math.exp(-dt / tau)
+        k = tau * (1.0 - decay)
+        lx, ly = vx - ux, vy - uy
+        return (px + dt * ux + k * lx, py + dt * uy + k * ly,
+                ux + decay * lx, uy + decay * ly)
+
+    def _displacement(self, t: float) -> tuple[float, float, float, float]:
         k = bisect.bisect_right(self._t, t) - 1
         if k < 0:
-            return np.zeros(2), np.zeros(2)
-        phi, v, u = self._seg[k]
+            return 0.0, 0.0, 0.0, 0.0
+        px, py, vx, vy, ux, uy = self._seg[k]
         held = t - self._t[k]
         if held <= self.command_timeout:
-            return lag_step(phi, v, u, held, self.response_time)
+            return self._lag(px, py, vx, vy, ux, uy, held)
         # The command went stale: the vehicle's failsafe commands zero from then on.
-        phi, v = lag_step(phi, v, u, self.command_timeout, self.response_time)
-        return lag_step(phi, v, np.zeros(2), held - self.command_timeout, self.response_time)
+        px, py, vx, vy = self._lag(px, py, vx, vy, ux, uy, self.command_timeout)
+        return self._lag(px, py, vx, vy, 0.0, 0.0, held - self.command_timeout)
+
+    def displacement(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(Phi(t), v(t))``: displacement since the first command and velocity [m, m/s]."""
+        px, py, vx, vy = self._displacement(t)
+        return np.array([px, py]), np.array([vx, vy])
 
     def command(self, t: float, u) -> None:
         """The agent sent command ``u`` ``(2,)`` [m/s] at ``t``; it holds until the next."""
-        phi, v = self.displacement(t)
+        px, py, vx, vy = self._displacement(t)
         if self._t and t <= self._t[-1]:
             self._t.pop()
             self._seg.pop()
         self._t.append(t)
-        self._seg.append((phi, v, np.array(u, dtype=float)))
+        self._seg.append((px, py, vx, vy, float(u[0]), float(u[1])))
         keep_from = t - COMMAND_MEMORY
         while len(self._t) > 2 and self._t[1] <= keep_from:
             self._t.pop(0)
@@ -142,28 +158,31 @@ class OwnModel:
     def pose(self, capture: float, position) -> str:
         """A pose captured at ``capture``. Returns ``"ok"``, ``"suspect"`` or ``"jump"``
         (a suspect position believed after ``jump_confirm``)."""
-        offset = np.asarray(position, dtype=float) - self.displacement(capture)[0]
+        px, py = self._displacement(capture)[:2]
+        offset = (float(position[0]) - px, float(position[1]) - py)
         if self._poses and capture - self._poses[-1][0] > self.pose_timeout:
             self._poses.clear()  # back after a gap: nothing recent to doubt it against
         if self._poses:
             # Against the newest believed pose carried by the model: a vehicle that does not
             # follow its commands drifts from the model slowly, a swapped body jumps.
-            reference = self._poses[-1][1]
-            self.residual = math.hypot(offset[0] - reference[0], offset[1] - reference[1])
+            _, rx, ry = self._poses[-1]
+            self.residual = math.hypot(offset[0] - rx, offset[1] - ry)
             if self.residual > self.jump_threshold:
                 return self._on_suspect(capture, offset)
         self._suspect.clear()
         self.suspect_since = None
-        self._poses.append((capture, offset))
+        self._poses.append((capture, *offset))
         self._trim(capture)
         return "ok"
 
-    def _on_suspect(self, capture: float, offset: np.ndarray) -> str:
-        if self._suspect and np.hypot(*(offset - self._suspect[-1][1])) > self.jump_threshold:
+    def _on_suspect(self, capture: float, offset: tuple[float, float]) -> str:
+        if self._suspect and math.hypot(offset[0] - self._suspect[-1][1],
+                                        offset[1] - self._suspect[-1][2]) > \
+                self.jump_threshold:
             self._suspect.clear()  # not even consistent with itself: start over
         if not self._suspect:
             self.suspect_since = capture
-        self._suspect.append((capture, offset))
+        self._suspect.append((capture, *offset))
         if capture - self._suspect[0][0] >= self.jump_confirm:
             self._poses = list(self._suspect)
             self._stats = None
@@ -179,15 +198,16 @@ class OwnModel:
             self._poses.pop(0)
         self._stats = None
 
-    def _offset_stats(self) -> tuple[np.ndarray, float, float]:
-        """Mean offset, its scatter (root of the summed variances) [m], newest capture [s]."""
+    def _offset_stats(self) -> tuple[float, float, float, float]:
+        """Mean offset x, y, its scatter (root of the summed variances) [m], newest
+        capture [s]."""
         if self._stats is None:
             n = len(self._poses)
-            mx = sum(o[0] for _, o in self._poses) / n
-            my = sum(o[1] for _, o in self._poses) / n
-            var = sum((o[0] - mx) ** 2 + (o[1] - my) ** 2 for _, o in self._poses) / n
-            newest = max(c for c, _ in self._poses)
-            self._stats = (np.array([mx, my]), math.sqrt(var) if n > 1 else 0.0, newest)
+            mx = sum(o[1] for o in self._poses) / n
+            my = sum(o[2] for o in self._poses) / n
+            var = sum((o[1] - mx) ** 2 + (o[2] - my) ** 2 for o in self._poses) / n
+            newest = max(o[0] for o in self._poses)
+            self._stats = (mx, my, math.sqrt(var) if n > 1 else 0.0, newest)
         return self._stats
 
     @property
@@ -197,19 +217,22 @@ class OwnModel:
     @property
     def last_capture(self) -> float:
         """Capture time of the newest believed pose [s] (-inf before the first)."""
-        return self._offset_stats()[2] if self._poses else -math.inf
+        return self._offset_stats()[3] if self._poses else -math.inf
 
     def position_at(self, t: float) -> np.ndarray:
         """The own position at ``t`` [m]; needs :attr:`has_pose`."""
-        return self._offset_stats()[0] + self.displacement(t)[0]
+        mx, my = self._offset_stats()[:2]
+        px, py = self._displacement(t)[:2]
+        return np.array([mx + px, my + py])
 
     def estimate(self, t: float) -> OwnEstimate:
         """The own state at ``t``; needs :attr:`has_pose`."""
-        mean, spread, newest = self._offset_stats()
-        phi, v = self.displacement(t)
-        position = mean + phi
-        return OwnEstimate(position=position, velocity=v,
-                           lead=position + self.response_time * v,
+        mx, my, spread, newest = self._offset_stats()
+        px, py, vx, vy = self._displacement(t)
+        x, y = mx + px, my + py
+        tau = self.response_time
+        return OwnEstimate(position=np.array([x, y]), velocity=np.array([vx, vy]),
+                           lead=np.array([x + tau * vx, y + tau * vy]),
                            uncertainty=UNCERTAINTY_SIGMAS * spread, age=t - newest)
 
 
@@ -253,6 +276,7 @@ class NeighbourTracker:
         self.pos = np.zeros((0, TRACK_CAPACITY, 2))
         self.count = np.zeros(0, np.int64)
         self.keys: list = []
+        self.anonymous = np.zeros(0, np.bool_)  # per track: no key (from a frame)
         self._fit = None
         self.jumps = 0  # keyed tracks restarted after a jump
 
@@ -290,12 +314,14 @@ class NeighbourTracker:
         self.pos = np.concatenate([self.pos, pos])
         self.count = np.concatenate([self.count, np.ones(k, np.int64)])
         self.keys.extend(keys)
+        self.anonymous = np.array([k is None for k in self.keys], np.bool_)
 
     def _drop_stale(self, now: float) -> None:
         keep = self.times.max(axis=1) >= now - self.timeout
         if not keep.all():
             self.times, self.pos, self.count = self.times[keep], self.pos[keep], self.count[keep]
             self.keys = [k for k, ok in zip(self.keys, keep, strict=True) if ok]
+            self.anonymous = self.anonymous[keep]
 
     def observe_frame(self, capture: float, positions, exclude=None,
                       exclude_radius: float = 0.0, reach: float = math.inf) -> None:
@@ -306,7 +332,7 @@ class NeighbourTracker:
         for what no track took."""
         det = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
         own = np.full(2, np.nan) if exclude is None else np.asarray(exclude, dtype=float)
-        anonymous = np.array([k is None for k in self.keys], np.bool_)
+        anonymous = self.anonymous
         fresh = _observe_frame(self.times, self.pos, self.count, anonymous, det, capture,
                                own, exclude_radius, reach, self.gate, TRACK_WINDOW,
                                TRACK_MIN_SAMPLES, TRACK_MIN_SPAN)

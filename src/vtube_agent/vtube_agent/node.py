@@ -123,7 +123,7 @@ class AgentNode(TickingNode):
         self.subscribe(String, HEARTBEAT_TOPIC,
                        lambda data: self.core.on_heartbeat(time.monotonic()),
                        qos.HEARTBEAT_QOS, raw=True)
-        self.subscribe(PoseStamped, self.pose_topic, self._on_own_pose, qos.POSE_QOS,
+        self.subscribe(PoseStamped, self.pose_topic, self._on_own_pose, qos.OWN_POSE_QOS,
                        raw=True)
         self.periods = deque(maxlen=STATS_WINDOW)
         self.latencies = deque(maxlen=STATS_WINDOW)

@@ -30,6 +30,16 @@ POSE_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
+#: An agent's own pose, subscribed: as :data:`POSE_QOS`, keeping only the newest. The agent
+#: takes its messages once per control period (``TickingNode``); its own model needs one
+#: pose per period, and at 120 Hz mocap and 50 Hz control the 1.4 older ones cost a host of
+#: 25 agents 2100 takes a second for little.
+OWN_POSE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
 #: Velocity commands: reliable so a command is not silently lost on a lossy link; depth 1
 #: because only the newest command may be acted on.
 CMD_QOS = QoSProfile(
