@@ -116,15 +116,6 @@ class AgentNode(TickingNode):
                                               qos.CMD_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
-        self.subscribe(PolygonStamped, p.tube_topic, self._on_tube, qos.TUBE_QOS)
-        self.subscribe(PolygonStamped, EXIT_TOPIC, self._on_exit, qos.TUBE_QOS)
-        self.subscribe(PoseArray, EXIT_SLOTS_TOPIC, self._on_exit_slots, qos.TUBE_QOS)
-        self.subscribe(String, COMMAND_TOPIC, self._on_command, qos.LATCHED_QOS, raw=True)
-        self.subscribe(String, HEARTBEAT_TOPIC,
-                       lambda data: self.core.on_heartbeat(time.monotonic()),
-                       qos.HEARTBEAT_QOS, raw=True)
-        self.subscribe(PoseStamped, self.pose_topic, self._on_own_pose, qos.OWN_POSE_QOS,
-                       raw=True)
         self.periods = deque(maxlen=STATS_WINDOW)
         self.latencies = deque(maxlen=STATS_WINDOW)
         self.compute = deque(maxlen=STATS_WINDOW)
@@ -238,19 +229,22 @@ class AgentNode(TickingNode):
 
 
 def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
-    """Host ``nodes`` in one group, driven by ``node``: one neighbour source for all (on
-    ``node``), one control job that steps them together and publishes each one's command.
+    """Host ``nodes`` in one group, driven by ``node``: one neighbour source for all, one
+    subscription to each of the swarm's topics (tube, exit area, command, heartbeat), all on
+    ``node``, each agent's own pose, and one control job that steps them together and
+    publishes each one's command.
     The kernels are compiled (or loaded) first, before any command is sent: a first call
     mid-flight would stall the loop for seconds.
 
     Raises:
-        ValueError: the nodes differ in what they must share (control rate, neighbour
-            source and its settings), naming the agent and the value.
+        ValueError: the nodes differ in what they must share (control rate, tube topic,
+            neighbour source and its settings), naming the agent and the value.
     """
     first = nodes[0]
     for other in nodes[1:]:
         for what, mine, theirs in (
                 ("control_rate", first.params.control_rate, other.params.control_rate),
+                ("tube_topic", first.params.tube_topic, other.params.tube_topic),
                 ("neighbours", first.params.neighbours, other.params.neighbours),
                 ("neighbour source settings", first.source_settings,
                  other.source_settings)):
@@ -259,6 +253,24 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
                                  f"{other.agent_name} has {theirs!r}, {first.agent_name} "
                                  f"{mine!r}")
     group = AgentGroup([n.core for n in nodes])
+
+    def each(handler):
+        return lambda msg: [handler(n, msg) for n in nodes]
+
+    # The swarm's latched topics and the heartbeat: one subscription each for the host.
+    node.subscribe(PolygonStamped, first.params.tube_topic, each(AgentNode._on_tube),
+                   qos.TUBE_QOS)
+    node.subscribe(PolygonStamped, EXIT_TOPIC, each(AgentNode._on_exit), qos.TUBE_QOS)
+    node.subscribe(PoseArray, EXIT_SLOTS_TOPIC, each(AgentNode._on_exit_slots),
+                   qos.TUBE_QOS)
+    node.subscribe(String, COMMAND_TOPIC, each(AgentNode._on_command), qos.LATCHED_QOS,
+                   raw=True)
+    node.subscribe(String, HEARTBEAT_TOPIC,
+                   lambda data: [n.core.on_heartbeat(time.monotonic()) for n in nodes],
+                   qos.HEARTBEAT_QOS, raw=True)
+    # Own poses after the tube: a pose taken before the tube's frame is known is believed.
+    for n in nodes:
+        n.subscribe(PoseStamped, n.pose_topic, n._on_own_pose, qos.OWN_POSE_QOS, raw=True)
     own = first.pose_topic if len(nodes) == 1 else None  # alone: never its own topic
     node.source = first.source_class(node, group, first.source_settings, own)
     rate = first.params.control_rate

@@ -115,6 +115,11 @@ def _check_topic(node, name: str, value: str) -> None:
 
 #: Longest sleep of the spin loop; bounds how long a shutdown request goes unnoticed [s].
 SPIN_TIMEOUT = 0.1
+#: In a process of many nodes (an agent container) the executor (services, parameters, the
+#: few subscriptions not taken directly) turns at most this often [s]: with 25 nodes one
+#: turn costs 1.7 ms (measured), and an ``EventsExecutor`` turn handles one event.
+EXECUTOR_PERIOD = 0.05
+_NEXT_TURN: dict = {}  # id(executor) -> when it turns next (pybind executors take no attributes)
 
 
 class TickingNode(Node):
@@ -132,8 +137,8 @@ class TickingNode(Node):
     executors do internally, ``handle.take_message``) until none is left: an
     ``EventsExecutor.spin_once`` costs about 30 us of CPU even when idle, and handles one
     message, so draining through it cost more than the messages' own work (measured with
-    py-spy on a live run). The executor still runs once per turn for everything else
-    (services, parameters).
+    py-spy on a live run). The executor runs for everything else (services, parameters):
+    every turn, or in a process of several nodes at most every ``EXECUTOR_PERIOD``.
     """
 
     def __init__(self, *args, **kwargs):
@@ -200,9 +205,11 @@ class TickingNode(Node):
                 job[2] = job[2] + job[0] if now - job[2] < job[0] else now + job[0]
 
 
-def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT) -> None:
+def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT,
+               executor_period: float = 0.0) -> None:
     """One turn of the spin loop: sleep until the earliest job is due (at most max_wait),
-    run every pending callback, then every due job."""
+    run every pending callback (the executor's at most every ``executor_period`` [s]), then
+    every due job."""
     ticking = [n for n in nodes if isinstance(n, TickingNode)]
     now = time.monotonic()
     due = min((n.next_due() for n in ticking), default=math.inf)
@@ -211,8 +218,12 @@ def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT) -> None:
         time.sleep(wait)
     for n in ticking:
         n.take_all()
-    executor.spin_once(timeout_sec=0.0)
     now = time.monotonic()
+    if now >= _NEXT_TURN.get(id(executor), 0.0):
+        executor.spin_once(timeout_sec=0.0)
+        if executor_period > 0:
+            _NEXT_TURN[id(executor)] = now + executor_period
+        now = time.monotonic()
     for n in ticking:
         n.run_due(now)
 
@@ -273,10 +284,11 @@ def spin_node(factory, prog: str, args=None, description: str = "",
         for node in nodes:
             executor.add_node(node)
         freeze_heap()
+        period = EXECUTOR_PERIOD if len(nodes) > 1 else 0.0
         # Not executor.spin(): EventsExecutor.spin() of these Jazzy wheels (rclpy 7.1.6)
         # never runs timers and ignores signals (test_nodes.py checks our loop instead).
         while not stop and rclpy.ok():
-            step_nodes(executor, nodes)
+            step_nodes(executor, nodes, executor_period=period)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -47,7 +47,11 @@ from vtube_sim.vehicle import VehicleState, make_vehicle
 #: Motion capture rate when neither the scenario nor a parameter sets one [Hz].
 DEFAULT_MOCAP_RATE = 120.0
 #: Keys of the scenario's sim section that only the batch simulator or the launcher use.
-BATCH_ONLY = ("dt", "duration", "control_rate", "start_spread")
+BATCH_ONLY = ("dt", "duration", "control_rate", "start_spread", "agents_per_process")
+#: A command that arrives less than this after the previous one acts with it [s]: an agent
+#: container sends its agents' commands in one burst, and a physics step for each cost the
+#: sim a step per agent and period (0.1 ms at 1 m/s is 0.1 mm).
+COMMAND_MERGE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -127,6 +131,8 @@ class SimNode(TickingNode):
         t = self.last_physics
         for at, i, v in [*events, (now, -1, None)]:
             at = min(max(at, t), now)
+            if i >= 0 and at - t < COMMAND_MERGE:
+                at = t  # with the commands just before it: one container's burst
             while t < at:
                 dt = min(self.physics_step, at - t)
                 fresh = t - self.command_time <= self.cmd_timeout
