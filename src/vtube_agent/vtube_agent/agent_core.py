@@ -64,10 +64,11 @@ TRACK_RANGE = 4.0
 #: the last PERIOD_WINDOW measured periods: on a loaded machine a period runs long, and the
 #: command is held that long.
 PERIOD_QUANTILE, PERIOD_WINDOW = 99.0, 250
-#: A process that falls behind slows its agents: while the measured periods' 99th
-#: percentile exceeds this many nominal periods, an agent's speed limit is scaled by
-#: ``OVERLOAD_SLACK * control_period / p99`` (what it would fly per period at this slack),
-#: so that an overloaded host turns into slowness, not contact.
+#: A process that falls behind slows its agents: while the measured periods' median
+#: exceeds this many nominal periods (a sustained overload; a passing stall is what the
+#: guard's horizon, their 99th percentile, covers), an agent's speed limit is scaled by
+#: ``OVERLOAD_SLACK * control_period / median``, so that an overloaded host turns into
+#: slowness, not contact.
 OVERLOAD_SLACK = 2.0
 #: Laws, flights and guards shared by agents flying the same tube (stateless laws only).
 _SHARED: dict = {}
@@ -199,6 +200,7 @@ class AgentCore:
         self.last_age = math.nan  # measured age of the newest own pose at arrival [s]
         self._step_times: deque[float] = deque(maxlen=PERIOD_WINDOW + 1)
         self.horizon = self.control_period
+        self.typical_period = self.control_period  # median of the measured periods [s]
         self.steps = 0
 
     # --------------------------------------------------------------------- inputs
@@ -386,8 +388,9 @@ class AgentCore:
         self.steps += 1
         if self.steps % 10 == 0:
             gaps = np.diff(self._step_times)
-            self.horizon = max(self.control_period,
-                               float(np.percentile(gaps, PERIOD_QUANTILE)))
+            p50, p99 = np.percentile(gaps, (50.0, PERIOD_QUANTILE))
+            self.horizon = max(self.control_period, float(p99))
+            self.typical_period = max(self.control_period, float(p50))
         if self.law is None:
             return self._hover(WARN, "hovering: no tube received yet", "waiting")
         if not self.own.has_pose:
@@ -447,9 +450,9 @@ class AgentCore:
         limit = self.speed_limit()
         if limit < self.max_speed:
             level = max(level, WARN)
-            message = (f"{message}; slowed to {limit:.2f} m/s: control period p99 "
-                       f"{self.horizon * 1e3:.0f} ms, nominal {self.control_period * 1e3:.0f}"
-                       f" ms (the host falls behind)")
+            message = (f"{message}; slowed to {limit:.2f} m/s: control period median "
+                       f"{self.typical_period * 1e3:.0f} ms, nominal "
+                       f"{self.control_period * 1e3:.0f} ms (the host falls behind)")
         return _Plan(self, own, inside, level, message, info)
 
     def _end(self, result: Step, now: float) -> Step:
@@ -467,7 +470,8 @@ class AgentCore:
     def speed_limit(self) -> float:
         """``v_m``, scaled down while this agent's process falls behind (see
         :data:`OVERLOAD_SLACK`) [m/s]."""
-        return self.max_speed * min(1.0, OVERLOAD_SLACK * self.control_period / self.horizon)
+        return self.max_speed * min(1.0, OVERLOAD_SLACK * self.control_period /
+                                    self.typical_period)
 
     def neighbour_mask(self, own_position: np.ndarray, others) -> np.ndarray:
         """Which of the tracker's estimates ``others`` are this agent's neighbours now

@@ -115,9 +115,10 @@ def _check_topic(node, name: str, value: str) -> None:
 
 #: Longest sleep of the spin loop; bounds how long a shutdown request goes unnoticed [s].
 SPIN_TIMEOUT = 0.1
-#: In a process of many nodes (an agent container) the executor (services, parameters, the
-#: few subscriptions not taken directly) turns at most this often [s]: with 25 nodes one
-#: turn costs 1.7 ms (measured), and an ``EventsExecutor`` turn handles one event.
+#: vtube's processes turn their executor (services, parameters, the few subscriptions not
+#: taken directly, such as the tube server's map) at most this often [s]: one turn cost the
+#: sim with its 100 command subscriptions 1.4 ms and a container of 25 nodes 1.7 ms
+#: (measured), and an ``EventsExecutor`` turn handles one event.
 EXECUTOR_PERIOD = 0.05
 _NEXT_TURN: dict = {}  # id(executor) -> when it turns next (pybind executors take no attributes)
 
@@ -138,7 +139,7 @@ class TickingNode(Node):
     ``EventsExecutor.spin_once`` costs about 30 us of CPU even when idle, and handles one
     message, so draining through it cost more than the messages' own work (measured with
     py-spy on a live run). The executor runs for everything else (services, parameters):
-    every turn, or in a process of several nodes at most every ``EXECUTOR_PERIOD``.
+    in vtube's processes (``spin_node``) at most every ``EXECUTOR_PERIOD``.
     """
 
     def __init__(self, *args, **kwargs):
@@ -284,11 +285,10 @@ def spin_node(factory, prog: str, args=None, description: str = "",
         for node in nodes:
             executor.add_node(node)
         freeze_heap()
-        period = EXECUTOR_PERIOD if len(nodes) > 1 else 0.0
         # Not executor.spin(): EventsExecutor.spin() of these Jazzy wheels (rclpy 7.1.6)
         # never runs timers and ignores signals (test_nodes.py checks our loop instead).
         while not stop and rclpy.ok():
-            step_nodes(executor, nodes, executor_period=period)
+            step_nodes(executor, nodes, executor_period=EXECUTOR_PERIOD)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -95,14 +95,17 @@ def scenario_files(folder: Path) -> list[Path]:
     return out
 
 
-def campaign_jobs(paths, loops) -> list[tuple]:
-    return [(str(p), name, LOOPS[name], _told(LOOPS[name])) for p in paths for name in loops]
+def campaign_jobs(paths, loops, hosting: dict | None = None) -> list[tuple]:
+    """The cells; ``hosting`` (e.g. ``{"agents_per_process": 5}``) joins every real loop."""
+    hosting = hosting or {}
+    return [(str(p), name, {**LOOPS[name], **(hosting if LOOPS[name] else {})},
+             _told(LOOPS[name])) for p in paths for name in loops]
 
 
-def mismatch_jobs(path: Path) -> list[tuple]:
+def mismatch_jobs(path: Path, hosting: dict | None = None) -> list[tuple]:
     """Told 20 ms and 0.1 s (a first-order lag); the truth worse in one bound at a time,
     or second order with the told response time; stamps blind."""
-    base = {"control_rate": 50.0, "mocap_rate": 120.0}
+    base = {"control_rate": 50.0, "mocap_rate": 120.0, **(hosting or {})}
     jobs = []
     for latency in MISMATCH_LATENCY:
         loop = {**base, "latency": latency, "stamp_delay": latency,
@@ -252,6 +255,9 @@ def main(argv=None) -> int:
                         help="scenarios of the mismatch study ('none': skip it)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                         help="runs in parallel (default: one per core)")
+    parser.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                        help="real loops: K agents per process, stepped together at one "
+                             "control phase (default 1: each agent its own)")
     args = parser.parse_args(argv)
     try:
         paths = ([Path(s) if s.endswith(".yaml") else args.config / f"{s}.yaml"
@@ -265,12 +271,17 @@ def main(argv=None) -> int:
             load_scenario(path)
         if args.jobs < 1:
             raise ValueError(f"--jobs: must be >= 1, got {args.jobs}")
+        if args.agents_per_process < 1:
+            raise ValueError(f"--agents-per-process: must be >= 1, got "
+                             f"{args.agents_per_process}")
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"vtube-campaign: error: {exc}", file=sys.stderr)
         return 2
     begin = time.perf_counter()
-    jobs = campaign_jobs(paths, args.loops)
-    extra = [job for path in mismatch_paths for job in mismatch_jobs(path)]
+    hosting = {"agents_per_process": args.agents_per_process} \
+        if args.agents_per_process > 1 else {}
+    jobs = campaign_jobs(paths, args.loops, hosting)
+    extra = [job for path in mismatch_paths for job in mismatch_jobs(path, hosting)]
     print(f"vtube-campaign: {len(jobs)} cells and {len(extra)} mismatch runs on "
           f"{args.jobs} worker(s) ...", file=sys.stderr)
     with tempfile.TemporaryDirectory() as tmp:
