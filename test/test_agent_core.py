@@ -266,13 +266,14 @@ def test_core_validation():
 def test_a_host_that_falls_behind_slows_its_agent_down():
     """Periods far longer than nominal for long (an overloaded host): the speed limit
     shrinks with the measured period, so that the distance flown per period stays bounded,
-    and the status says why. A passing stall (under half the periods) does not slow it."""
+    and the status says why. A passing stall (under a tenth of the periods) does not slow
+    it."""
     c = core(max_speed=1.0, guard=False, jump_threshold=10.0)  # control_period 0.02 s
     t, short = 0.0, PERIOD_WINDOW + 10
     for k in range(short + PERIOD_WINDOW):
         c.on_own_pose([2.0 + 0.002 * k, 0.0], 0.0, "world", 0.0, received=t)
         s = c.step(t)
-        if k in (short - 1, short + PERIOD_WINDOW // 3):  # before; a third of the window
+        if k in (short - 1, short + PERIOD_WINDOW // 20):  # before; a 20th of the window
             assert s.level == OK and np.hypot(*s.velocity) == pytest.approx(1.0)
         t += 0.02 if k < short - 1 else 0.1  # then five times the nominal period
     assert c.typical_period == pytest.approx(0.1) and c.horizon == pytest.approx(0.1)

@@ -331,3 +331,26 @@ def test_a_discovery_server_port_in_use_is_refused(tmp_path):
     assert res.returncode == 2
     assert res.stderr.strip() == f"vtube-launch: error: --discovery-server: port {port} is " \
                                  f"not a free UDP port"
+
+
+def test_a_saturated_computer_flies_slower_not_into_contact(tmp_path):
+    """The lab flown whole while four busy processes take the two cores from it (all four
+    agents in one process, as one laptop hosts them): whatever the periods stretch to,
+    judged on ground truth from the bag, no pair comes within 2 r_s and no agent within r_s
+    of a wall, and all park."""
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(4)]
+    try:
+        out = tmp_path / "run"
+        res = subprocess.run([*LAUNCH, "config/lab_park.yaml", "--out", str(out), "--quiet",
+                              "--agents-per-process", "4"], capture_output=True, text=True,
+                             timeout=600)
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    assert res.returncode == 0, res.stderr
+    area = PARK.exit_area
+    j = judge_flight(out / "bag", slots=(area.polygon, area.slots, PARK.safety_radius))
+    assert j["min_pair"] > 2 * PARK.safety_radius
+    assert j["min_walls"] > PARK.safety_radius
+    assert j["parked"] == PARK.n_agents

@@ -64,12 +64,14 @@ TRACK_RANGE = 4.0
 #: the last PERIOD_WINDOW measured periods: on a loaded machine a period runs long, and the
 #: command is held that long.
 PERIOD_QUANTILE, PERIOD_WINDOW = 99.0, 250
-#: A process that falls behind slows its agents: while the measured periods' median
-#: exceeds this many nominal periods (a sustained overload; a passing stall is what the
-#: guard's horizon, their 99th percentile, covers), an agent's speed limit is scaled by
-#: ``OVERLOAD_SLACK * control_period / median``, so that an overloaded host turns into
-#: slowness, not contact.
-OVERLOAD_SLACK = 2.0
+#: A process that falls behind slows its agents: while the measured periods' 90th
+#: percentile exceeds this many nominal periods (an overload: a tenth of the periods long;
+#: a rarer stall is what the guard's horizon, their 99th percentile, covers), an agent's
+#: speed limit is scaled by ``OVERLOAD_SLACK * control_period / p90``, so that an
+#: overloaded host turns into slowness, not contact. (With the median, 100 agents on 2
+#: cores came within 0.977 x 2 r_s; with the 99th percentile, passing stalls of a loaded
+#: machine slowed agents to a crawl.)
+OVERLOAD_SLACK, OVERLOAD_QUANTILE = 2.0, 90.0
 #: Laws, flights and guards shared by agents flying the same tube (stateless laws only).
 _SHARED: dict = {}
 SHARED_LIMIT = 64
@@ -200,7 +202,7 @@ class AgentCore:
         self.last_age = math.nan  # measured age of the newest own pose at arrival [s]
         self._step_times: deque[float] = deque(maxlen=PERIOD_WINDOW + 1)
         self.horizon = self.control_period
-        self.typical_period = self.control_period  # median of the measured periods [s]
+        self.typical_period = self.control_period  # OVERLOAD_QUANTILE of the periods [s]
         self.steps = 0
 
     # --------------------------------------------------------------------- inputs
@@ -388,9 +390,9 @@ class AgentCore:
         self.steps += 1
         if self.steps % 10 == 0:
             gaps = np.diff(self._step_times)
-            p50, p99 = np.percentile(gaps, (50.0, PERIOD_QUANTILE))
+            typical, p99 = np.percentile(gaps, (OVERLOAD_QUANTILE, PERIOD_QUANTILE))
             self.horizon = max(self.control_period, float(p99))
-            self.typical_period = max(self.control_period, float(p50))
+            self.typical_period = max(self.control_period, float(typical))
         if self.law is None:
             return self._hover(WARN, "hovering: no tube received yet", "waiting")
         if not self.own.has_pose:
@@ -450,7 +452,7 @@ class AgentCore:
         limit = self.speed_limit()
         if limit < self.max_speed:
             level = max(level, WARN)
-            message = (f"{message}; slowed to {limit:.2f} m/s: control period median "
+            message = (f"{message}; slowed to {limit:.2f} m/s: control period p90 "
                        f"{self.typical_period * 1e3:.0f} ms, nominal "
                        f"{self.control_period * 1e3:.0f} ms (the host falls behind)")
         return _Plan(self, own, inside, level, message, info)
