@@ -3,9 +3,11 @@ sometimes missing poses (pure maths, no ROS).
 
 Room: layer 1. Three pieces:
 
-* :func:`lag_step`: the vehicle model agents assume, a first-order velocity lag
+* :func:`lag_xy` (and :func:`lag_step` on arrays): the vehicle model agents assume, the
+  one :class:`OwnModel` integrates, a first-order velocity lag
   ``dv/dt = (u - v) / T`` integrated exactly over a held command (``T = 0``: ``v = u``).
-  The simulators' lag backend integrates the same function.
+  The simulated world's vehicles are separate code (``vtube_sim.vehicle``), checked
+  against it (``test/test_loop_model.py``).
 * :class:`OwnModel`: the agent knows every command it sent, so it knows its own velocity
   through the lag model and its displacement since any pose was captured. Its position now
   is the recent poses' mean offset from the model's displacement, carried to now; a pose
@@ -50,16 +52,26 @@ TRACK_MIN_SAMPLES, TRACK_MIN_SPAN = 3, 0.015
 UNCERTAINTY_SIGMAS = 3.0
 
 
-def lag_step(position, velocity, command, dt: float, response_time: float):
-    """Exact first-order lag over ``dt`` [s] with the command held: returns the new
-    ``(position, velocity)`` ``(.., 2)`` [m, m/s]. ``response_time`` ``T`` [s]; 0: ``v = u``."""
-    command = np.asarray(command, dtype=float)
+def lag_xy(px, py, vx, vy, ux, uy, dt: float, response_time: float):
+    """Exact first-order lag over ``dt`` [s] with the command ``(ux, uy)`` held, component
+    by component: the new ``(px, py, vx, vy)`` [m, m/s]. Plain arithmetic, so it takes
+    floats (the own model, at every pose and step) or arrays alike. ``response_time`` ``T``
+    [s]; 0: ``v = u``."""
     if response_time <= 0.0:
-        return position + dt * command, command.copy()
+        return px + dt * ux, py + dt * uy, ux, uy
     decay = math.exp(-dt / response_time)
-    lagging = velocity - command
-    return (position + dt * command + response_time * (1.0 - decay) * lagging,
-            command + decay * lagging)
+    k = response_time * (1.0 - decay)
+    lx, ly = vx - ux, vy - uy
+    return px + dt * ux + k * lx, py + dt * uy + k * ly, ux + decay * lx, uy + decay * ly
+
+
+def lag_step(position, velocity, command, dt: float, response_time: float):
+    """:func:`lag_xy` on ``(.., 2)`` arrays: returns the new ``(position, velocity)``
+    [m, m/s]."""
+    p, v, u = (np.asarray(a, dtype=float) for a in (position, velocity, command))
+    px, py, vx, vy = lag_xy(p[..., 0], p[..., 1], v[..., 0], v[..., 1], u[..., 0],
+                            u[..., 1], dt, response_time)
+    return np.stack([px, py], axis=-1), np.stack([vx, vy], axis=-1)
 
 
 @dataclass
@@ -113,17 +125,6 @@ class OwnModel:
         self.residual = 0.0  # distance of the newest pose from the model's prediction [m]
 
     # ------------------------------------------------------------------------ model
-    def _lag(self, px, py, vx, vy, ux, uy, dt):
-        """:func:`lag_step` on floats, operation for operation."""
-        tau = self.response_time
-        if tau <= 0.0:
-            return px + dt * ux, py + dt * uy, ux, uy
-        decay = math.exp(-dt / tau)
-        k = tau * (1.0 - decay)
-        lx, ly = vx - ux, vy - uy
-        return (px + dt * ux + k * lx, py + dt * uy + k * ly,
-                ux + decay * lx, uy + decay * ly)
-
     def _displacement(self, t: float) -> tuple[float, float, float, float]:
         k = bisect.bisect_right(self._t, t) - 1
         if k < 0:
@@ -131,10 +132,12 @@ class OwnModel:
         px, py, vx, vy, ux, uy = self._seg[k]
         held = t - self._t[k]
         if held <= self.command_timeout:
-            return self._lag(px, py, vx, vy, ux, uy, held)
+            return lag_xy(px, py, vx, vy, ux, uy, held, self.response_time)
         # The command went stale: the vehicle's failsafe commands zero from then on.
-        px, py, vx, vy = self._lag(px, py, vx, vy, ux, uy, self.command_timeout)
-        return self._lag(px, py, vx, vy, 0.0, 0.0, held - self.command_timeout)
+        px, py, vx, vy = lag_xy(px, py, vx, vy, ux, uy, self.command_timeout,
+                                self.response_time)
+        return lag_xy(px, py, vx, vy, 0.0, 0.0, held - self.command_timeout,
+                      self.response_time)
 
     def displacement(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """``(Phi(t), v(t))``: displacement since the first command and velocity [m, m/s]."""
@@ -218,12 +221,6 @@ class OwnModel:
     def last_capture(self) -> float:
         """Capture time of the newest believed pose [s] (-inf before the first)."""
         return self._offset_stats()[3] if self._poses else -math.inf
-
-    def position_at(self, t: float) -> np.ndarray:
-        """The own position at ``t`` [m]; needs :attr:`has_pose`."""
-        mx, my = self._offset_stats()[:2]
-        px, py = self._displacement(t)[:2]
-        return np.array([mx + px, my + py])
 
     def estimate(self, t: float) -> OwnEstimate:
         """The own state at ``t``; needs :attr:`has_pose`."""
@@ -323,19 +320,15 @@ class NeighbourTracker:
             self.keys = [k for k, ok in zip(self.keys, keep, strict=True) if ok]
             self.anonymous = self.anonymous[keep]
 
-    def observe_frame(self, capture: float, positions, exclude=None,
-                      exclude_radius: float = 0.0, reach: float = math.inf) -> None:
-        """A frame of anonymous positions ``(K, 2)`` captured at ``capture``. The one
-        nearest ``exclude`` (the agent's own predicted position) within ``exclude_radius``
-        is the agent itself and is left out, and so is every one farther than ``reach``
-        from it. One compiled pass filters, associates and appends; new tracks are added
-        for what no track took."""
+    def observe_frame(self, capture: float, positions) -> None:
+        """A frame of anonymous positions ``(K, 2)`` captured at ``capture``, every finite
+        one tracked (the agent's own too: it leaves itself out when it picks its
+        neighbours). One compiled pass filters, associates and appends; new tracks are
+        added for what no track took."""
         det = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
-        own = np.full(2, np.nan) if exclude is None else np.asarray(exclude, dtype=float)
-        anonymous = self.anonymous
-        fresh = _observe_frame(self.times, self.pos, self.count, anonymous, det, capture,
-                               own, exclude_radius, reach, self.gate, TRACK_WINDOW,
-                               TRACK_MIN_SAMPLES, TRACK_MIN_SPAN)
+        fresh = _observe_frame(self.times, self.pos, self.count, self.anonymous, det,
+                               capture, self.gate, TRACK_WINDOW, TRACK_MIN_SAMPLES,
+                               TRACK_MIN_SPAN)
         if len(fresh):
             self._add([None] * len(fresh), capture, fresh)
         self._fit = None
@@ -469,26 +462,15 @@ def _assign(det, pred, gate):
 
 
 @njit(cache=True)
-def _observe_frame(times, pos, count, anonymous, det, capture, own, exclude_radius, reach,
-                   gate, window, min_samples, min_span):
-    """Filter a frame (finite, within ``reach`` of ``own``, without the one nearest ``own``
-    within ``exclude_radius``), associate it with the anonymous tracks' predictions at
-    ``capture`` and append the matches in place. Returns the detections no track took."""
+def _observe_frame(times, pos, count, anonymous, det, capture, gate, window, min_samples,
+                   min_span):
+    """Keep a frame's finite detections, associate them with the anonymous tracks'
+    predictions at ``capture`` and append the matches in place. Returns the detections no
+    track took."""
     k = det.shape[0]
     keep = np.zeros(k, np.bool_)
-    known = not np.isnan(own[0])
-    nearest, nearest_d = -1, exclude_radius
     for i in range(k):
-        if not (np.isfinite(det[i, 0]) and np.isfinite(det[i, 1])):
-            continue
-        d = np.hypot(det[i, 0] - own[0], det[i, 1] - own[1]) if known else 0.0
-        if d >= reach:
-            continue
-        keep[i] = True
-        if known and d < nearest_d:
-            nearest, nearest_d = i, d
-    if nearest >= 0:
-        keep[nearest] = False
+        keep[i] = np.isfinite(det[i, 0]) and np.isfinite(det[i, 1])
     chosen = det[keep]
     rows = np.flatnonzero(anonymous)
     taken = np.zeros(chosen.shape[0], np.bool_)
