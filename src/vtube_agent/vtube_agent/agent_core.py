@@ -356,21 +356,13 @@ class AgentCore:
         all of them tracked (non-finite entries dropped), the agent itself among them; at
         each step the track nearest its own position within ``r_s`` is the agent itself,
         and the others within reach are its neighbours."""
-        positions = np.asarray(positions, dtype=float).reshape(-1, 2)
-        bad = int((~np.isfinite(positions).all(axis=1)).sum())
-        capture = self.frame_capture(positions, frame_id, age, received, bad)
-        if capture is not None:
-            self.tracker.observe_frame(capture, positions)
+        observe_frame([self], positions, frame_id, age, received)
 
     def on_neighbour_pose(self, key: str, position, frame_id: str, age: float,
                           received: float) -> None:
         """One neighbour's position from its own topic ``key`` (its own, ``own_key``, is
         tracked but never a neighbour)."""
-        p = self._usable(position, frame_id, received, key)
-        if p is not None and not self.tracker.observe_keyed(
-                key, self._capture_time(age, received), p):
-            self.jump_note = (f"{key} jumped by more than {self.tracker.gate:g} m: its track "
-                              f"starts over", received)
+        observe_keyed([self], key, position, frame_id, age, received)
 
     # ------------------------------------------------------------------------ step
     def _hover(self, level: int, message: str, state: str = "hovering", **kw) -> Step:
@@ -539,6 +531,34 @@ class AgentCore:
 def tracker_key(tracker: NeighbourTracker) -> tuple[float, float, float]:
     """``(gate, timeout, response_time)`` of a tracker (see ``AgentCore.tracker_settings``)."""
     return (tracker.gate, tracker.timeout, tracker.response_time)
+
+
+def observe_frame(cores: list[AgentCore], positions, frame_id: str, age: float,
+                  received: float) -> None:
+    """A pose frame (see ``AgentCore.on_pose_frame``) for agents that share one tracker:
+    each checks it and reports what is wrong; it is tracked once, if any may use it."""
+    positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+    bad = int((~np.isfinite(positions).all(axis=1)).sum())
+    captures = [c.frame_capture(positions, frame_id, age, received, bad) for c in cores]
+    capture = next((c for c in captures if c is not None), None)
+    if capture is not None:
+        cores[0].tracker.observe_frame(capture, positions)
+
+
+def observe_keyed(cores: list[AgentCore], key: str, position, frame_id: str, age: float,
+                  received: float) -> None:
+    """One body's pose from its own topic (see ``AgentCore.on_neighbour_pose``) for agents
+    that share one tracker: each checks it; it is tracked once, and a jump is noted by
+    all."""
+    usable = [c for c in cores if c._usable(position, frame_id, received, key) is not None]
+    if not usable:
+        return
+    tracker = cores[0].tracker
+    if not tracker.observe_keyed(key, usable[0]._capture_time(age, received),
+                                 np.asarray(position, dtype=float)):
+        for c in cores:
+            c.jump_note = (f"{key} jumped by more than {tracker.gate:g} m: its track starts "
+                           f"over", received)
 
 
 def neighbour_masks(cores: list[AgentCore], own_positions: np.ndarray,

@@ -18,9 +18,7 @@ fed the same inputs (``test/test_hosting.py``).
 
 from __future__ import annotations
 
-import numpy as np
-
-from vtube_agent.agent_core import AgentCore, Step, step_cores
+from vtube_agent.agent_core import AgentCore, Step, observe_frame, observe_keyed, step_cores
 
 
 class AgentGroup:
@@ -46,39 +44,24 @@ class AgentGroup:
         for core in self.cores:
             tracker = shared.setdefault(core.tracker_settings(), core.tracker)
             core.tracker = tracker
-        #: (tracker, the cores that share it)
-        self.trackers = [(t, [c for c in self.cores if c.tracker is t])
-                         for t in {id(t): t for t in shared.values()}.values()]
+        #: The cores of each shared tracker.
+        self.sharing = [[c for c in self.cores if c.tracker is t] for t in shared.values()]
 
     def __len__(self) -> int:
         return len(self.cores)
 
     def on_pose_frame(self, positions, frame_id: str, age: float, received: float) -> None:
         """One anonymous frame of every agent's position ``(K, 2)`` [m] (see
-        ``AgentCore.on_pose_frame``), decoded once and tracked once per tracker."""
-        positions = np.asarray(positions, dtype=float).reshape(-1, 2)
-        bad = int((~np.isfinite(positions).all(axis=1)).sum())
-        for tracker, cores in self.trackers:
-            captures = [c.frame_capture(positions, frame_id, age, received, bad)
-                        for c in cores]
-            capture = next((c for c in captures if c is not None), None)
-            if capture is not None:
-                tracker.observe_frame(capture, positions)
+        ``AgentCore.on_pose_frame``), tracked once per tracker."""
+        for cores in self.sharing:
+            observe_frame(cores, positions, frame_id, age, received)
 
     def on_neighbour_pose(self, key: str, position, frame_id: str, age: float,
                           received: float) -> None:
         """One body's position from its own topic ``key`` (see
         ``AgentCore.on_neighbour_pose``), tracked once per tracker."""
-        for tracker, cores in self.trackers:
-            usable = [c for c in cores if c._usable(position, frame_id, received, key)
-                      is not None]
-            if not usable:
-                continue
-            capture = usable[0]._capture_time(age, received)
-            if not tracker.observe_keyed(key, capture, np.asarray(position, dtype=float)):
-                for c in cores:
-                    c.jump_note = (f"{key} jumped by more than {tracker.gate:g} m: its "
-                                   f"track starts over", received)
+        for cores in self.sharing:
+            observe_keyed(cores, key, position, frame_id, age, received)
 
     def reject(self, reason: str, now: float) -> None:
         """An input of the whole host could not be used: every agent reports it."""
