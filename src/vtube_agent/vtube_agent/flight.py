@@ -86,22 +86,10 @@ class Flight:
                 parking |= np.asarray(arrived, dtype=bool)
             parking[:rows] |= out.arrived
             if parking.any():
-                own = None if candidates is None else \
-                    self._own_slots(pos, parking, rows, candidates)
                 park, slot = self.parking.commands(pos, max_speeds, parking, rows,
-                                                   candidates, own)
+                                                   candidates)
                 velocity = np.where((slot >= 0)[:, None], park, velocity)
         return FlightCommands(velocity, out.quadrangle, out.arrived, slot)
-
-    def _own_slots(self, pos, parking, rows: int, candidates) -> np.ndarray:
-        """Each parking row's slot, assigned among itself and its own neighbours."""
-        pair_i, pair_j = candidates
-        starts = np.searchsorted(pair_i, np.arange(rows + 1))
-        slot = np.full(rows, -1, np.int64)
-        for a in np.flatnonzero(parking[:rows]):
-            view = np.concatenate([[a], pair_j[starts[a]:starts[a + 1]]])
-            slot[a] = self.parking.targets(pos[view], parking[view])[0]
-        return slot
 
 
 __all__ = ["FLY_ON", "LAND", "PARK", "Flight", "FlightCommands"]

@@ -38,6 +38,8 @@ from vtube_msgs_py.tube import Tube
 #: Gain of the spring towards the slot [1/s]: within ``v_m / PARK_GAIN`` of its slot an
 #: agent slows down, its distance shrinking as ``exp(-PARK_GAIN t)``.
 PARK_GAIN = 2.0
+
+
 def assign_slots(positions: np.ndarray, parking: np.ndarray, slots: np.ndarray,
                  t: np.ndarray) -> np.ndarray:
     """The slot of each parking agent: index into ``slots`` (fill order), -1 for the others.
@@ -145,7 +147,7 @@ class Parking:
                             self.slots, self.t)
 
     def commands(self, positions, max_speeds, parking, rows: int | None = None,
-                 candidates=None, slot=None):
+                 candidates=None):
         """Parking commands of rows ``0..rows-1`` ``(rows, 2)`` [m/s] (zero for rows that are
         not parking), and each row's slot index (-1: none).
 
@@ -154,14 +156,14 @@ class Parking:
             max_speeds: ``(rows,)`` or a scalar [m/s].
             parking: ``(M,)`` bool, the agents that park (see :func:`assign_slots`).
             rows: How many leading rows to command (default all).
-            candidates: Each row's own neighbours (see ``Law.commands``); default all.
-            slot: ``(rows,)`` the rows' slots, if the caller assigned them (each from its
-                own view); default from ``positions``.
+            candidates: Each row's own neighbours (see ``Law.commands``), among whom it
+                also takes its slot (a host's agents each from its own view); default all.
         """
         pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
         rows = pos.shape[0] if rows is None else rows
         vm = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speeds, float), (rows,)))
-        slot = self.targets(pos, parking)[:rows] if slot is None else slot
+        slot = self.targets(pos, parking)[:rows] if candidates is None else \
+            self._own_slots(pos, parking, rows, candidates)
         targets = np.zeros((rows, 3))
         has = slot >= 0
         targets[has, :2] = self.slots[slot[has]]
@@ -170,6 +172,16 @@ class Parking:
         pair_i, pair_j = pairs_within(pos, reach, np.ones(len(pos), bool), rows, candidates)
         return _park(pos, vm, targets, rows, pair_i, pair_j, self.walls, self.gains,
                      PARK_GAIN), slot
+
+    def _own_slots(self, pos, parking, rows: int, candidates) -> np.ndarray:
+        """Each parking row's slot, assigned among itself and its own candidates."""
+        pair_i, pair_j = candidates
+        starts = np.searchsorted(pair_i, np.arange(rows + 1))
+        slot = np.full(rows, -1, np.int64)
+        for a in np.flatnonzero(parking[:rows]):
+            view = np.concatenate([[a], pair_j[starts[a]:starts[a + 1]]])
+            slot[a] = self.targets(pos[view], parking[view])[0]
+        return slot
 
     def parked(self, positions, velocities, slot) -> np.ndarray:
         """Whether each agent is parked: within ``PARK_TOLERANCE r_s`` of its slot and
