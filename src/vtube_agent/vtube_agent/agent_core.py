@@ -119,11 +119,13 @@ class Step:
 @dataclass
 class _Plan:
     """An agent's step between its failsafes and its law: who, its own estimate now,
-    whether it is inside the airspace, the status so far and the Step's extra fields."""
+    whether it is inside the airspace, its speed limit [m/s], the status so far and the
+    Step's extra fields."""
 
     core: AgentCore
     own: OwnEstimate
     inside: bool
+    speed: float
     level: int
     message: str
     info: dict
@@ -447,7 +449,7 @@ class AgentCore:
             message = (f"{message}; slowed to {limit:.2f} m/s: control period p90 "
                        f"{self.typical_period * 1e3:.0f} ms, nominal "
                        f"{self.control_period * 1e3:.0f} ms (the host falls behind)")
-        return _Plan(self, own, inside, level, message, info)
+        return _Plan(self, own, inside, limit, level, message, info)
 
     def _end(self, result: Step, now: float) -> Step:
         """Last half: the notes that keep the status at WARN, and the command remembered."""
@@ -629,7 +631,7 @@ def _fly(plans: list[_Plan], now: float) -> list[Step]:
     uncertainty = np.concatenate([[p.own.uncertainty for p in plans], others.uncertainty])
     arrived = np.zeros(len(lead), bool)
     arrived[:rows] = [p.core.arrived for p in plans]
-    speeds = np.array([p.core.speed_limit() for p in plans])
+    speeds = np.array([p.speed for p in plans])
     pair_i, pair_j = np.nonzero(masks)
     pair_j = pair_j + rows
     if flight.law.neighbour_lists:
