@@ -126,7 +126,6 @@ class AgentNode(TickingNode):
         self.exit_error = None
         self.tube = None
         self.exit_msgs = [None, None]  # the last /vtube/exit and /vtube/exit_slots
-        self.warm = False
         self.every(1.0, self._publish_diagnostics)
         if not hosted:
             host(self, [self])
@@ -282,8 +281,6 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
     def warm(now: float) -> None:
         warm_up(first.params.law, first.core.law_settings.as_dict())
         freeze_heap()  # the compiled kernels too
-        for n in nodes:
-            n.warm = True
         node.every(1.0 / rate, control)
 
     node.once(0.0, warm)
