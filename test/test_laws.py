@@ -5,7 +5,7 @@ properties on random tubes."""
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
-from hypothesis import strategies as st
+from strategies import tubes_and_agents
 
 from vtube_agent.laws import available_laws, law_class, make_law, velocity_command
 from vtube_agent.laws.paper import PaperSettings, check_panel_directions
@@ -169,40 +169,6 @@ def test_panel_law_direction_check():
 
 
 # ---------------------------------------------------------------- properties (hypothesis)
-
-@st.composite
-def tubes_and_agents(draw):
-    n = draw(st.integers(1, 4))
-    x, y, heading = 0.0, 0.0, 0.0
-    centres = [(x, y, heading)]
-    for _ in range(n):
-        step = draw(st.floats(4.0, 10.0))
-        turn = draw(st.floats(-0.5, 0.5))
-        x, y = x + step * np.cos(heading + turn / 2), y + step * np.sin(heading + turn / 2)
-        heading += turn
-        centres.append((x, y, heading))
-    widths = [draw(st.floats(1.5, 3.5)) for _ in centres]
-    left = [(cx - w * np.sin(h), cy + w * np.cos(h)) for (cx, cy, h), w in zip(centres, widths,
-                                                                                 strict=True)]
-    right = [(cx + w * np.sin(h), cy - w * np.cos(h)) for (cx, cy, h), w in zip(centres, widths,
-                                                                                  strict=True)]
-    try:
-        tube = Tube(left, right)
-        tube.check_clearance(0.3, 0.6)
-    except TubeError:
-        assume(False)
-    m = draw(st.integers(1, 12))
-    seeds = draw(st.lists(st.tuples(st.floats(0, 1), st.floats(0.15, 0.85)), min_size=m,
-                          max_size=m))
-    q = draw(st.integers(1, tube.n_quads))
-    quad = tube.quadrangle(q)
-    pts = [quad[0] + a * (quad[3] - quad[0]) + b * ((quad[1] + a * (quad[2] - quad[1]))
-                                                     - (quad[0] + a * (quad[3] - quad[0])))
-           for a, b in seeds]
-    pts = np.array(pts)
-    speeds = np.array(draw(st.lists(st.floats(0.2, 3.0), min_size=m, max_size=m)))
-    return tube, pts, speeds
-
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(tubes_and_agents())

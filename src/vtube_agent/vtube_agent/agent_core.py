@@ -243,7 +243,8 @@ class AgentCore:
             self.exit_missing = str(exc)
         self.law, self.flight, self.tube_refusal = law, flight, None
         self.frame_id = tube.frame_id
-        self.guard = Guard(boundary_segments(tube, exit_area), self.safety_radius)
+        self.guard = Guard(boundary_segments(tube, exit_area), self.safety_radius,
+                           split=law.guard_split())
         if key is not None:
             if len(_SHARED) >= SHARED_LIMIT:
                 _SHARED.clear()

@@ -38,8 +38,10 @@ PROJECTION_ROUNDS = 20
 
 
 @njit(cache=True)
-def _guard(u, lead, now, pair_i, pair_j, rows, legs, inside, uncert, r_s, horizon, gain):
-    """Rows' commands ``u`` guarded over their pairs (sorted by i) and the legs; ``horizon``
+def _guard(u, lead, now, pair_i, pair_j, share, rows, legs, inside, uncert, r_s, horizon,
+           gain):
+    """Rows' commands ``u`` guarded over their pairs (sorted by i; ``share`` of each pair's
+    gap its row may close, 1/2 in the reciprocal form) and the legs; ``horizon``
     ``(rows,)``. A constraint whose limit is at least the row's speed cannot bind (the
     projections onto sets that hold zero never lengthen the command) and is left out."""
     out = u.copy()
@@ -64,7 +66,8 @@ def _guard(u, lead, now, pair_i, pair_j, rows, legs, inside, uncert, r_s, horizo
             dist = np.sqrt(dx * dx + dy * dy)
             cur = np.hypot(now[j, 0] - now[a, 0], now[j, 1] - now[a, 1])
             gap = min(dist, cur) - 2.0 * r_s - uncert[a] - uncert[j]
-            lim = gain * max(gap, 0.0) / (2.0 * horizon[a])
+            # horizon / share: 2 H exactly where share is 1/2.
+            lim = gain * max(gap, 0.0) / (horizon[a] / share[p])
             if lim >= speed:
                 continue
             dist = max(dist, 1e-9)
@@ -112,6 +115,47 @@ def _guard(u, lead, now, pair_i, pair_j, rows, legs, inside, uncert, r_s, horizo
     return out
 
 
+class Split:
+    """Shares of a pair's gap by who is behind (vtube's law; the paper's guard splits in
+    halves): the agent behind, the one the gap holds back, may close more of it.
+
+    Both agents of a pair compute, each from its own estimates, ``c`` = the other's
+    :meth:`~vtube_msgs_py.tube.Tube.progress` minus its own [m] and take
+    ``f(c - tau)`` with ``f(x) = 1/2 + (1/2 - ahead_share) clip(x / scale, -1, 1)`` and
+    ``tau = L (e_i + e_j)``: ``L`` a Lipschitz constant of the progress, ``e`` the
+    uncertainties of the two positions. ``f`` is non-decreasing and ``f(x) + f(-x) = 1``;
+    when every estimate is within its uncertainty of the truth, the two views' ``c`` sum to
+    at most ``tau_i + tau_j``, so ``f(c_i - tau_i) + f(c_j - tau_j) <= 1``: together the
+    pair still closes at most its whole gap over ``H``. This holds only if **both** agents
+    split this way: a swarm flies one guard split.
+
+    Args:
+        tube: The tube (whose progress both agents compute alike).
+        ahead_share: The least share, the one of an agent clearly ahead (``<= 1/2``).
+        scale: Progress difference at which the full asymmetry applies [m].
+        margin: How far outside the legs positions may be (for ``L``) [m].
+    """
+
+    def __init__(self, tube, ahead_share: float, scale: float, margin: float):
+        if not 0.0 < ahead_share <= 0.5:
+            raise ValueError(f"guard split: ahead_share must be in (0, 0.5], got "
+                             f"{ahead_share!r}")
+        if not scale > 0.0:
+            raise ValueError(f"guard split: scale must be > 0, got {scale!r}")
+        self.tube = tube
+        self.ahead_share = float(ahead_share)
+        self.scale = float(scale)
+        self.lipschitz = tube.progress_lipschitz(margin)
+
+    def shares(self, now: np.ndarray, uncertainty: np.ndarray, pair_i: np.ndarray,
+               pair_j: np.ndarray) -> np.ndarray:
+        """The share of each pair's gap that its first agent may close, ``(P,)``."""
+        progress = self.tube.progress(now)
+        c = progress[pair_j] - progress[pair_i] \
+            - self.lipschitz * (uncertainty[pair_i] + uncertainty[pair_j])
+        return 0.5 + (0.5 - self.ahead_share) * np.clip(c / self.scale, -1.0, 1.0)
+
+
 class Guard:
     """The guard for one tube and safety radius.
 
@@ -119,12 +163,17 @@ class Guard:
         legs: Tube leg segments ``(2N, 2, 2)`` [m] (``Tube.leg_segments``).
         safety_radius: ``r_s`` [m].
         gain: gamma (default :data:`GAIN`).
+        split: How a pair's gap is shared (default: in halves, the reciprocal form).
     """
 
-    def __init__(self, legs: np.ndarray, safety_radius: float, gain: float = GAIN):
+    def __init__(self, legs: np.ndarray, safety_radius: float, gain: float = GAIN,
+                 split: Split | None = None):
         self.legs = np.ascontiguousarray(legs, dtype=float)
         self.safety_radius = float(safety_radius)
         self.gain = float(gain)
+        self.split = split
+        #: The least share of a gap a row may close.
+        self.least_share = 0.5 if split is None else split.ahead_share
 
     def apply(self, commands, lead, now=None, horizon=1e-3, inside=None,
               uncertainty=None, active=None, candidates=None) -> np.ndarray:
@@ -161,11 +210,14 @@ class Guard:
         if candidates is None:
             speed = float(np.sqrt((u * u).sum(axis=1)).max()) if rows else 0.0
             reach = (2.0 * self.safety_radius + 2.0 * float(uncert.max(initial=0.0))
-                     + 2.0 * float(horizons.max(initial=0.0)) * speed / self.gain + 1e-9)
+                     + float(horizons.max(initial=0.0)) * speed
+                     / (self.gain * self.least_share) + 1e-9)
             pair_i, pair_j = neighbour_pairs(lead, reach, active, rows)
         else:
             pair_i, pair_j = (np.ascontiguousarray(c, np.int64) for c in candidates)
             keep = active[pair_i] & active[pair_j]
             pair_i, pair_j = pair_i[keep], pair_j[keep]
-        return _guard(u, lead, now, pair_i, pair_j, rows, self.legs, inside & active[:rows],
-                      uncert, self.safety_radius, horizons, self.gain)
+        share = np.full(len(pair_i), 0.5) if self.split is None else \
+            self.split.shares(now, uncert, pair_i, pair_j)
+        return _guard(u, lead, now, pair_i, pair_j, share, rows, self.legs,
+                      inside & active[:rows], uncert, self.safety_radius, horizons, self.gain)

@@ -439,6 +439,53 @@ class Tube:
         t = self.forward_normals[-1]
         return np.array([t[0], t[1], float(t @ self.left[-1])])
 
+    @cached_property
+    def centreline_lengths(self) -> np.ndarray:
+        """``(N,)`` distance between the midpoints of the sections of each quadrangle [m]."""
+        mid = 0.5 * (self.left + self.right)
+        return np.linalg.norm(np.diff(mid, axis=0), axis=1)
+
+    def progress(self, points) -> np.ndarray:
+        """How far along the tube each point ``(M, 2)`` is [m], continuous everywhere in
+        and near the tube: in ``Q_q`` (the first section ``q`` that the point is behind),
+        the centreline length up to section ``q - 1`` plus ``Q_q``'s times
+        ``d_0 / (d_0 + d_1)``, its distances ``d_0`` past section ``q - 1`` and ``d_1``
+        before section ``q``; behind the start section, the (negative) distance past it;
+        past the finishing line, the whole length plus the distance past it."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        t = self.forward_normals
+        past = pts @ t.T - (t * self.left).sum(axis=1)  # (M, N+1): d_k = t_k . (p - p_fl,k)
+        n = self.n_quads
+        behind = past[:, 1:] < 0.0
+        q = np.where(behind.any(axis=1), behind.argmax(axis=1) + 1, n + 1)  # 1..N, N+1 past
+        cum = np.concatenate([[0.0], np.cumsum(self.centreline_lengths)])
+        rows = np.arange(len(pts))
+        qq = np.minimum(q, n)
+        d0, d1 = past[rows, qq - 1], -past[rows, qq]
+        inside = cum[qq - 1] + self.centreline_lengths[qq - 1] * d0 / np.maximum(
+            d0 + d1, 1e-12)
+        out = np.where(q > n, cum[-1] + past[:, n], inside)
+        return np.where(past[:, 0] < 0.0, past[:, 0], out)
+
+    def progress_lipschitz(self, margin: float) -> float:
+        """A Lipschitz constant of :meth:`progress` [m/m] over the tube widened by
+        ``margin`` [m] at every section: in ``Q_q`` its gradient is at most
+        ``length_q / (d_0 + d_1)``, and ``d_0 + d_1`` is affine, smallest at a vertex of
+        the widened quadrangle; 1 behind the start and past the finish."""
+        across = (self.right - self.left) / self.section_widths[:, None]
+        left, right = self.left - margin * across, self.right + margin * across
+        t = self.forward_normals
+        worst = 1.0
+        for q in range(1, self.n_quads + 1):
+            corners = np.array([left[q - 1], right[q - 1], left[q], right[q]])
+            total = (corners @ t[q - 1] - t[q - 1] @ self.left[q - 1]) \
+                - (corners @ t[q] - t[q] @ self.left[q])
+            if total.min() <= 0.0:
+                raise TubeError(f"quadrangle {q}: sections {q - 1} and {q} cross within "
+                                f"{margin:g} m of the tube")
+            worst = max(worst, self.centreline_lengths[q - 1] / total.min())
+        return float(worst)
+
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Whether each point ``(M, 2)`` lies in the closed tube."""
         return self.locate_with_violation(points)[1] <= 0.0

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from vtube_agent.laws import law_class
 from vtube_msgs_py.scenario import ScenarioError, load_scenario
 
 #: The loops of the campaign, by name: ``sim`` keys over the scenario's own.
@@ -47,6 +48,8 @@ MISMATCH_RESPONSE = (0.1, 0.2, 0.3, 0.5, 0.8)
 #: Truths of a model the agents do not have: second-order vehicles (a damped velocity loop)
 #: with the response time agents are told, at these damping ratios.
 MISMATCH_SECOND_ORDER = (1.0, 0.7, 0.4)
+#: The law whose ideal runs every law's completion is also compared with.
+PAPER_LAW = "modified"
 #: Targets of the campaign (issue 7): no sample inside, every agent passes, and at most
 #: this much slower than the ideal run.
 COMPLETION_TARGET = 1.3
@@ -58,17 +61,19 @@ def _told(loop: dict) -> dict:
             "response_time": loop.get("response_time", 0.0)}
 
 
-def run_cell(path: str, name: str, loop: dict, told: dict, out: str) -> dict:
-    """One batch run; its figures, judged from its bag."""
+def run_cell(path: str, name: str, loop: dict, told: dict, law: str | None, out: str) -> dict:
+    """One batch run (with ``law``, or the scenario's); its figures, judged from its bag."""
     from vtube_sim.batch import simulate
 
     scenario = load_scenario(path)
     scenario = replace(scenario, agent=replace(scenario.agent, **told))
     begin = time.perf_counter()
-    s = simulate(scenario, Path(out), progress=False, loop=replace(scenario.sim, **loop))
+    s = simulate(scenario, Path(out), progress=False, loop=replace(scenario.sim, **loop),
+                 law=law)
     r_s = scenario.safety_radius
     return {
-        "scenario": Path(path).stem, "loop": name, "sim": loop, "told": told,
+        "scenario": Path(path).stem, "law": law or scenario.law, "loop": name, "sim": loop,
+        "told": told,
         "agents": s["agents"], "passed": s["passed"], "completion_time": s["completion_time"],
         "min_pair_ratio": s["min_pair_distance"] / (2 * r_s),
         "min_boundary_ratio": s["min_boundary_distance"] / r_s,
@@ -95,14 +100,18 @@ def scenario_files(folder: Path) -> list[Path]:
     return out
 
 
-def campaign_jobs(paths, loops, hosting: dict | None = None) -> list[tuple]:
-    """The cells; ``hosting`` (e.g. ``{"agents_per_process": 5}``) joins every real loop."""
+def campaign_jobs(paths, loops, hosting: dict | None = None,
+                  laws: list | None = None) -> list[tuple]:
+    """The cells, for each law of ``laws`` (None: each scenario's own); ``hosting`` (e.g.
+    ``{"agents_per_process": 5}``) joins every real loop."""
     hosting = hosting or {}
     return [(str(p), name, {**LOOPS[name], **(hosting if LOOPS[name] else {})},
-             _told(LOOPS[name])) for p in paths for name in loops]
+             _told(LOOPS[name]), law) for law in (laws or [None]) for p in paths
+            for name in loops]
 
 
-def mismatch_jobs(path: Path, hosting: dict | None = None) -> list[tuple]:
+def mismatch_jobs(path: Path, hosting: dict | None = None,
+                  law: str | None = None) -> list[tuple]:
     """Told 20 ms and 0.1 s (a first-order lag); the truth worse in one bound at a time,
     or second order with the told response time; stamps blind."""
     base = {"control_rate": 50.0, "mocap_rate": 120.0, **(hosting or {})}
@@ -110,16 +119,16 @@ def mismatch_jobs(path: Path, hosting: dict | None = None) -> list[tuple]:
     for latency in MISMATCH_LATENCY:
         loop = {**base, "latency": latency, "stamp_delay": latency,
                 "response_time": TOLD["response_time"]}
-        jobs.append((str(path), f"latency {latency * 1e3:g} ms", loop, TOLD))
+        jobs.append((str(path), f"latency {latency * 1e3:g} ms", loop, TOLD, law))
     for response in MISMATCH_RESPONSE:
         loop = {**base, "latency": TOLD["latency_bound"],
                 "stamp_delay": TOLD["latency_bound"], "response_time": response}
-        jobs.append((str(path), f"response {response:g} s", loop, TOLD))
+        jobs.append((str(path), f"response {response:g} s", loop, TOLD, law))
     for damping in MISMATCH_SECOND_ORDER:
         loop = {**base, "latency": TOLD["latency_bound"], "stamp_delay": TOLD["latency_bound"],
                 "response_time": TOLD["response_time"], "vehicle": "second_order",
                 "damping": damping}
-        jobs.append((str(path), f"2nd order zeta {damping:g}", loop, TOLD))
+        jobs.append((str(path), f"2nd order zeta {damping:g}", loop, TOLD, law))
     return jobs
 
 
@@ -133,12 +142,15 @@ def run_all(jobs: list[tuple], workers: int, tmp: Path) -> list[dict]:
 
 
 def add_ratios(rows: list[dict]) -> None:
-    """Each row's completion over its scenario's ideal run."""
-    ideal = {r["scenario"]: r["completion_time"] for r in rows if r["loop"] == "ideal"}
+    """Each row's completion over its scenario's ideal run with the same law
+    (``completion_ratio``) and with the paper's law (``paper_ratio``, where it flew)."""
+    ideal = {(r["scenario"], r["law"]): r["completion_time"] for r in rows
+             if r["loop"] == "ideal"}
     for r in rows:
-        base = ideal.get(r["scenario"])
-        r["completion_ratio"] = (r["completion_time"] / base
-                                 if base and r["completion_time"] is not None else None)
+        for key, law in (("completion_ratio", r["law"]), ("paper_ratio", PAPER_LAW)):
+            base = ideal.get((r["scenario"], law))
+            r[key] = (r["completion_time"] / base
+                      if base and r["completion_time"] is not None else None)
 
 
 def _f(x, digits=3):
@@ -148,12 +160,12 @@ def _f(x, digits=3):
 def print_table(rows: list[dict]) -> None:
     """In the tube (pair, boundary, completion) and over the whole flight (pair, walls,
     violations, time to rest, parked)."""
-    print(f"{'scenario':11} {'loop':44} {'pair/2r_s':>9} {'bnd/r_s':>8} {'done [s]':>9} "
+    print(f"{'scenario':11} {'law':8} {'loop':44} {'pair/2r_s':>9} {'bnd/r_s':>8} {'done [s]':>9} "
           f"{'x ideal':>8} {'viol p/b':>9} {'passed':>7} | {'flight pair':>11} "
           f"{'walls':>6} {'viol p/b':>9} {'rest [s]':>8} {'parked':>6}")
     for r in rows:
         parked = "-" if r["parked"] is None else str(r["parked"])
-        print(f"{r['scenario']:11} {r['loop']:44} {_f(r['min_pair_ratio']):>9} "
+        print(f"{r['scenario']:11} {r['law']:8} {r['loop']:44} {_f(r['min_pair_ratio']):>9} "
               f"{_f(r['min_boundary_ratio']):>8} {_f(r['completion_time'], 2):>9} "
               f"{_f(r.get('completion_ratio'), 2):>8} "
               f"{r['pair_violation_samples']:>4}/{r['boundary_violation_samples']:<4} "
@@ -194,11 +206,37 @@ def verdict(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def compare(rows: list[dict]) -> str:
+    """Each other law against the paper's, cell by cell: where it is slower, and its
+    completion over the paper law's ideal run."""
+    paper = {(r["scenario"], r["loop"]): r for r in rows if r["law"] == PAPER_LAW}
+    lines = []
+    for law in dict.fromkeys(r["law"] for r in rows if r["law"] != PAPER_LAW):
+        mine = [r for r in rows if r["law"] == law and (r["scenario"], r["loop"]) in paper]
+        if not mine:
+            continue
+        slower = [r for r in mine if r["completion_time"] is None
+                  or (paper[r["scenario"], r["loop"]]["completion_time"] or np.inf)
+                  < r["completion_time"]]
+        worst = max((r for r in mine if r["paper_ratio"] is not None),
+                    key=lambda r: r["paper_ratio"], default=None)
+        lines.append(f"{law} against {PAPER_LAW}: slower in {len(slower)} of {len(mine)} "
+                     f"cells" + "".join(
+                         f"\n  {r['scenario']}, {r['loop']}: {_f(r['completion_time'], 2)} s "
+                         f"against {_f(paper[r['scenario'], r['loop']]['completion_time'], 2)}"
+                         f" s" for r in slower))
+        if worst is not None:
+            lines.append(f"  slowest against {PAPER_LAW}'s ideal run: "
+                         f"{worst['paper_ratio']:.2f} x ({worst['scenario']}, {worst['loop']})")
+    return "\n".join(lines)
+
+
 def plot(path: Path, rows: list[dict], mismatch: list[dict]) -> None:
     from matplotlib.figure import Figure
 
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
-    loops = list(dict.fromkeys(r["loop"] for r in rows))
+    several = len({r["law"] for r in rows}) > 1
+    loops = list(dict.fromkeys((r["law"], r["loop"]) for r in rows))
     fig = Figure(figsize=(12, 8.5 if mismatch else 5.5))
     grid = fig.add_gridspec(2 if mismatch else 1, 2)
     width = 0.8 / len(loops)
@@ -206,9 +244,10 @@ def plot(path: Path, rows: list[dict], mismatch: list[dict]) -> None:
                                         ("min_boundary_ratio", "min boundary / r_s"))):
         ax = fig.add_subplot(grid[0, col])
         for k, loop in enumerate(loops):
-            vals = [next((r[key] for r in rows if r["scenario"] == s and r["loop"] == loop),
-                         np.nan) for s in scenarios]
-            ax.bar(np.arange(len(scenarios)) + k * width, vals, width, label=loop)
+            vals = [next((r[key] for r in rows if r["scenario"] == s
+                          and (r["law"], r["loop"]) == loop), np.nan) for s in scenarios]
+            ax.bar(np.arange(len(scenarios)) + k * width, vals, width,
+                   label=f"{loop[0]}: {loop[1]}" if several else loop[1])
         ax.axhline(1.0, color="tab:red", ls="--", lw=1)
         ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios, rotation=20)
         ax.set_ylabel(label)
@@ -249,6 +288,9 @@ def main(argv=None) -> int:
                         help="folder of the scenarios (default config)")
     parser.add_argument("--scenarios", nargs="+", help="scenario names or paths (default: "
                         "every scenario of --config)")
+    parser.add_argument("--laws", nargs="+", metavar="LAW",
+                        help="fly every cell with each of these laws, side by side "
+                             f"(default: each scenario's own; e.g. {PAPER_LAW} vtube)")
     parser.add_argument("--loops", nargs="+", choices=list(LOOPS), default=list(LOOPS),
                         help="loops to fly (default: all)")
     parser.add_argument("--mismatch", nargs="+", default=["paper_sim", "crowd"],
@@ -269,6 +311,8 @@ def main(argv=None) -> int:
             for m in args.mismatch]
         for path in mismatch_paths:
             load_scenario(path)
+        for law in args.laws or []:
+            law_class(law)
         if args.jobs < 1:
             raise ValueError(f"--jobs: must be >= 1, got {args.jobs}")
         if args.agents_per_process < 1:
@@ -280,8 +324,9 @@ def main(argv=None) -> int:
     begin = time.perf_counter()
     hosting = {"agents_per_process": args.agents_per_process} \
         if args.agents_per_process > 1 else {}
-    jobs = campaign_jobs(paths, args.loops, hosting)
-    extra = [job for path in mismatch_paths for job in mismatch_jobs(path, hosting)]
+    jobs = campaign_jobs(paths, args.loops, hosting, args.laws)
+    extra = [job for law in (args.laws or [None]) for path in mismatch_paths
+             for job in mismatch_jobs(path, hosting, law)]
     print(f"vtube-campaign: {len(jobs)} cells and {len(extra)} mismatch runs on "
           f"{args.jobs} worker(s) ...", file=sys.stderr)
     with tempfile.TemporaryDirectory() as tmp:
@@ -289,14 +334,18 @@ def main(argv=None) -> int:
     rows, mismatch = results[:len(jobs)], results[len(jobs):]
     add_ratios(rows)
     print_table(rows)
-    print()
-    print(verdict(rows))
+    for law in dict.fromkeys(r["law"] for r in rows):
+        print(f"\n{law}:" if args.laws else "")
+        print(verdict([r for r in rows if r["law"] == law]))
+    if args.laws and len(args.laws) > 1:
+        print("\n" + compare(rows))
     if mismatch:
         print("\nmismatch: agents told latency_bound 20 ms, response_time 0.1 s; stamps "
               "show none of the latency")
         for r in mismatch:
-            print(f"  {r['scenario']:10} {r['loop']:16} min pair {_f(r['min_pair_ratio'])} x "
-                  f"2 r_s, min boundary {_f(r['min_boundary_ratio'])} x r_s, violations "
+            print(f"  {r['scenario']:10} {r['law']:8} {r['loop']:16} min pair "
+                  f"{_f(r['min_pair_ratio'])} x 2 r_s, min boundary "
+                  f"{_f(r['min_boundary_ratio'])} x r_s, violations "
                   f"{r['pair_violation_samples']}/{r['boundary_violation_samples']}, passed "
                   f"{r['passed']}/{r['agents']}")
     args.out.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ every row is a neighbour of the others. No IDs: a row is only a position.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import ClassVar
@@ -78,6 +79,11 @@ class Law:
         """Theorem 2 (iii) and the revised radii (every law flies the same tubes)."""
         self.tube.check_clearance(self.safety_radius, self.avoidance_radius)
 
+    def guard_split(self):
+        """How the real loop's guard shares a pair's gap (a ``vtube_agent.guard.Split``), or
+        None: in halves, the reciprocal form."""
+        return None
+
     def commands(self, positions, max_speeds, rows: int | None = None, arrived=None,
                  velocities=None, dt: float | None = None,
                  keep_arrived: bool = False) -> Commands:
@@ -105,8 +111,9 @@ class Law:
 
 def _registry() -> dict:
     from vtube_agent.laws.paper import ModifiedLaw, PanelLaw
+    from vtube_agent.laws.vtube import VtubeLaw
 
-    laws = {law.name: law for law in (ModifiedLaw, PanelLaw)}
+    laws = {law.name: law for law in (ModifiedLaw, PanelLaw, VtubeLaw)}
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         laws.setdefault(ep.name, ep)
     return laws
@@ -152,12 +159,18 @@ def make_law(name: str, tube: Tube, safety_radius: float, avoidance_radius: floa
 
 def law_for(scenario, name: str | None = None) -> Law:
     """The law a scenario names (or ``name`` instead), built for its tube and radii. The
-    scenario's ``controller`` settings belong to its own law: another law gets them only if
-    it has the same settings (``modified`` and ``panel`` do), else its defaults."""
+    scenario's ``controller`` settings belong to its own law: another law gets those of
+    them it shares (``modified``, ``panel`` and ``vtube`` share the paper's gains; only
+    ``vtube`` has ``k_pass``) where one law's settings extend the other's, else its
+    defaults."""
     name = name or scenario.law
-    same = law_class(name).Settings is law_class(scenario.law).Settings
+    mine, theirs = law_class(name).Settings, law_class(scenario.law).Settings
+    shared = {}
+    if issubclass(mine, theirs) or issubclass(theirs, mine):
+        known = {f.name for f in dataclasses.fields(mine)}
+        shared = {k: v for k, v in scenario.controller.items() if k in known}
     return make_law(name, scenario.tube, scenario.safety_radius, scenario.avoidance_radius,
-                    scenario.controller if same else {})
+                    shared)
 
 
 def velocity_command(law: Law, position, max_speed: float, neighbour_positions) -> np.ndarray:

@@ -135,16 +135,16 @@ def trapezoid_index(pos, q, sections, inscribed):
 
 
 @njit(cache=True)
-def _commands(pos, vm, k, arrived, pair_i, pair_j, rows, geo, gains, panel_law):
-    """Commands of agents 0..rows-1; pairs are summed in the order given.
+def _commands(pos, vm, k, arrived, avoidance, rows, geo, gains, panel_law):
+    """Commands of agents 0..rows-1 from their avoidance terms ``avoidance`` ``(rows, 2)``
+    (the paper's: :func:`~vtube_agent.barrier.avoidance_sums`), added to in place.
 
     ``gains`` is ``(r_s, r_a, k1, k2, k3, eps_m, eps_s, eps_t)``.
     """
-    r_s, r_a, k1, k2, k3, eps_m, eps_s, eps_t = (gains[0], gains[1], gains[2], gains[3],
-                                                  gains[4], gains[5], gains[6], gains[7])
+    r_s, r_a, k1, k3, eps_s, eps_t = gains[0], gains[1], gains[2], gains[4], gains[6], gains[7]
     t, u, lat, margin, outer, panels = geo.t, geo.u, geo.lat, geo.margin, geo.outer, geo.panels
     t_last = geo.sections[-1, :2]
-    out = avoidance_sums(pos, pair_i, pair_j, rows, r_s, r_a, k2, eps_m, eps_s)
+    out = avoidance
     for a in range(rows):
         px, py, v_max = pos[a, 0], pos[a, 1], vm[a]
         if arrived[a]:
@@ -238,9 +238,15 @@ class _PaperLaw(Law):
             done = done | np.asarray(arrived, dtype=bool)
         active = np.ones(len(pos), bool) if keep_arrived else ~done
         pair_i, pair_j = pairs_within(pos, self.reach, active, rows, candidates)
-        out = _commands(pos, vm, k, done, pair_i, pair_j, rows, self.geometry, self.gains,
-                        self.panel)
+        out = _commands(pos, vm, k, done, self.avoidance(pos, k, pair_i, pair_j, rows), rows,
+                        self.geometry, self.gains, self.panel)
         return Commands(out, np.where(done, self.tube.n_quads + 1, q)[:rows], done[:rows])
+
+    def avoidance(self, pos, k, pair_i, pair_j, rows: int) -> np.ndarray:
+        """``sum_j b_ij (p_i - p_j)`` of rows ``0..rows-1`` over the pairs, ``(rows, 2)``
+        [m/s]; ``k`` is each position's trapezoid (for laws that add to it)."""
+        g = self.gains
+        return avoidance_sums(pos, pair_i, pair_j, rows, g[0], g[1], g[3], g[5], g[6])
 
 
 class ModifiedLaw(_PaperLaw):
