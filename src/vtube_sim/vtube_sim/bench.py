@@ -1,5 +1,6 @@
-"""``vtube-bench``: the paper's controller against CBF-QP and ORCA on the same scenarios, in
-one process, and the paper's controller at scale.
+"""``vtube-bench``: the paper's controller, vtube's own law, CBF-QP and ORCA on the same
+scenarios, in one process, in the ideal loop and (``--loops``) the harshest campaign loop;
+and the paper's controller at scale.
 
 Room: benchmark. Prints a table and writes ``OUT/bench.json`` and ``OUT/bench.png``.
 Every run goes through the batch simulator (same integrator, bag and report), so every
@@ -19,6 +20,7 @@ import sys
 import tempfile
 import time
 import tracemalloc
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,16 +33,26 @@ from vtube_msgs_py.tube import Tube
 from vtube_sim.batch import simulate
 
 SCENARIOS = ("paper_sim", "paper_lab", "zigzag", "neck", "sharp_turn")
-CONTROLLERS = ("modified", "cbf", "orca")
+CONTROLLERS = ("modified", "vtube", "cbf", "orca")
+#: The loops ``--loops`` may name: the scenario's own (ideal) and the campaign's harshest.
+BENCH_LOOPS = ("ideal", "harshest")
 
 SCALE_SIZES = (20, 100, 500, 2000)
 
 
-def run_one(scenario_path: Path, controller: str, out: Path, dt: float | None) -> dict:
-    """One batch run and its benchmark metrics."""
+def run_one(scenario_path: Path, controller: str, out: Path, dt: float | None,
+            loop: str = "ideal") -> dict:
+    """One batch run and its benchmark metrics, in the ``ideal`` loop (the scenario's) or
+    the ``harshest`` campaign loop (agents told its bounds)."""
+    from vtube_sim.campaign import HARSHEST, LOOPS, _told
+
     scenario = load_scenario(scenario_path)
+    sim = None
+    if loop == "harshest":
+        scenario = replace(scenario, agent=replace(scenario.agent, **_told(LOOPS[HARSHEST])))
+        sim = replace(scenario.sim, **LOOPS[HARSHEST])
     begin = time.perf_counter()
-    summary = simulate(scenario, out, dt=dt, law=controller, progress=False)
+    summary = simulate(scenario, out, dt=dt, law=controller, progress=False, loop=sim)
     wall = time.perf_counter() - begin
     traj = read_trajectories(out / "bag")
     starts = np.array([traj.positions[n][0] for n in scenario.names])
@@ -48,7 +60,8 @@ def run_one(scenario_path: Path, controller: str, out: Path, dt: float | None) -
                            else summary["pass_times"][n] for n in scenario.names])
     eff = passing_efficiency(scenario.tube, starts, scenario.max_speeds, pass_times)
     return {
-        "scenario": scenario_path.stem, "controller": controller, "agents": scenario.n_agents,
+        "scenario": scenario_path.stem, "controller": controller, "loop": loop,
+        "agents": scenario.n_agents,
         "dt": summary["dt"], "wall_time": wall,
         "compute_per_agent_step_median": summary["compute_time_per_agent_step_median"],
         "compute_per_agent_step_p95": summary["compute_time_per_agent_step_p95"],
@@ -109,15 +122,15 @@ def _fmt(x, unit="", scale=1.0, digits=3):
 
 
 def print_table(rows: list[dict]) -> None:
-    base = {r["scenario"]: r["compute_per_agent_step_median"] for r in rows
+    base = {(r["scenario"], r["loop"]): r["compute_per_agent_step_median"] for r in rows
             if r["controller"] == "modified"}
-    print(f"{'scenario':11} {'controller':9} {'us/agent-step':>14} {'p95':>7} {'x paper':>8} "
-          f"{'done [s]':>9} {'eff mean':>8} {'worst':>6} {'min pair':>9} {'min bnd':>8} "
-          f"{'viol p/b':>9} {'never':>5} {'infeas':>6}")
+    print(f"{'scenario':11} {'loop':8} {'controller':9} {'us/agent-step':>14} {'p95':>7} "
+          f"{'x paper':>8} {'done [s]':>9} {'eff mean':>8} {'worst':>6} {'min pair':>9} "
+          f"{'min bnd':>8} {'viol p/b':>9} {'never':>5} {'infeas':>6}")
     for r in rows:
-        ratio = r["compute_per_agent_step_median"] / base[r["scenario"]] \
-            if r["scenario"] in base else None
-        print(f"{r['scenario']:11} {r['controller']:9} "
+        key = (r["scenario"], r["loop"])
+        ratio = r["compute_per_agent_step_median"] / base[key] if key in base else None
+        print(f"{r['scenario']:11} {r['loop']:8} {r['controller']:9} "
               f"{_fmt(r['compute_per_agent_step_median'], '', 1e6):>14} "
               f"{_fmt(r['compute_per_agent_step_p95'], '', 1e6):>7} {_fmt(ratio):>8} "
               f"{_fmt(r['completion_time']):>9} {_fmt(r['efficiency_mean']):>8} "
@@ -131,18 +144,21 @@ def plot(path: Path, rows: list[dict]) -> None:
     from matplotlib.figure import Figure
 
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
-    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    several = len({r["loop"] for r in rows}) > 1
+    runs = list(dict.fromkeys((r["controller"], r["loop"]) for r in rows))
     fig = Figure(figsize=(10, 4))
     left, right = fig.subplots(1, 2)
-    width = 0.8 / len(controllers)
-    for k, c in enumerate(controllers):
+    width = 0.8 / len(runs)
+    for k, run in enumerate(runs):
         x = np.arange(len(scenarios)) + k * width
-        cost = [next((r["compute_per_agent_step_median"] * 1e6 for r in rows
-                      if r["scenario"] == s and r["controller"] == c), np.nan) for s in scenarios]
-        done = [next((r["completion_time"] or np.nan for r in rows
-                      if r["scenario"] == s and r["controller"] == c), np.nan) for s in scenarios]
-        left.bar(x, cost, width, label=c)
-        right.bar(x, done, width, label=c)
+        mine = {r["scenario"]: r for r in rows if (r["controller"], r["loop"]) == run}
+        cost = [mine[s]["compute_per_agent_step_median"] * 1e6 if s in mine else np.nan
+                for s in scenarios]
+        done = [(mine[s]["completion_time"] or np.nan) if s in mine else np.nan
+                for s in scenarios]
+        label = f"{run[0]}, {run[1]}" if several else run[0]
+        left.bar(x, cost, width, label=label)
+        right.bar(x, done, width, label=label)
     for ax, label in ((left, "controller time per agent-step [us]"),
                       (right, "completion time [s]")):
         ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios, rotation=20)
@@ -160,6 +176,9 @@ def main(argv=None) -> int:
                         help="scenario names under config/ or paths")
     parser.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
                         choices=available_laws())
+    parser.add_argument("--loops", nargs="+", default=["ideal"], choices=BENCH_LOOPS,
+                        help="ideal (the scenario's loop) and/or harshest (the campaign's "
+                             "harshest real loop; slow: every agent is an AgentCore)")
     parser.add_argument("--dt", type=float, help="integration step [s] (default: scenario)")
     parser.add_argument("--config", type=Path, default=Path("config"),
                         help="folder of the named scenarios")
@@ -172,10 +191,13 @@ def main(argv=None) -> int:
             load_scenario(path)  # bad input fails before the long runs
         with tempfile.TemporaryDirectory() as tmp:
             for path in paths:
-                for controller in args.controllers:
-                    print(f"vtube-bench: {path.stem} with {controller} ...", file=sys.stderr)
-                    rows.append(run_one(path, controller, Path(tmp) / f"{path.stem}_{controller}",
-                                        args.dt))
+                for loop in args.loops:
+                    for controller in args.controllers:
+                        print(f"vtube-bench: {path.stem}, {loop} loop, with {controller} ...",
+                              file=sys.stderr)
+                        rows.append(run_one(path, controller,
+                                            Path(tmp) / f"{path.stem}_{loop}_{controller}",
+                                            args.dt, loop))
     except (ScenarioError, ValueError) as exc:
         print(f"vtube-bench: error: {exc}", file=sys.stderr)
         return 2

@@ -41,6 +41,8 @@ LOOPS = {
         "control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.03, "response_time": 0.25,
         "noise_std": 0.005, "dropout": 0.1, "start_spread": 1.0},
 }
+#: The harshest loop of the campaign.
+HARSHEST = "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"
 #: What the agents are told in the mismatch study, and the truths it flies.
 TOLD = {"latency_bound": 0.02, "response_time": 0.1}
 MISMATCH_LATENCY = (0.02, 0.05, 0.08, 0.12, 0.2, 0.3)
