@@ -1,5 +1,7 @@
 """The CBF-QP and ORCA baselines, and the benchmark's metrics code."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -72,6 +74,17 @@ def test_baselines_pass_the_lab_scenario_safely(tmp_path, controller):
     assert s["min_boundary_distance"] > lab.safety_radius
     if controller == "cbf":
         assert s["infeasible_qp_steps"] == 0
+
+
+@pytest.mark.parametrize("controller", ["cbf", "orca"])
+def test_baselines_fly_the_real_loop(tmp_path, controller):
+    """Each agent an AgentCore (one agent at a time for laws without neighbour lists; ORCA
+    gets the tracker's velocity estimates and the control period as its step)."""
+    lab = load_scenario("config/paper_lab.yaml")
+    s = simulate(lab, tmp_path, law=controller, progress=False,
+                 loop=replace(lab.sim, control_rate=50.0, mocap_rate=120.0, latency=0.02))
+    assert s["all_passed"] and s["pair_violation_samples"] == 0
+    assert s["boundary_violation_samples"] == 0
 
 
 def test_passing_efficiency_by_hand():

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from vtube_agent.laws.paper import PaperSettings
+from vtube_agent.laws.vtube import VtubeSettings
 from vtube_agent.neighbours.pose_array import PoseArraySettings
 from vtube_agent.neighbours.pose_topics import PoseTopicsSettings
 from vtube_agent.node import AgentNodeParams
@@ -23,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 DOCS = [README, *sorted((ROOT / "docs").glob("*.md"))]
 TABLES = {cls.__name__: cls for cls in (
-    AgentNodeParams, AgentSettings, PaperSettings, CbfSettings, OrcaSettings,
+    AgentNodeParams, AgentSettings, PaperSettings, VtubeSettings, CbfSettings, OrcaSettings,
     PoseArraySettings, PoseTopicsSettings, LoopSettings, SimParams, TubeServerParams,
     RecorderParams, FoxgloveParams)}
 BLOCK = re.compile(r"<!-- table: (\w+) -->\n(.*?)<!-- end table -->\n", re.S)

@@ -5,6 +5,7 @@
   tube, and the fitted growth exponent;
 * microseconds per single-agent call (``velocity_command``) with 20 neighbours in range,
   and per ``AgentCore`` step and pose frame (what a node does each period);
+* vtube's own law against ``modified`` per call;
 * wall time of the batch simulator on the paper scenario (bag and report included).
 """
 
@@ -50,6 +51,18 @@ def main() -> None:
         print(f"  M = {m:5d} (wide tube):   {cost * 1e6:9.1f} us  ({cost / m * 1e6:.2f} us/agent)")
     slope = np.polyfit(np.log(sizes[1:]), np.log(costs[1:]), 1)[0]
     print(f"  fitted growth exponent over M = 100..5000: {slope:.2f} (M log M ~ 1.1)")
+    print("vtube's own law against modified, per call (the crowd's start: every agent has "
+          "neighbours ahead):")
+    crowd = load_scenario(ROOT / "config/crowd.yaml")
+    for scenario, label in ((paper, "paper start"), (crowd, "crowd start")):
+        cost = {}
+        for name in ("modified", "vtube"):
+            each = make_law(name, scenario.tube, scenario.safety_radius,
+                            scenario.avoidance_radius)
+            cost[name] = _per_call(lambda each=each, s=scenario: each.commands(s.positions,
+                                                                               s.max_speeds))
+        print(f"  M = {scenario.n_agents:4d} ({label}): modified {cost['modified'] * 1e6:.1f} "
+              f"us, vtube {cost['vtube'] * 1e6:.1f} us ({cost['vtube'] / cost['modified']:.2f} x)")
     tube, pos, vm = wide_swarm(21)
     centre = pos[10]
     near = pos[np.argsort(np.linalg.norm(pos - centre, axis=1))[1:21]]

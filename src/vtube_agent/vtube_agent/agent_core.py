@@ -641,10 +641,13 @@ def _fly(plans: list[_Plan], now: float) -> list[Step]:
         nominal, slots = planned.velocity, planned.slot
     else:  # a law with state or its own neighbour search: one agent at a time
         nominal, slots = np.zeros((rows, 2)), np.full(rows, -1, np.int64)
+        # Laws that use velocities (ORCA) get the estimates, and the period as their step.
+        velocities = np.vstack([np.array([p.own.velocity for p in plans]), others.velocity])
         for a in range(rows):
             view = np.concatenate([[a], pair_j[pair_i == a]])
             one = flight.commands(lead[view], speeds[a:a + 1], rows=1,
-                                  arrived=arrived[view])
+                                  arrived=arrived[view], velocities=velocities[view],
+                                  dt=plans[a].core.control_period)
             nominal[a], slots[a] = one.velocity[0], one.slot[0]
     velocity = nominal
     guarded = np.array([p.core.settings.guard for p in plans])
