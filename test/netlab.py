@@ -16,6 +16,12 @@ from pathlib import Path
 SUBNET = "10.77.0"
 #: Each host's shared memory lives in a directory of the real /dev/shm (a tmpfs).
 SHM_ROOT = Path("/dev/shm/vtube-netlab")
+#: The kernel's ARP table is one for every namespace, and its limits (``gc_thresh1..3``,
+#: 128 / 512 / 1024 by default) are the machine's: H hosts that all talk to each other need
+#: about H^2 entries, so past some 30 hosts the table overflows ("neighbor table
+#: overflow!") and sends fail with ENOBUFS (50 stand-in drones' lab carried nothing from
+#: the ground host). A lab raises them while it runs, and puts them back.
+NEIGH = Path("/proc/sys/net/ipv4/neigh/default")
 
 
 def _ip(*args, check=True):
@@ -38,8 +44,10 @@ class NetLab:
         self.hosts = {h: f"{self.tag}-{h}" for h in hosts}
         self.address = {h: f"{SUBNET}.{k + 1}" for k, h in enumerate(hosts)}
         self.procs: list[subprocess.Popen] = []
+        self._neigh: dict[str, str] = {}
         atexit.register(self.close)
         try:
+            self._raise_neighbour_limits(len(hosts))
             self._build(multicast)
         except subprocess.CalledProcessError as exc:
             self.close()
@@ -66,6 +74,15 @@ class NetLab:
             self.exec_ip(ns, "link", "set", "lo", "up")
             if multicast:
                 self.exec_ip(ns, "route", "add", "224.0.0.0/4", "dev", "eth0")
+
+    def _raise_neighbour_limits(self, hosts: int) -> None:
+        need = 4 * hosts * hosts
+        for k, name in enumerate(("gc_thresh1", "gc_thresh2", "gc_thresh3")):
+            path = NEIGH / name
+            value = path.read_text().strip()
+            if int(value) < need << k:
+                self._neigh[name] = value
+                path.write_text(str(need << k))
 
     @staticmethod
     def exec_ip(ns: str, *args):
@@ -113,6 +130,9 @@ class NetLab:
             _ip("netns", "del", ns, check=False)
             shutil.rmtree(SHM_ROOT / ns, ignore_errors=True)
         self.procs.clear()
+        for name, value in reversed(list(self._neigh.items())):  # thresh3 first: 3 >= 2 >= 1
+            (NEIGH / name).write_text(value)
+        self._neigh.clear()
 
 
 def leftovers() -> list[str]:

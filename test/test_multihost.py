@@ -13,7 +13,7 @@ import time
 
 import pytest
 from judge import judge_bag
-from netlab import NetLab, leftovers
+from netlab import NEIGH, NetLab, leftovers
 from rosbags.highlevel import AnyReader
 
 from vtube_bringup.environment import pick_domain_id
@@ -139,3 +139,47 @@ def test_the_lab_is_removed_even_when_a_command_fails():
         lab.close()
     listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
     assert not any(n in listed for n in names)
+
+
+#: Each host: listen on a UDP port, send one datagram to every other host, then count what
+#: arrives (sends that fail, ENOBUFS from a full ARP table, are counted too).
+_EVERYONE = """
+import socket, sys, time
+me, others = sys.argv[1], sys.argv[2:]
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind((me, 9999))
+s.settimeout(0.2)
+time.sleep(2.0)
+failed = 0
+for peer in others:
+    try:
+        s.sendto(b"x", (peer, 9999))
+    except OSError:
+        failed += 1
+heard, end = set(), time.monotonic() + 4.0
+while time.monotonic() < end:
+    try:
+        heard.add(s.recvfrom(16)[1][0])
+    except socket.timeout:
+        pass
+print(len(heard), failed)
+"""
+
+
+def test_a_lab_of_many_hosts_carries_every_pair():
+    """The kernel's ARP table is shared by every namespace; 40 hosts talking to each other
+    overflow its default limits (1024 entries), which the lab raises while it runs and puts
+    back when it closes."""
+    names = [f"h{k}" for k in range(40)]
+    before = [(NEIGH / f"gc_thresh{k}").read_text() for k in (1, 2, 3)]
+    lab = NetLab(names)
+    try:
+        assert int((NEIGH / "gc_thresh3").read_text()) >= 40 * 40
+        procs = [lab.run(h, [sys.executable, "-c", _EVERYONE, lab.address[h],
+                             *[lab.address[o] for o in names if o != h]], dict(os.environ),
+                         stdout=subprocess.PIPE, text=True) for h in names]
+        results = [p.communicate(timeout=60)[0].split() for p in procs]
+    finally:
+        lab.close()
+    assert [(int(heard), int(failed)) for heard, failed in results] == [(39, 0)] * 40
+    assert [(NEIGH / f"gc_thresh{k}").read_text() for k in (1, 2, 3)] == before

@@ -171,8 +171,10 @@ def measure(n: int, neighbours: str, rate: float, window: float, tmp: Path,
             if history[-1] >= floor:
                 break
             last = history[-3:]
-            plateau = len(last) == 3 and min(last) > 0.25 * floor and \
-                max(last) < 1.1 * min(last)
+            # (50 stand-ins saturate two cores: the mocap then reaches some 20 Hz, and the
+            # drones' receive rate wanders by a third from one 3 s window to the next.)
+            plateau = len(last) == 3 and min(last) > 0.05 * floor and \
+                max(last) < 1.5 * min(last)
             if plateau and time.monotonic() - start > 30 + n:
                 break
             if time.monotonic() - start > 120 + 6 * n:
