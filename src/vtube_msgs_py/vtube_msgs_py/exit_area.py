@@ -18,6 +18,7 @@ Positions are arrays ``(M, 2)`` in metres, in the tube's frame.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -61,28 +62,28 @@ class ExitArea:
     slots: np.ndarray
     finish: np.ndarray = field(repr=False)
 
-    @property
+    @cached_property
     def t(self) -> np.ndarray:
         """``t_c,N``: the forward unit normal of the finishing line."""
-        return rot90_ccw(_unit(self.finish[1] - self.finish[0]))
+        return _frozen(rot90_ccw(_unit(self.finish[1] - self.finish[0])))
 
     def depth(self, points) -> np.ndarray:
         """How far past the finishing line each point ``(M, 2)`` is, along ``t_c,N`` [m]."""
         return (np.atleast_2d(points) - self.finish[0]) @ self.t
 
-    @property
+    @cached_property
     def halfplanes(self) -> np.ndarray:
         """``(K, 3)``: inward unit normal and offset of each edge, ``n . p - c >= 0``
         inside; edge 0 is the finishing line."""
         a, b = self.polygon, np.roll(self.polygon, -1, axis=0)
         n = rot90_ccw((b - a) / np.linalg.norm(b - a, axis=1, keepdims=True))
-        return np.column_stack([n, (n * a).sum(axis=1)])
+        return _frozen(np.column_stack([n, (n * a).sum(axis=1)]))
 
-    @property
+    @cached_property
     def walls(self) -> np.ndarray:
         """Every edge but the finishing line, ``(K-1, 2, 2)`` [m]."""
         a, b = self.polygon, np.roll(self.polygon, -1, axis=0)
-        return np.stack([a, b], axis=1)[1:]
+        return _frozen(np.stack([a, b], axis=1)[1:])
 
     def inside_distance(self, points) -> np.ndarray:
         """Smallest distance of each point ``(M, 2)`` to an edge's line, the finishing line
@@ -93,6 +94,13 @@ class ExitArea:
     def contains(self, points, tol: float = 1e-9) -> np.ndarray:
         """Whether each point ``(M, 2)`` is in the closed polygon."""
         return self.inside_distance(points) >= -tol
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    """``array``, read-only: derived arrays are computed once and shared (an agent asks for
+    them at every step)."""
+    array.setflags(write=False)
+    return array
 
 
 def resolve_on_arrival(on_arrival: str, has_exit: bool) -> str:
