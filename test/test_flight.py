@@ -18,10 +18,11 @@ from vtube_msgs_py.exit_area import airspace_distance, grid_slots, make_exit_are
 from vtube_msgs_py.scenario import ScenarioError, load_scenario, scenario_from_dict
 from vtube_msgs_py.settings import AgentSettings
 from vtube_msgs_py.tube import Tube, TubeError
+from vtube_sim import campaign
 from vtube_sim.batch import simulate
 from vtube_sim.campaign import LOOPS, _told
 
-HARSHEST = LOOPS["50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"]
+HARSHEST = LOOPS[campaign.HARSHEST]
 R_S, R_A = 0.3, 0.6
 
 

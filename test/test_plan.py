@@ -17,6 +17,7 @@ from PIL import Image
 from vtube_analysis.occupancy import read_map, write_map
 from vtube_analysis.planner import PlanError, plan
 from vtube_msgs_py.scenario import load_scenario
+from vtube_sim import campaign
 from vtube_sim.batch import simulate
 from vtube_sim.campaign import LOOPS, _told
 
@@ -121,7 +122,7 @@ def _fly(scenario_file, tmp_path, loop=None):
 
 #: The campaign's harshest loop: 50 Hz, 30 ms, 0.25 s lag, 5 mm noise, 10 % dropout, 1 s
 #: start spread.
-HARSHEST = LOOPS["50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"]
+HARSHEST = LOOPS[campaign.HARSHEST]
 
 
 @pytest.mark.parametrize("loop", [None, HARSHEST], ids=["ideal", "harshest"])

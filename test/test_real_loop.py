@@ -8,11 +8,11 @@ from judge import judge_bag
 
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.batch import simulate
+from vtube_sim.campaign import HARSHEST as HARSH
 from vtube_sim.campaign import LOOPS
 
 LAB = load_scenario("config/paper_lab.yaml")
 PAPER = load_scenario("config/paper_sim.yaml")
-HARSH = "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"
 
 
 def _fly(scenario, loop, out):

@@ -20,11 +20,10 @@ from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.tube import Tube, segment_distance
 from vtube_sim.batch import simulate
 from vtube_sim.bench import wide_swarm
-from vtube_sim.campaign import LOOPS, _told, scenario_files
+from vtube_sim.campaign import HARSHEST, LOOPS, _told, scenario_files
 
 R_S, R_A = 0.35, 0.7
 WIDE = Tube([[0, 3.5], [30, 3.5]], [[0, -3.5], [30, -3.5]])
-HARSHEST = "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"
 
 
 def _avoidance(law, pos):

@@ -30,9 +30,8 @@ from vtube_analysis.planner import plan  # noqa: E402
 from vtube_analysis.report import write_report  # noqa: E402
 from vtube_msgs_py.scenario import scenario_from_dict  # noqa: E402
 from vtube_sim.batch import simulate  # noqa: E402
-from vtube_sim.campaign import LOOPS, _told  # noqa: E402
+from vtube_sim.campaign import HARSHEST, LOOPS, _told  # noqa: E402
 
-HARSHEST = "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"
 MAPS = {
     "rooms": (rooms, (1.5, 5.0), (18.0, 5.0), 6),
     "slalom": (slalom, (1.5, 6.0), (21.0, 3.0), 6),

@@ -28,9 +28,8 @@ import numpy as np
 from vtube_agent import guard as guard_module
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.batch import simulate
-from vtube_sim.campaign import LOOPS, _told
+from vtube_sim.campaign import HARSHEST, LOOPS, _told
 
-HARSHEST = "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -31,9 +31,8 @@ from vtube_agent.hosting import AgentGroup
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.settings import AgentSettings
 from vtube_sim.batch import simulate
-from vtube_sim.campaign import LOOPS, _told
+from vtube_sim.campaign import HARSHEST, LOOPS, _told
 
-HARSHEST = "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s"
 #: Agents per process for each live size (two processes' worth of agents per core).
 LIVE_HOSTING = {20: 5, 60: 15, 100: 25}
 
