@@ -440,10 +440,22 @@ class Tube:
         return np.array([t[0], t[1], float(t @ self.left[-1])])
 
     @cached_property
+    def section_lines(self) -> np.ndarray:
+        """``(N+1, 3)``: ``t_c,q`` and ``t_c,q . p_fl,q`` of each section q = 0..N; a point
+        is past section q iff ``t_c,q . p`` exceeds the offset."""
+        t = self.forward_normals
+        return np.column_stack([t, (t * self.left).sum(1)])
+
+    @cached_property
     def centreline_lengths(self) -> np.ndarray:
         """``(N,)`` distance between the midpoints of the sections of each quadrangle [m]."""
         mid = 0.5 * (self.left + self.right)
         return np.linalg.norm(np.diff(mid, axis=0), axis=1)
+
+    @cached_property
+    def centreline_cumulative(self) -> np.ndarray:
+        """``(N+1,)`` centreline length from the start section to each section [m]."""
+        return np.concatenate([[0.0], np.cumsum(self.centreline_lengths)])
 
     def progress(self, points) -> np.ndarray:
         """How far along the tube each point ``(M, 2)`` is [m], continuous everywhere in
@@ -453,12 +465,12 @@ class Tube:
         before section ``q``; behind the start section, the (negative) distance past it;
         past the finishing line, the whole length plus the distance past it."""
         pts = np.atleast_2d(np.asarray(points, dtype=float))
-        t = self.forward_normals
-        past = pts @ t.T - (t * self.left).sum(axis=1)  # (M, N+1): d_k = t_k . (p - p_fl,k)
+        lines = self.section_lines
+        past = pts @ lines[:, :2].T - lines[:, 2]  # (M, N+1): d_k = t_k . (p - p_fl,k)
         n = self.n_quads
         behind = past[:, 1:] < 0.0
         q = np.where(behind.any(axis=1), behind.argmax(axis=1) + 1, n + 1)  # 1..N, N+1 past
-        cum = np.concatenate([[0.0], np.cumsum(self.centreline_lengths)])
+        cum = self.centreline_cumulative
         rows = np.arange(len(pts))
         qq = np.minimum(q, n)
         d0, d1 = past[rows, qq - 1], -past[rows, qq]

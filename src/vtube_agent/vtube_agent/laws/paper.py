@@ -104,7 +104,6 @@ def geometry(tube: Tube, safety_radius: float, avoidance_radius: float,
     back = start - finish
     back_len = np.linalg.norm(back, axis=2, keepdims=True)
     ext = finish + back * (1.0 + panel_extension / np.maximum(back_len, MIN_DISTANCE))
-    sec_t = tube.forward_normals
     return Geometry(
         t=t, u=u,
         lat=np.column_stack(lateral(finish[:, 0], tube.left_legs)
@@ -116,7 +115,7 @@ def geometry(tube: Tube, safety_radius: float, avoidance_radius: float,
                        margin * avoidance_radius / safety_radius),
         panels=np.stack([ext, finish], axis=2),
         start=start,
-        sections=np.column_stack([sec_t, (sec_t * tube.left).sum(1)]),
+        sections=tube.section_lines,
         inscribed=tube.inscribed_start_offset(),
     )
 
