@@ -3,6 +3,7 @@ circling, every scenario flown safe (judged from the bag), and the guard split's
 on random tubes, each agent guarding from its own noisy view (hypothesis)."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -138,10 +139,10 @@ def _winding(traj, a, b):
     """How far the pair's relative position turns while both fly, over its range [rad]."""
     end = min(traj.times[a][-1], traj.times[b][-1])
     grid = np.arange(0.0, end, 0.01)
-    rel = [np.column_stack([np.interp(grid, traj.times[b], traj.positions[b][:, k])
-                            - np.interp(grid, traj.times[a], traj.positions[a][:, k])
-                            for k in range(2)])]
-    angle = np.unwrap(np.arctan2(rel[0][:, 1], rel[0][:, 0]))
+    rel = np.column_stack([np.interp(grid, traj.times[b], traj.positions[b][:, k])
+                           - np.interp(grid, traj.times[a], traj.positions[a][:, k])
+                           for k in range(2)])
+    angle = np.unwrap(np.arctan2(rel[:, 1], rel[:, 0]))
     return float(angle.max() - angle.min())
 
 
@@ -176,8 +177,7 @@ def test_four_crossing_into_a_junction_pass_without_circling(tmp_path):
     assert min_pair > 2 * R_S and min_boundary > R_S
 
 
-@pytest.mark.parametrize("path", scenario_files(pytest.importorskip("pathlib").Path("config")),
-                         ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", scenario_files(Path("config")), ids=lambda p: p.stem)
 def test_every_scenario_flown_with_vtube_is_safe_judged_from_the_bag(tmp_path, path):
     scenario = load_scenario(path)
     simulate(scenario, tmp_path / "run", law="vtube", progress=False)
