@@ -212,7 +212,7 @@ def test_neighbours_are_carried_to_now_with_their_velocity():
         t = k / 120
         c.on_pose_frame([[1.0, 0.0], [3.0, -1.0 + 2.0 * t]], "world", 0.03, received=t + 0.03)
     est = c.tracker.estimates(0.2)
-    theirs = c.neighbour_mask(c.own.estimate(0.2).position, est)
+    theirs = c.neighbour_mask(c.own.estimate(0.2).position, 0.2)
     assert theirs.tolist() == [False, True]  # the first track is the agent itself
     np.testing.assert_allclose(est.velocity[theirs], [[0.0, 2.0]], atol=1e-9)
     np.testing.assert_allclose(est.position[theirs], [[3.0, -1.0 + 2.0 * 0.2]], atol=1e-9)

@@ -24,11 +24,14 @@ def cores(n, speeds, exit_area):
     return out
 
 
+@pytest.mark.parametrize("instants", ["one", "own"])
 @pytest.mark.parametrize("exit_area", [None, EXIT], ids=["fly_on", "park"])
-def test_a_hosted_agent_gets_what_it_gets_alone(exit_area):
+def test_a_hosted_agent_gets_what_it_gets_alone(exit_area, instants):
     """Twelve agents in a 4 m wide tube, then past the finishing line, from noisy frames
     with dropout: the host's one call per period gives each agent the same command, to
-    the bit, as twelve agents each stepped alone from the same inputs."""
+    the bit, as twelve agents each stepped alone from the same inputs; at one instant (a
+    host's period), or each at its own (the batch simulator's agents between two
+    deliveries)."""
     rng = np.random.default_rng(3)
     n = 12
     pos = np.array([[0.5 + 0.7 * (k // 4), -1.2 + 0.8 * (k % 4)] for k in range(n)])
@@ -38,6 +41,7 @@ def test_a_hosted_agent_gets_what_it_gets_alone(exit_area):
     alone = [AgentGroup([c]) for c in cores(n, speeds, exit_area)]
     assert len({id(c.tracker) for c in hosted}) == 1  # one tracker for the host
     period, steps, guarded, parking = 0.02, 0, 0, 0
+    phase = rng.uniform(0.0, period, n) if instants == "own" else np.zeros(n)
     for k in range(600):
         t = k * period
         seen = rng.random(n) > 0.1
@@ -48,8 +52,8 @@ def test_a_hosted_agent_gets_what_it_gets_alone(exit_area):
         group.on_pose_frame(frame[seen], "world", 0.02, t)
         for single in alone:
             single.on_pose_frame(frame[seen], "world", 0.02, t)
-        together = group.step(t)
-        each = [single.step(t)[0] for single in alone]
+        together = group.step(t + phase) if instants == "own" else group.step(t)
+        each = [single.step(t + phase[a])[0] for a, single in enumerate(alone)]
         for a, b in zip(together, each, strict=True):
             assert np.array_equal(a.velocity, b.velocity), (k, a.message, b.message)
             assert (a.state, a.neighbours, a.level) == (b.state, b.neighbours, b.level)

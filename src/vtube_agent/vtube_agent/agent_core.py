@@ -470,10 +470,13 @@ class AgentCore:
         return self.max_speed * min(1.0, OVERLOAD_SLACK * self.control_period /
                                     self.typical_period)
 
-    def neighbour_mask(self, own_position: np.ndarray, others) -> np.ndarray:
-        """Which of the tracker's estimates ``others`` are this agent's neighbours now
-        (see :func:`neighbour_masks`)."""
-        return neighbour_masks([self], np.asarray(own_position, float)[None], others)[0]
+    def neighbour_mask(self, own_position: np.ndarray, now: float) -> np.ndarray:
+        """Which of the tracker's estimates at ``now`` (``tracker.estimates(now)``, its
+        fresh tracks) are this agent's neighbours (see :func:`neighbour_masks`)."""
+        views = self.tracker.views([now])
+        mask = neighbour_masks([self], np.asarray(own_position, float)[None], views.position,
+                               views.fresh)[0]
+        return mask[views.fresh[0]]
 
     def _finish(self, plan: _Plan, velocity: np.ndarray, nominal: np.ndarray,
                 slot: int) -> Step:
@@ -564,49 +567,52 @@ def observe_keyed(cores: list[AgentCore], key: str, position, frame_id: str, age
                            f"over", received)
 
 
-def neighbour_masks(cores: list[AgentCore], own_positions: np.ndarray,
-                    others) -> np.ndarray:
-    """``(len(cores), len(others))``: which of the shared tracker's estimates ``others``
-    are each agent's neighbours now. Not itself (its own key; among anonymous tracks, the
-    one nearest its own position ``own_positions[a]`` within ``r_s``); within
-    ``track_range``, or, where agents park, past the finishing line (whose slot is whose
-    depends on all of those); and not arrived where arrived agents leave the tube. The
-    cores share one flight."""
-    rows, n = len(cores), len(others)
+def neighbour_masks(cores: list[AgentCore], own_positions: np.ndarray, position: np.ndarray,
+                    fresh: np.ndarray) -> np.ndarray:
+    """``(len(cores), n)``: which of the shared tracker's ``n`` tracks are each agent's
+    neighbours now (``position`` ``(len(cores), n, 2)`` and ``fresh``: the tracks carried to
+    each agent's instant). Fresh; not itself (its own key; among anonymous tracks, the one
+    nearest its own position ``own_positions[a]`` within ``r_s``); within ``track_range``,
+    or, where agents park, past the finishing line (whose slot is whose depends on all of
+    those); and not arrived where arrived agents leave the tube. The cores share one
+    flight."""
+    rows, n = fresh.shape
     if n == 0:
         return np.zeros((rows, 0), bool)
-    d = np.hypot(others.position[None, :, 0] - own_positions[:, 0, None],
-                 others.position[None, :, 1] - own_positions[:, 1, None])
+    d = np.hypot(position[:, :, 0] - own_positions[:, 0, None],
+                 position[:, :, 1] - own_positions[:, 1, None])
     tracker = cores[0].tracker
-    anonymous = tracker.anonymous[others.rows]
-    mask = np.ones((rows, n), bool)
+    anonymous = tracker.anonymous
+    mask = fresh.copy()
     if not anonymous.all():
-        column = {tracker.keys[r]: c for c, r in enumerate(others.rows)
-                  if tracker.keys[r] is not None}
+        column = {key: c for c, key in enumerate(tracker.keys) if key is not None}
         for a, core in enumerate(cores):
             if core.own_key in column:
                 mask[a, column[core.own_key]] = False
     if anonymous.any():
-        masked = np.where(anonymous[None], d, np.inf)
+        masked = np.where(anonymous[None] & fresh, d, np.inf)
         nearest = np.argmin(masked, axis=1)
         mine = masked[np.arange(rows), nearest] < np.array([c.safety_radius for c in cores])
         mask[np.flatnonzero(mine), nearest[mine]] = False
     near = d <= np.array([c.track_range for c in cores])[:, None]
     first = cores[0]
+    flat = position.reshape(-1, 2)
     if first.flight.parks:  # arrived agents stay everyone's neighbours
-        near |= first.flight.parking.past_finish(others.position)[None]
+        near |= first.flight.parking.past_finish(flat).reshape(rows, n)
     else:
         eps_0 = getattr(first.law.settings, "eps_0", 0.0)
-        near &= (first.law.tube.locate(others.position, eps_0) <= first.law.tube.n_quads)[None]
+        near &= (first.law.tube.locate(flat, eps_0) <= first.law.tube.n_quads).reshape(rows, n)
     return mask & near
 
 
-def step_cores(cores: list[AgentCore], now: float) -> list[Step]:
-    """One control step of several agents at ``now`` [s]: each its failsafes, then one law
-    call and one guard call for all that fly with the same tube, law and tracker (their
-    rows: each agent's own estimate, then the tracks, each agent seeing only its own
-    neighbours), then each its Step. Every agent gets exactly what it gets stepped alone."""
-    results: list = [core._begin(now) for core in cores]
+def step_cores(cores: list[AgentCore], now) -> list[Step]:
+    """One control step of several agents at ``now`` [s] (one instant, or one per agent:
+    agents of a batch run stepped between two pose deliveries): each its failsafes, then
+    one law call and one guard call for all that fly with the same tube, law and tracker
+    (their rows: each agent's own estimate, then its neighbours, carried to its own
+    instant), then each its Step. Every agent gets exactly what it gets stepped alone."""
+    times = np.broadcast_to(np.asarray(now, dtype=float), (len(cores),))
+    results: list = [core._begin(float(t)) for core, t in zip(cores, times, strict=True)]
     batches: dict = {}
     for k, result in enumerate(results):
         if isinstance(result, _Plan):
@@ -614,27 +620,49 @@ def step_cores(cores: list[AgentCore], now: float) -> list[Step]:
             batches.setdefault((id(core.flight), id(core.guard), id(core.tracker)),
                                []).append(k)
     for ks in batches.values():
-        for k, step in zip(ks, _fly([results[k] for k in ks], now), strict=True):
+        for k, step in zip(ks, _fly([results[k] for k in ks], times[ks]), strict=True):
             results[k] = step
-    return [core._end(result, now) for core, result in zip(cores, results, strict=True)]
+    return [core._end(result, float(t))
+            for core, result, t in zip(cores, results, times, strict=True)]
 
 
-def _fly(plans: list[_Plan], now: float) -> list[Step]:
-    """The law and the guard for plans that share a flight, a guard and a tracker."""
+def _instants(times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct instants of ``times`` and each one's among them (``np.unique``, without
+    its sort where the times come in order: one instant for a host, a batch run's steps in
+    the order they were taken)."""
+    if len(times) < 2 or (times[1:] >= times[:-1]).all():
+        change = np.concatenate([[True], times[1:] != times[:-1]])
+        return times[change], np.cumsum(change) - 1
+    return np.unique(times, return_inverse=True)
+
+
+def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
+    """The law and the guard for plans that share a flight, a guard and a tracker, each at
+    its instant ``times[a]``: the agents' own rows, then the tracks they see (a track seen
+    at two instants is two rows)."""
     first = plans[0].core
     flight, guard = first.flight, first.guard
-    others = first.tracker.estimates(now)
-    rows = len(plans)
+    # The tracks at each distinct instant; each row's at its own.
+    instants, block = _instants(times)
+    views = first.tracker.views(instants)
+    rows, n = len(plans), views.fresh.shape[1]
     own_positions = np.array([p.own.position for p in plans])
-    masks = neighbour_masks([p.core for p in plans], own_positions, others)
-    lead = np.vstack([np.array([p.own.lead for p in plans]), others.lead])
-    current = np.vstack([own_positions, others.position])
-    uncertainty = np.concatenate([[p.own.uncertainty for p in plans], others.uncertainty])
+    masks = neighbour_masks([p.core for p in plans], own_positions, views.position[block],
+                            views.fresh[block])
+    pair_i, column = np.nonzero(masks)
+    # A track seen at one instant is one row whoever sees it; seen at two, two rows.
+    flat = block[pair_i] * n + column
+    used = np.zeros(len(instants) * n, bool)
+    used[flat] = True
+    seen = np.flatnonzero(used)
+    pair_j = rows - 1 + np.cumsum(used)[flat]
+    lead = np.vstack([np.array([p.own.lead for p in plans]), views.lead.reshape(-1, 2)[seen]])
+    current = np.vstack([own_positions, views.position.reshape(-1, 2)[seen]])
+    uncertainty = np.concatenate([[p.own.uncertainty for p in plans],
+                                  views.uncertainty.reshape(-1)[seen]])
     arrived = np.zeros(len(lead), bool)
     arrived[:rows] = [p.core.arrived for p in plans]
     speeds = np.array([p.speed for p in plans])
-    pair_i, pair_j = np.nonzero(masks)
-    pair_j = pair_j + rows
     if flight.law.neighbour_lists:
         planned = flight.commands(lead, speeds, rows=rows, arrived=arrived,
                                   candidates=(pair_i, pair_j))
@@ -642,7 +670,8 @@ def _fly(plans: list[_Plan], now: float) -> list[Step]:
     else:  # a law with state or its own neighbour search: one agent at a time
         nominal, slots = np.zeros((rows, 2)), np.full(rows, -1, np.int64)
         # Laws that use velocities (ORCA) get the estimates, and the period as their step.
-        velocities = np.vstack([np.array([p.own.velocity for p in plans]), others.velocity])
+        velocities = np.vstack([np.array([p.own.velocity for p in plans]),
+                                views.velocity[seen % n]])
         for a in range(rows):
             view = np.concatenate([[a], pair_j[pair_i == a]])
             one = flight.commands(lead[view], speeds[a:a + 1], rows=1,

@@ -255,6 +255,25 @@ class NeighbourEstimates:
         return self.position.shape[0]
 
 
+@dataclass
+class TrackViews:
+    """Every track (fresh or not) carried to each of ``R`` instants.
+
+    Attributes:
+        position: ``(R, n, 2)`` [m].
+        velocity: ``(n, 2)`` [m/s] (zero until a track has enough samples).
+        lead: ``position + T velocity`` ``(R, n, 2)`` [m].
+        uncertainty: ``(R, n)`` [m].
+        fresh: ``(R, n)``: a sample within the timeout of that instant.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    lead: np.ndarray
+    uncertainty: np.ndarray
+    fresh: np.ndarray
+
+
 class NeighbourTracker:
     """Tracks of anonymous (or keyed) neighbour positions.
 
@@ -353,20 +372,27 @@ class NeighbourTracker:
         self._drop_stale(capture)
         return ok
 
+    def views(self, times) -> TrackViews:
+        """Every track carried to each of ``times`` ``(R,)`` [s]: one row per instant (the
+        agents of a host stepped at their own instants see the tracks as each would alone)."""
+        t_mean, p_mean, velocity, sigma, sxx, n, last = self.fit()
+        times = np.asarray(times, dtype=float)
+        ahead = times[:, None] - t_mean[None]
+        position = p_mean[None] + velocity[None] * ahead[:, :, None]
+        # Standard error of the line at each instant and of the lead point's extra T v.
+        spread = sigma[None] * np.sqrt(1.0 / np.maximum(n, 1)[None]
+                                       + (ahead + self.response_time) ** 2 / sxx[None])
+        return TrackViews(position=position, velocity=velocity,
+                          lead=position + self.response_time * velocity[None],
+                          uncertainty=UNCERTAINTY_SIGMAS * spread,
+                          fresh=last[None] >= times[:, None] - self.timeout)
+
     def estimates(self, now: float) -> NeighbourEstimates:
         """Fresh tracks carried to ``now``."""
-        t_mean, p_mean, velocity, sigma, sxx, n, last = self.fit()
-        fresh = last >= now - self.timeout
-        ahead = now - t_mean[fresh]
-        position = p_mean[fresh] + velocity[fresh] * ahead[:, None]
-        v = velocity[fresh]
-        # Standard error of the line at `now` and of the lead point's extra T v.
-        sig, s = sigma[fresh], sxx[fresh]
-        spread = sig * np.sqrt(1.0 / np.maximum(n[fresh], 1)
-                               + (ahead + self.response_time) ** 2 / s)
-        return NeighbourEstimates(position=position, velocity=v,
-                                  lead=position + self.response_time * v,
-                                  uncertainty=UNCERTAINTY_SIGMAS * spread,
+        v = self.views([now])
+        fresh = v.fresh[0]
+        return NeighbourEstimates(position=v.position[0, fresh], velocity=v.velocity[fresh],
+                                  lead=v.lead[0, fresh], uncertainty=v.uncertainty[0, fresh],
                                   rows=np.flatnonzero(fresh))
 
 
