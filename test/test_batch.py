@@ -4,14 +4,17 @@ metrics recomputed here from the recorded poses; the command-line tools' error p
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import yaml
 from judge import judge_bag
+from rosbags.highlevel import AnyReader
 
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.batch import simulate
+from vtube_sim.campaign import HARSHEST, LOOPS
 
 PAPER = load_scenario("config/paper_sim.yaml")
 
@@ -153,3 +156,33 @@ def test_report_runs_where_ros_cannot_be_imported(paper_run, tmp_path):
     again = json.loads((tmp_path / "summary.json").read_text())
     assert again["min_pair_distance"] == summary["min_pair_distance"]
     assert again["completion_time"] == summary["completion_time"]
+
+
+def _recorded(bag):
+    """Every message of a bag but the latched ones, as (topic, time from the first, bytes
+    after the header stamp): two runs' bags differ only in their wall-clock epoch."""
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if not c.topic.startswith("/vtube/")]
+        msgs = [(c.topic, t, raw) for c, t, raw in reader.messages(connections=conns)]
+    t0 = msgs[0][1]
+    # A PoseStamped's stamp is bytes 4..12: leave it out (the time from the first is kept).
+    return [(topic, t - t0, bytes(raw[12:]) if topic.endswith("/pose") else bytes(raw))
+            for topic, t, raw in msgs]
+
+
+@pytest.mark.parametrize("name, hosting, duration", [("lab_park", 1, None),
+                                                     ("slow_crowd", 3, 6.0)])
+def test_a_batched_real_loop_is_the_loop_stepped_as_it_comes(tmp_path, name, hosting,
+                                                             duration):
+    """The real loop computes every step between two deliveries in one call and plays the
+    world back: the bag is the one of stepping each agent as it comes, to the bit (the
+    harshest campaign loop: noise, dropout, latency, lag, a start spread)."""
+    scenario = load_scenario(f"config/{name}.yaml")
+    loop = replace(scenario.sim, **LOOPS[HARSHEST], agents_per_process=hosting)
+    runs = [simulate(scenario, tmp_path / str(b), duration, loop=loop, progress=False,
+                     batched=b) for b in (True, False)]
+    assert runs[0]["steps"] == runs[1]["steps"] > 100 * scenario.n_agents
+    batched, alone = (_recorded(tmp_path / str(b) / "bag") for b in (True, False))
+    assert len(batched) > 1000 and batched == alone
+    if duration is None:
+        assert runs[0]["parked"] == scenario.n_agents

@@ -16,7 +16,10 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   model's frames when they arrive, the agents due stepped in one call), stepping at the
   control rate with a random phase per process (``agents_per_process`` agents share one),
   holding its command in between; vehicles follow their commands through the vehicle
-  model, integrated exactly between events. Deterministic for a seed.
+  model, integrated exactly between events. Every step between two deliveries of the
+  motion capture is computed in one call, each agent at its own instant, and the world
+  played back with its commands (:class:`_Deferred`): the run of stepping each as it comes,
+  to the bit, several times faster. Deterministic for a seed.
 
 Bags hold ``/vtube/tube`` and, at 100 Hz, every agent's true position (``/<name>/pose``)
 and command (``/<name>/cmd_vel``), stamped with the run's start (wall clock, whole
@@ -164,9 +167,97 @@ def _ideal(scenario: Scenario, flight: Flight, loop: LoopSettings, rec: Recordin
     return len(run.step_times)
 
 
-def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> int:
+class _Deferred:
+    """The real loop's world between two pose deliveries, played back once the commands
+    of the agents stepped in between are known.
+
+    An agent steps on what has been delivered to it, so all the steps between two
+    deliveries can be computed in one call (``AgentGroup.step``, each agent at its own
+    instant) when the next delivery is due. Until then the world's events (the vehicles'
+    moves, captures, the commands as each step sets them, records) are queued in order,
+    then played back: the run is the one of stepping each agent as it comes, to the bit
+    (``test/test_batch.py``)."""
+
+    MOVE, CAPTURE, APPLY, RECORD = range(4)
+
+    def __init__(self, group: AgentGroup, vehicle, mocap, state: VehicleState,
+                 commands: np.ndarray, rec: Recording, run: _Run, batched: bool = True):
+        self.group, self.vehicle, self.mocap = group, vehicle, mocap
+        self.state, self.commands, self.rec, self.run = state, commands, rec, run
+        self.batched = batched
+        self.events: list[tuple] = []
+        self.waiting: list[tuple[float, np.ndarray]] = []  # steps not computed yet
+        self.waits = np.zeros(len(commands), bool)  # agents among them
+        self.velocities: list = []  # (velocities, compute time per agent) of each step
+
+    def move(self, dt: float) -> None:
+        self.events.append((self.MOVE, dt))
+
+    def capture(self, frame) -> None:
+        """A frame scheduled now: it gets the true positions when played back."""
+        self.events.append((self.CAPTURE, frame))
+
+    def record(self, t: float) -> None:
+        self.events.append((self.RECORD, t))
+
+    def step(self, t: float, due: np.ndarray) -> None:
+        """Agents ``due`` step at ``t``: computed with the others before the next delivery
+        (at once if one of them still waits: its step needs its last command)."""
+        if self.waits[due].any():
+            self.compute()
+        self.events.append((self.APPLY, (due, len(self.velocities) + len(self.waiting))))
+        self.waiting.append((t, due))
+        self.waits[due] = True
+        if not self.batched:
+            self.compute()
+
+    def compute(self) -> None:
+        """Every waiting step, in one call."""
+        if not self.waiting:
+            return
+        which = np.concatenate([due for _, due in self.waiting])
+        times = np.concatenate([np.full(len(due), t) for t, due in self.waiting])
+        begin = time.perf_counter()
+        results = self.group.step(times, which)
+        spent = (time.perf_counter() - begin) / len(which)
+        k = 0
+        for _, due in self.waiting:
+            self.velocities.append(([r.velocity for r in results[k:k + len(due)]], spent))
+            k += len(due)
+        self.waiting.clear()
+        self.waits[:] = False
+
+    def play(self) -> bool:
+        """Compute what waits and play the world back; whether the run is over (then the
+        events after its last record are dropped)."""
+        self.compute()
+        over = False
+        for kind, value in self.events:
+            if kind == self.MOVE:
+                self.state = self.vehicle.step(self.state, self.commands, value)
+            elif kind == self.CAPTURE:
+                self.mocap.fill(value, self.state.position)
+            elif kind == self.APPLY:
+                due, k = value
+                velocities, spent = self.velocities[k]
+                self.commands[due] = velocities
+                self.run.step_times.extend([spent] * len(due))
+            else:
+                self.rec.write(value, self.state.position, self.commands)
+                if self.run.record(value, self.state.position, self.state.velocity) or \
+                        value >= self.run.duration - EPSILON:
+                    over = True
+                    break
+        self.events.clear()
+        return over
+
+
+def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
+          batched: bool = True) -> int:
     """Every agent its own AgentCore, fed by the motion capture model, at its own rate;
-    vehicles integrated exactly between events. Returns the number of agent steps."""
+    vehicles integrated exactly between events; the steps between two deliveries computed
+    in one call (``batched``; else each as it comes, the same run). Returns the number of
+    agent steps."""
     m = scenario.n_agents
     rng = np.random.default_rng(loop.seed)
     start_rng, phase_rng, mocap_rng = rng.spawn(3)
@@ -178,7 +269,6 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
     phase = (phase_rng.uniform(0.0, period, host[-1] + 1)[host] if loop.control_rate
              else np.zeros(m))
     mocap = make_mocap(loop, mocap_rng)
-    vehicle = make_vehicle(loop)
     cores = [AgentCore(name, float(vm), scenario.safety_radius, scenario.avoidance_radius,
                        scenario.agent, scenario.law, scenario.controller, period)
              for name, vm in zip(scenario.names, scenario.max_speeds, strict=True)]
@@ -186,8 +276,9 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
         core.set_tube(scenario.tube, scenario.exit_area)
     group = AgentGroup(cores)  # one tracker of every pose, steps in one call
     frame_id = scenario.tube.frame_id
-    state = VehicleState.at_rest(scenario.positions)
-    commands = np.zeros((m, 2))
+    world = _Deferred(group, make_vehicle(loop), mocap,
+                      VehicleState.at_rest(scenario.positions), np.zeros((m, 2)), rec, run,
+                      batched)
     # A process ticks at phase + k period; each agent from its first tick after its start.
     ticks = np.maximum(np.ceil((start - phase) / period - EPSILON), 0).astype(np.int64)
     frames = records = 0
@@ -197,12 +288,15 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
         t_next = min(frames * frame_period, records / RECORD_RATE, float(next_tick.min()),
                      mocap.pending[0].arrival if mocap.pending else math.inf, run.duration)
         if t_next > t:
-            state = vehicle.step(state, commands, t_next - t)
+            world.move(t_next - t)
             t = t_next
         if frames * frame_period <= t + EPSILON:
-            mocap.capture(t, state.position)
+            world.capture(mocap.schedule(t, m))
             frames += 1
-        for frame in mocap.deliver(t):
+        delivered = mocap.deliver(t)
+        if delivered and world.play():
+            break
+        for frame in delivered:
             age = t - frame.stamp
             seen = frame.positions[frame.visible]
             for i in np.flatnonzero(frame.visible & (start <= t + EPSILON)):
@@ -210,22 +304,20 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run) -> 
             group.on_pose_frame(seen, frame_id, age, t)
         due = np.flatnonzero(next_tick <= t + EPSILON)
         if len(due):
-            begin = time.perf_counter()
-            steps = group.step(t, due)
-            run.step_times.extend([(time.perf_counter() - begin) / len(due)] * len(due))
-            commands[due] = [s.velocity for s in steps]
+            world.step(t, due)
             ticks[due] += 1
         if records / RECORD_RATE <= t + EPSILON:
-            rec.write(t, state.position, commands)
+            world.record(t)
             records += 1
-            if run.record(t, state.position, state.velocity) or t >= run.duration - EPSILON:
+            if t >= run.duration - EPSILON:
+                world.play()
                 break
     return len(run.step_times)
 
 
 def simulate(scenario: Scenario, out: Path, duration: float | None = None,
              dt: float | None = None, law: str | None = None, progress: bool = True,
-             loop: LoopSettings | None = None) -> dict:
+             loop: LoopSettings | None = None, batched: bool = True) -> dict:
     """Run the scenario, write ``out/bag`` and the report; return the summary.
 
     Args:
@@ -236,6 +328,8 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
         law: Control law name (default: the scenario's).
         progress: Show a progress bar.
         loop: The loop to simulate (default: the scenario's ``sim`` section).
+        batched: A real loop computes the agents' steps between two deliveries in one
+            call (False: each as it comes; the same run, slower).
 
     Raises:
         ValueError: bad parameters or a tube the controller cannot use.
@@ -259,7 +353,7 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
     with BagWriter(bag_path) as bag:
         rec = Recording(bag, scenario, epoch_ns)
         steps = _ideal(scenario, flight, loop, rec, run) if loop.ideal else \
-            _real(scenario, loop, rec, run)
+            _real(scenario, loop, rec, run, batched)
     run.bar.close()
     per_agent = np.array(run.step_times)
     extra = {"controller": scenario.law, "dt": loop.dt, "steps": steps,

@@ -61,13 +61,31 @@ class MocapModel:
         """Capture the true positions ``(M, 2)`` at time t [s]; the frame is queued and
         :meth:`deliver` hands it out at ``t + latency``."""
         positions = np.asarray(positions, dtype=float)
-        noisy = positions + self.rng.normal(0.0, self.noise_std, positions.shape) \
-            if self.noise_std > 0 else positions.copy()
-        visible = self.rng.random(len(positions)) >= self.dropout if self.dropout > 0 else \
-            np.ones(len(positions), bool)
-        frame = Frame(t, t + self.stamp_delay, t + self.latency, noisy, visible)
+        frame = self.schedule(t, len(positions))
+        self.fill(frame, positions)
+        return frame
+
+    def schedule(self, t: float, bodies: int) -> Frame:
+        """A frame captured at time t [s] whose true positions are given later, with
+        :meth:`fill`, before it is delivered: its noise (held in its positions until then)
+        and dropouts are drawn now, as :meth:`capture` draws them. (The batch simulator
+        knows the true positions at t only once it has the commands of the agents stepped
+        before t.)"""
+        noise = self.rng.normal(0.0, self.noise_std, (bodies, 2)) if self.noise_std > 0 \
+            else np.zeros((bodies, 2))
+        visible = self.rng.random(bodies) >= self.dropout if self.dropout > 0 else \
+            np.ones(bodies, bool)
+        frame = Frame(t, t + self.stamp_delay, t + self.latency, noise, visible)
         self.pending.append(frame)
         return frame
+
+    def fill(self, frame: Frame, positions: np.ndarray) -> None:
+        """The true positions ``(M, 2)`` [m] of a scheduled frame: its positions become
+        them plus its noise."""
+        if self.noise_std > 0:
+            np.add(frame.positions, positions, out=frame.positions)
+        else:
+            frame.positions[:] = positions
 
     def deliver(self, t: float) -> list[Frame]:
         """Every queued frame that has arrived by time t [s], oldest first."""
