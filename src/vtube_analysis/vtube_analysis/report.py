@@ -102,9 +102,10 @@ def plot_distances(path, metrics: RunMetrics, safety_radius: float | None = None
 
 def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
                  compute_time_per_step: float | None = None, extra: dict | None = None,
-                 rate: float = DEFAULT_RATE, occupancy=None) -> dict:
-    """Read ``bag``, write ``out/summary.json``, ``out/snapshots.png``, ``out/distances.png``
-    (``occupancy``: a map to measure every agent's clearance against, the whole flight).
+                 rate: float = DEFAULT_RATE, occupancy=None, figures: bool = True) -> dict:
+    """Read ``bag``, write ``out/summary.json`` and (``figures``) ``out/snapshots.png`` and
+    ``out/distances.png`` (``occupancy``: a map to measure every agent's clearance against,
+    the whole flight).
 
     Returns:
         The summary.
@@ -125,8 +126,9 @@ def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
         summary["min_map_clearance"] = map_clearance(occupancy, metrics)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    plot_snapshots(out / "snapshots.png", traj, metrics, r_s, speeds)
-    plot_distances(out / "distances.png", metrics, r_s)
+    if figures:
+        plot_snapshots(out / "snapshots.png", traj, metrics, r_s, speeds)
+        plot_distances(out / "distances.png", metrics, r_s)
     return summary
 
 

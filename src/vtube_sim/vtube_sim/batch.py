@@ -317,7 +317,8 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
 
 def simulate(scenario: Scenario, out: Path, duration: float | None = None,
              dt: float | None = None, law: str | None = None, progress: bool = True,
-             loop: LoopSettings | None = None, batched: bool = True) -> dict:
+             loop: LoopSettings | None = None, batched: bool = True,
+             figures: bool = True) -> dict:
     """Run the scenario, write ``out/bag`` and the report; return the summary.
 
     Args:
@@ -330,6 +331,7 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
         loop: The loop to simulate (default: the scenario's ``sim`` section).
         batched: A real loop computes the agents' steps between two deliveries in one
             call (False: each as it comes; the same run, slower).
+        figures: Draw the report's figures (``out/snapshots.png``, ``out/distances.png``).
 
     Raises:
         ValueError: bad parameters or a tube the controller cannot use.
@@ -363,7 +365,7 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
              **getattr(built, "stats", {})}
     return write_report(bag_path, out, scenario, extra=extra,
                         compute_time_per_step=float(per_agent.mean() * scenario.n_agents)
-                        if loop.ideal else None)
+                        if loop.ideal else None, figures=figures)
 
 
 def main(argv=None) -> int:

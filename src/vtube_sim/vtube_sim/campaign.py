@@ -70,8 +70,9 @@ def run_cell(path: str, name: str, loop: dict, told: dict, law: str | None, out:
     scenario = load_scenario(path)
     scenario = replace(scenario, agent=replace(scenario.agent, **told))
     begin = time.perf_counter()
+    # A cell's figures would go with its temporary directory: none are drawn.
     s = simulate(scenario, Path(out), progress=False, loop=replace(scenario.sim, **loop),
-                 law=law)
+                 law=law, figures=False)
     r_s = scenario.safety_radius
     return {
         "scenario": Path(path).stem, "law": law or scenario.law, "loop": name, "sim": loop,
