@@ -189,3 +189,23 @@ def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(tmp_path):
                 p.send_signal(signal.SIGINT)
                 p.wait(timeout=30)
         subprocess.run(["umount", str(disk)], check=False)
+
+
+@pytest.mark.parametrize("payload, message", [
+    (cdr.encode_pose_stamped(1, 0, "map", 0.5, 0.0), "/agent_0/pose: pose frame 'map' is not "
+                                                     "the tube frame 'world'"),
+    (cdr.encode_pose_stamped(1, 0, "world", 0.5, 0.0)[:40], "/agent_0/pose: PoseStamped: "
+                                                            "40 bytes is too short")])
+def test_a_bad_pose_in_a_bag_is_named(tmp_path, payload, message):
+    """Poses are decoded from their bytes: one in another frame, or cut short, is a
+    one-line error that names its topic, not a wrong trajectory."""
+    bag = BagWriter(tmp_path / "bag")
+    bag.open()
+    bag.add_topic(TUBE_TOPIC, "geometry_msgs/msg/PolygonStamped", qos_metadata(True))
+    bag.write_raw(TUBE_TOPIC, 1, cdr.encode_polygon_stamped(0, 0, "world", LAB.tube.outline()))
+    bag.add_topic("/agent_0/pose", "geometry_msgs/msg/PoseStamped", qos_metadata(False))
+    bag.write_raw("/agent_0/pose", 5, cdr.encode_pose_stamped(0, 0, "world", 0.4, 0.0))
+    bag.write_raw("/agent_0/pose", 10, payload)
+    bag.close()
+    with pytest.raises(BagError, match=message):
+        read_trajectories(tmp_path / "bag")

@@ -3,7 +3,8 @@
 pose topics.
 
 Room: I/O. Messages go in as CDR bytes (``vtube_msgs_py.cdr`` builds the ones vtube writes,
-byte for byte what rclpy would) and come out through the ``rosbags`` Jazzy typestore.
+byte for byte what rclpy would) and come out through the ``rosbags`` Jazzy typestore, but
+for the many poses, which ``vtube_msgs_py.cdr`` decodes (rosbag2 holds CDR).
 
 Where a bag holds the simulator's ground truth (``/vtube/ground_truth`` with its names on
 ``/vtube/agent_names``), trajectories are read from it: a live run is judged on where the
@@ -38,6 +39,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from vtube_msgs_py import cdr
 from vtube_msgs_py.exit_area import ExitArea, make_exit_area
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
@@ -308,11 +310,17 @@ def _read_pose_topics(reader, path: Path, tube: Tube):
     name_of = {c.id: name for name, cs in pose_conns.items() for c in cs}
     conns = [c for cs in pose_conns.values() for c in cs]
     for conn, bag_ns, raw in _messages(reader, conns):
-        msg = reader.deserialize(raw, conn.msgtype)
-        _check_frame(path, conn.topic, msg, tube)
+        # Straight from the CDR bytes: rosbags' deserialiser took most of a judge's time.
+        try:
+            sec, nanosec, frame, position, _ = cdr.decode_pose_stamped(raw)
+        except ValueError as exc:
+            raise BagError(f"{path}: {conn.topic}: {exc}") from None
+        if frame and frame != tube.frame_id:
+            raise BagError(f"{path}: {conn.topic}: pose frame {frame!r} is not the tube "
+                           f"frame {tube.frame_id!r}")
         name = name_of[conn.id]
-        times[name].append(_stamp_ns(msg, bag_ns))
-        positions[name].append((msg.pose.position.x, msg.pose.position.y))
+        times[name].append(sec * 1_000_000_000 + nanosec or bag_ns)
+        positions[name].append(position)
     return times, positions
 
 
