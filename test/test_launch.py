@@ -111,25 +111,34 @@ def test_bag_holds_every_vtube_topic(lab_run):
 
 
 def test_killed_agent_the_others_go_on_and_the_sim_holds_it(tmp_path):
+    """An agent killed in flight: the others fly on and pass, the sim holds it still. Its
+    kill waits for the launcher's go (on a loaded machine start-up takes long: killed
+    before go, nobody flies)."""
     out = tmp_path / "run"
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
-                             "--duration", "30"], stdout=subprocess.PIPE,
+                             "--duration", "30"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
+    lines = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
     try:
-        victim = None
-        deadline = time.monotonic() + 60
-        while victim is None and time.monotonic() < deadline:
-            victim = next((pid for pid, cmd in children(proc.pid)
-                           if "vtube_agent.node" in cmd and "__node:=agent_2" in cmd), None)
+        deadline = time.monotonic() + 120
+        while not any("ready after" in line for line in lines) and \
+                time.monotonic() < deadline:
             time.sleep(0.2)
+        assert any("ready after" in line for line in lines), "".join(lines)
+        victim = next((pid for pid, cmd in children(proc.pid)
+                       if "vtube_agent.node" in cmd and "__node:=agent_2" in cmd), None)
         assert victim is not None
-        time.sleep(8.0)  # let it fly a while first
+        time.sleep(4.0)  # let it fly a while first
         os.kill(victim, signal.SIGKILL)
         killed_at = time.time()
-        out_text, err = proc.communicate(timeout=120)
+        proc.wait(timeout=120)
+        reader.join(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
+    err = "".join(lines)
     assert proc.returncode == 1, err
     assert "agent_2 crashed" in err
     summary = json.loads((out / "summary.json").read_text())
