@@ -249,6 +249,7 @@ class _Deferred:
                     over = True
                     break
         self.events.clear()
+        self.velocities.clear()  # all applied: the next step's is the first again
         return over
 
 
