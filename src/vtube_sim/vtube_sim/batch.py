@@ -19,7 +19,7 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   model, integrated exactly between events. Every step between two deliveries of the
   motion capture is computed in one call, each agent at its own instant, and the world
   played back with its commands (:class:`_Deferred`): the run of stepping each as it comes,
-  to the bit, several times faster. Deterministic for a seed.
+  to the bit, about twice as fast. Deterministic for a seed.
 
 Bags hold ``/vtube/tube`` and, at 100 Hz, every agent's true position (``/<name>/pose``)
 and command (``/<name>/cmd_vel``), stamped with the run's start (wall clock, whole
