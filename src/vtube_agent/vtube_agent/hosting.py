@@ -69,6 +69,7 @@ class AgentGroup:
             core.reject(reason, now)
 
     def step(self, now: float, which=None) -> list[Step]:
-        """The Steps of the agents ``which`` (indices; default all) at ``now`` [s]."""
+        """The Steps of the agents ``which`` (indices; default all) at ``now`` [s]: one
+        instant, or one per agent stepped (the batch simulator's, between deliveries)."""
         cores = self.cores if which is None else [self.cores[k] for k in which]
         return step_cores(cores, now)
