@@ -171,8 +171,9 @@ class Trajectories:
     exit_area: ExitArea | None = None
 
 
-def _stamp_ns(msg, bag_ns: int) -> int:
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec or bag_ns
+def _stamp_ns(sec: int, nanosec: int, bag_ns: int) -> int:
+    """A header stamp [ns]; a zero stamp is timed by the bag's receive time ``bag_ns``."""
+    return sec * 1_000_000_000 + nanosec or bag_ns
 
 
 def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
@@ -267,9 +268,9 @@ def _read_go(reader) -> int | None:
     return None
 
 
-def _check_frame(path, topic, msg, tube: Tube) -> None:
-    if msg.header.frame_id and msg.header.frame_id != tube.frame_id:
-        raise BagError(f"{path}: {topic}: pose frame {msg.header.frame_id!r} is not the tube "
+def _check_frame(path, topic, frame_id: str, tube: Tube) -> None:
+    if frame_id and frame_id != tube.frame_id:
+        raise BagError(f"{path}: {topic}: pose frame {frame_id!r} is not the tube "
                        f"frame {tube.frame_id!r}")
 
 
@@ -288,11 +289,11 @@ def _read_ground_truth(reader, path: Path, tube: Tube):
     positions = {n: [] for n in names}
     for conn, bag_ns, raw in reader.messages(connections=truth):
         msg = reader.deserialize(raw, conn.msgtype)
-        _check_frame(path, conn.topic, msg, tube)
+        _check_frame(path, conn.topic, msg.header.frame_id, tube)
         if len(msg.poses) != len(names):
             raise BagError(f"{path}: {GROUND_TRUTH_TOPIC}: {len(msg.poses)} poses for "
                            f"{len(names)} names on {AGENT_NAMES_TOPIC}")
-        stamp = _stamp_ns(msg, bag_ns)
+        stamp = _stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec, bag_ns)
         for name, pose in zip(names, msg.poses, strict=True):
             times[name].append(stamp)
             positions[name].append((pose.position.x, pose.position.y))
@@ -315,11 +316,9 @@ def _read_pose_topics(reader, path: Path, tube: Tube):
             sec, nanosec, frame, position, _ = cdr.decode_pose_stamped(raw)
         except ValueError as exc:
             raise BagError(f"{path}: {conn.topic}: {exc}") from None
-        if frame and frame != tube.frame_id:
-            raise BagError(f"{path}: {conn.topic}: pose frame {frame!r} is not the tube "
-                           f"frame {tube.frame_id!r}")
+        _check_frame(path, conn.topic, frame, tube)
         name = name_of[conn.id]
-        times[name].append(sec * 1_000_000_000 + nanosec or bag_ns)
+        times[name].append(_stamp_ns(sec, nanosec, bag_ns))
         positions[name].append(position)
     return times, positions
 
