@@ -32,7 +32,7 @@ import argparse
 import math
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -167,6 +167,17 @@ def _ideal(scenario: Scenario, flight: Flight, loop: LoopSettings, rec: Recordin
     return len(run.step_times)
 
 
+@dataclass
+class _Pending:
+    """An agent step taken at ``t`` by agents ``due``; its velocities (and compute time
+    per agent [s]) once computed."""
+
+    t: float
+    due: np.ndarray
+    velocities: list | None = None
+    spent: float = 0.0
+
+
 class _Deferred:
     """The real loop's world between two pose deliveries, played back once the commands
     of the agents stepped in between are known.
@@ -186,9 +197,8 @@ class _Deferred:
         self.state, self.commands, self.rec, self.run = state, commands, rec, run
         self.batched = batched
         self.events: list[tuple] = []
-        self.waiting: list[tuple[float, np.ndarray]] = []  # steps not computed yet
+        self.waiting: list[_Pending] = []  # not computed yet (their APPLY events hold them)
         self.waits = np.zeros(len(commands), bool)  # agents among them
-        self.velocities: list = []  # (velocities, compute time per agent) of each step
 
     def move(self, dt: float) -> None:
         self.events.append((self.MOVE, dt))
@@ -205,8 +215,9 @@ class _Deferred:
         (at once if one of them still waits: its step needs its last command)."""
         if self.waits[due].any():
             self.compute()
-        self.events.append((self.APPLY, (due, len(self.velocities) + len(self.waiting))))
-        self.waiting.append((t, due))
+        step = _Pending(t, due)
+        self.events.append((self.APPLY, step))
+        self.waiting.append(step)
         self.waits[due] = True
         if not self.batched:
             self.compute()
@@ -215,21 +226,22 @@ class _Deferred:
         """Every waiting step, in one call."""
         if not self.waiting:
             return
-        which = np.concatenate([due for _, due in self.waiting])
-        times = np.concatenate([np.full(len(due), t) for t, due in self.waiting])
+        which = np.concatenate([step.due for step in self.waiting])
+        times = np.concatenate([np.full(len(step.due), step.t) for step in self.waiting])
         begin = time.perf_counter()
         results = self.group.step(times, which)
         spent = (time.perf_counter() - begin) / len(which)
         k = 0
-        for _, due in self.waiting:
-            self.velocities.append(([r.velocity for r in results[k:k + len(due)]], spent))
-            k += len(due)
+        for step in self.waiting:
+            step.velocities = [r.velocity for r in results[k:k + len(step.due)]]
+            step.spent = spent
+            k += len(step.due)
         self.waiting.clear()
         self.waits[:] = False
 
     def play(self) -> bool:
-        """Compute what waits and play the world back; whether the run is over (then the
-        events after its last record are dropped)."""
+        """Compute what waits and play the world back; whether every agent is done (then
+        the events after that record are dropped; the loop stops at ``duration``)."""
         self.compute()
         over = False
         for kind, value in self.events:
@@ -238,18 +250,14 @@ class _Deferred:
             elif kind == self.CAPTURE:
                 self.mocap.fill(value, self.state.position)
             elif kind == self.APPLY:
-                due, k = value
-                velocities, spent = self.velocities[k]
-                self.commands[due] = velocities
-                self.run.step_times.extend([spent] * len(due))
+                self.commands[value.due] = value.velocities
+                self.run.step_times.extend([value.spent] * len(value.due))
             else:
                 self.rec.write(value, self.state.position, self.commands)
-                if self.run.record(value, self.state.position, self.state.velocity) or \
-                        value >= self.run.duration - EPSILON:
+                if self.run.record(value, self.state.position, self.state.velocity):
                     over = True
                     break
         self.events.clear()
-        self.velocities.clear()  # all applied: the next step's is the first again
         return over
 
 
