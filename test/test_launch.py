@@ -110,6 +110,23 @@ def test_bag_holds_every_vtube_topic(lab_run):
         assert topics[f"/{name}/pose"] > 500 and topics[f"/{name}/cmd_vel"] > 200
 
 
+def _read_stderr(proc) -> tuple[list, threading.Thread]:
+    """The launcher's stderr lines as they come (a thread reads them into the list)."""
+    lines = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    return lines, reader
+
+
+def _wait_for_go(lines: list, timeout: float = 120.0) -> None:
+    """Until the launcher has said go (on a loaded machine start-up takes long: poll for
+    it, do not sleep a fixed time)."""
+    deadline = time.monotonic() + timeout
+    while not any("ready after" in line for line in lines) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert any("ready after" in line for line in lines), "".join(lines)
+
+
 def test_killed_agent_the_others_go_on_and_the_sim_holds_it(tmp_path):
     """An agent killed in flight: the others fly on and pass, the sim holds it still. Its
     kill waits for the launcher's go (on a loaded machine start-up takes long: killed
@@ -118,15 +135,9 @@ def test_killed_agent_the_others_go_on_and_the_sim_holds_it(tmp_path):
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
                              "--duration", "30"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
-    lines = []
-    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
-    reader.start()
+    lines, reader = _read_stderr(proc)
     try:
-        deadline = time.monotonic() + 120
-        while not any("ready after" in line for line in lines) and \
-                time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert any("ready after" in line for line in lines), "".join(lines)
+        _wait_for_go(lines)
         victim = next((pid for pid, cmd in children(proc.pid)
                        if "vtube_agent.node" in cmd and "__node:=agent_2" in cmd), None)
         assert victim is not None
@@ -162,13 +173,8 @@ def test_ctrl_c_stops_everything_and_keeps_a_complete_bag(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    lines = []
-    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
-    reader.start()
-    deadline = time.monotonic() + 120
-    while not any("ready after" in line for line in lines) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert any("ready after" in line for line in lines), "".join(lines)
+    lines, reader = _read_stderr(proc)
+    _wait_for_go(lines)
     time.sleep(2.0)  # in flight
     kids = [pid for pid, _ in children(proc.pid)]
     assert len(kids) == 3 + LAB.n_agents
