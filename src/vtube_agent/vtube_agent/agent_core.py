@@ -42,6 +42,7 @@ from vtube_agent.estimation import NeighbourTracker, OwnEstimate, OwnModel
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.guard import Guard
 from vtube_agent.laws import Law, law_class
+from vtube_agent.stats import percentiles
 from vtube_msgs_py.exit_area import (
     REST_SPEED,
     ExitArea,
@@ -385,7 +386,7 @@ class AgentCore:
         self.steps += 1
         if self.steps % 10 == 0:
             gaps = np.diff(self._step_times)
-            typical, p99 = np.percentile(gaps, (OVERLOAD_QUANTILE, PERIOD_QUANTILE))
+            typical, p99 = percentiles(gaps, (OVERLOAD_QUANTILE, PERIOD_QUANTILE))
             self.horizon = max(self.control_period, float(p99))
             self.typical_period = max(self.control_period, float(typical))
         if self.law is None:

@@ -35,6 +35,7 @@ from vtube_agent.agent_core import WARN, AgentCore, Step, warm_up
 from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import law_class
 from vtube_agent.neighbours import source_class, stamp_age
+from vtube_agent.stats import percentiles
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_pose_stamped, decode_string, encode_twist
 from vtube_msgs_py.conversions import diagnostics, messages_to_exit, polygon_to_tube
@@ -202,6 +203,7 @@ class AgentNode(TickingNode):
         for error in (self.tube_error, self.exit_error):
             if error:
                 level, message = max(level, WARN), f"{message}; {error}"
+        period, latency = _ms(self.periods, (50, 99, 100)), _ms(self.latencies, (50, 99))
         values = {
             "state": step.state if step else "starting",
             "pose_topic": self.pose_topic,
@@ -212,13 +214,13 @@ class AgentNode(TickingNode):
             f"{step.slot[0]:.3f}, {step.slot[1]:.3f}",
             "neighbours": step.neighbours if step else 0,
             "rejected_inputs": self.core.rejected,
-            "control_period_median_ms": _ms(self.periods, 50),
-            "control_period_p99_ms": _ms(self.periods, 99),
-            "control_period_max_ms": _ms(self.periods, 100),
-            "stamp_to_command_median_ms": _ms(self.latencies, 50),
-            "stamp_to_command_p99_ms": _ms(self.latencies, 99),
+            "control_period_median_ms": period[0],
+            "control_period_p99_ms": period[1],
+            "control_period_max_ms": period[2],
+            "stamp_to_command_median_ms": latency[0],
+            "stamp_to_command_p99_ms": latency[1],
             "measured_pose_age_ms": f"{self.core.last_age * 1e3:.3f}",
-            "compute_median_ms": _ms(self.compute, 50),
+            "compute_median_ms": _ms(self.compute, (50,))[0],
             "guard_active_percent": f"{100.0 * np.mean(np.array(self.guarded) > 1e-9):.1f}"
             if self.guarded else "nan",
         }
@@ -287,8 +289,9 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
     return group
 
 
-def _ms(values, percentile: float) -> str:
-    return f"{np.percentile(values, percentile) * 1e3:.3f}" if values else "nan"
+def _ms(values, qs) -> list[str]:
+    """Percentiles ``qs`` of ``values`` [s] in ms, as text ("nan" for none)."""
+    return [f"{v * 1e3:.3f}" for v in percentiles(values, qs)] if values else ["nan"] * len(qs)
 
 
 def main(args=None) -> int:
