@@ -13,7 +13,8 @@ R_S, R_A = 0.3, 0.6
 TUBE = Tube([[0.0, 2.4], [6.0, 2.4]], [[0.0, -2.4], [6.0, -2.4]])
 EXIT = make_exit_area(TUBE, [[6.0, 2.4], [6.0, -2.4], [10.0, -2.4], [10.0, 2.4]],
                       safety_radius=R_S, avoidance_radius=R_A)
-TOLD = AgentSettings(response_time=0.1, latency_bound=0.02)
+# One neighbour_speed for all: agents of different max_speeds then share one tracker.
+TOLD = AgentSettings(response_time=0.1, latency_bound=0.02, neighbour_speed=1.2)
 
 
 def cores(n, speeds, exit_area):

@@ -3,6 +3,7 @@ told the true bounds, judged from the bag by this suite's own distances."""
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from judge import judge_bag
 
@@ -48,3 +49,21 @@ def test_the_same_loop_without_compensation_is_not_safe(tmp_path):
     simulate(naive, tmp_path, progress=False, loop=replace(zigzag.sim, **LOOPS[HARSH]))
     _, passed, min_pair, min_boundary = judge_bag(tmp_path / "bag")
     assert min_boundary < zigzag.safety_radius
+
+
+def test_poses_that_come_late_make_neighbours_uncertain_not_a_collision(tmp_path):
+    """What a starved computer sees: poses 0.3 s old when taken, honestly stamped, agents
+    told nothing (latency_bound 0). Carried on their lines, neighbours were believed where
+    they no longer were: the paper's start came within 0.42 x 2 r_s in 8 s. A neighbour
+    seen late is uncertain by as far as it could have flown (NeighbourTracker): no sample
+    inside, and the swarm still moves."""
+    park = load_scenario("config/paper_sim_park.yaml")
+    loop = {"control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.3, "stamp_delay": 0.0,
+            "duration": 8.0}
+    simulate(park, tmp_path, progress=False, loop=replace(park.sim, **loop))
+    traj, _, min_pair, min_boundary = judge_bag(tmp_path / "bag")
+    assert min_pair > 2 * park.safety_radius
+    assert min_boundary > park.safety_radius
+    moved = max(np.linalg.norm(traj.positions[n][-1] - traj.positions[n][0])
+                for n in traj.names)
+    assert moved > 1.0

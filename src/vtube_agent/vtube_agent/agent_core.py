@@ -184,7 +184,8 @@ class AgentCore:
         self.track_range = TRACK_RANGE * (self.avoidance_radius + self.safety_radius)
         if tracker is not None and tracker_key(tracker) != self.tracker_settings():
             raise ValueError(f"{name}: a shared neighbour tracker needs the same gate, "
-                             f"neighbour_timeout and response_time: {tracker_key(tracker)} "
+                             f"neighbour_timeout, response_time, latency_bound and "
+                             f"neighbour_speed: {tracker_key(tracker)} "
                              f"against {self.tracker_settings()}")
         self.tracker = tracker if tracker is not None else self.make_tracker()
         self.own_key = own_key
@@ -331,16 +332,21 @@ class AgentCore:
                               f"{self.settings.jump_threshold:g} m) and stayed: believed "
                               f"after {self.settings.jump_confirm:g} s", received)
 
-    def tracker_settings(self) -> tuple[float, float, float]:
-        """``(gate, neighbour_timeout, response_time)`` of its neighbour tracker: agents
-        with the same ones can share one (``vtube_agent.hosting``)."""
+    def tracker_settings(self) -> tuple[float, float, float, float, float]:
+        """``(gate, neighbour_timeout, response_time, latency_bound, neighbour_speed)`` of its
+        neighbour tracker: agents with the same ones can share one
+        (``vtube_agent.hosting``). A neighbour whose newest pose is older than the declared
+        latency by more than ``STALE_SLACK`` is uncertain, as if it flew at
+        ``neighbour_speed`` (``NeighbourTracker``; unset: as fast as this agent may)."""
         s = self.settings
+        speed = self.max_speed if s.neighbour_speed is None else s.neighbour_speed
         return (min(s.jump_threshold, self.safety_radius), s.neighbour_timeout,
-                s.response_time)
+                s.response_time, s.latency_bound, speed)
 
     def make_tracker(self) -> NeighbourTracker:
-        gate, timeout, response_time = self.tracker_settings()
-        return NeighbourTracker(gate=gate, timeout=timeout, response_time=response_time)
+        gate, timeout, response_time, latency_bound, stale_speed = self.tracker_settings()
+        return NeighbourTracker(gate=gate, timeout=timeout, response_time=response_time,
+                                latency_bound=latency_bound, stale_speed=stale_speed)
 
     def frame_capture(self, positions: np.ndarray, frame_id: str, age: float,
                       received: float, bad: int = 0) -> float | None:
@@ -536,8 +542,10 @@ class AgentCore:
 
 
 def tracker_key(tracker: NeighbourTracker) -> tuple[float, float, float]:
-    """``(gate, timeout, response_time)`` of a tracker (see ``AgentCore.tracker_settings``)."""
-    return (tracker.gate, tracker.timeout, tracker.response_time)
+    """``(gate, timeout, response_time, latency_bound, stale_speed)`` of a tracker (see
+    ``AgentCore.tracker_settings``)."""
+    return (tracker.gate, tracker.timeout, tracker.response_time, tracker.latency_bound,
+            tracker.stale_speed)
 
 
 def observe_frame(cores: list[AgentCore], positions, frame_id: str, age: float,

@@ -50,6 +50,10 @@ TRACK_WINDOW = 0.1
 TRACK_MIN_SAMPLES, TRACK_MIN_SPAN = 3, 0.015
 #: Estimation uncertainties are this many standard deviations.
 UNCERTAINTY_SIGMAS = 3.0
+#: A neighbour's newest sample may be this much older than the declared latency before its
+#: track counts as stale [s]: a few missed frames (the harshest campaign loop, 10 %
+#: dropout at 120 Hz, reaches 42 ms past its latency).
+STALE_SLACK = 0.1
 
 
 def lag_xy(px, py, vx, vy, ux, uy, dt: float, response_time: float):
@@ -283,11 +287,22 @@ class NeighbourTracker:
             is unambiguous.
         timeout: A track with no sample for this long is dropped [s].
         response_time: ``T`` for the lead points [s].
+        latency_bound: The declared latency [s]. A track whose newest sample is older
+            than it by more than ``STALE_SLACK`` is **stale**: the neighbour may have done
+            anything since its latency ran out, so its uncertainty grows by
+            ``(stale_speed + |v|) (age - latency_bound)`` (``|v|`` its fitted speed), as far
+            as it could have flown off its line. Poses that arrive, or are taken, late (a
+            starved process, a starved motion capture or network) then widen every gap the
+            guard keeps instead of hiding a neighbour's moves. Default: never stale.
+        stale_speed: The fastest a neighbour may fly [m/s] (an agent's
+            ``neighbour_speed``, by default its own ``v_m``).
     """
 
-    def __init__(self, gate: float, timeout: float, response_time: float):
+    def __init__(self, gate: float, timeout: float, response_time: float,
+                 latency_bound: float = math.inf, stale_speed: float = 0.0):
         self.gate, self.timeout = float(gate), float(timeout)
         self.response_time = float(response_time)
+        self.latency_bound, self.stale_speed = float(latency_bound), float(stale_speed)
         self.times = np.full((0, TRACK_CAPACITY), -np.inf)
         self.pos = np.zeros((0, TRACK_CAPACITY, 2))
         self.count = np.zeros(0, np.int64)
@@ -382,9 +397,14 @@ class NeighbourTracker:
         # Standard error of the line at each instant and of the lead point's extra T v.
         spread = sigma[None] * np.sqrt(1.0 / np.maximum(n, 1)[None]
                                        + (ahead + self.response_time) ** 2 / sxx[None])
+        uncertainty = UNCERTAINTY_SIGMAS * spread
+        late = times[:, None] - last[None] - self.latency_bound
+        if (late > STALE_SLACK).any():  # (else exactly the line's uncertainty)
+            speed = self.stale_speed + np.hypot(velocity[:, 0], velocity[:, 1])
+            uncertainty = uncertainty + speed[None] * np.where(late > STALE_SLACK, late, 0.0)
         return TrackViews(position=position, velocity=velocity,
                           lead=position + self.response_time * velocity[None],
-                          uncertainty=UNCERTAINTY_SIGMAS * spread,
+                          uncertainty=uncertainty,
                           fresh=last[None] >= times[:, None] - self.timeout)
 
     def estimates(self, now: float) -> NeighbourEstimates:
