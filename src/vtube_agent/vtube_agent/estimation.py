@@ -52,7 +52,7 @@ TRACK_MIN_SAMPLES, TRACK_MIN_SPAN = 3, 0.015
 UNCERTAINTY_SIGMAS = 3.0
 #: A neighbour's newest sample may be this much older than the declared latency before its
 #: track counts as stale [s]: a few missed frames (the harshest campaign loop, 10 %
-#: dropout at 120 Hz, reaches 42 ms past its latency).
+#: dropout at 120 Hz, reaches 42 ms past its latency on lab_park, 49 ms on the crowd).
 STALE_SLACK = 0.1
 
 
