@@ -29,10 +29,10 @@ def cores(n, speeds, exit_area):
 @pytest.mark.parametrize("exit_area", [None, EXIT], ids=["fly_on", "park"])
 def test_a_hosted_agent_gets_what_it_gets_alone(exit_area, instants):
     """Twelve agents in a 4 m wide tube, then past the finishing line, from noisy frames
-    with dropout: the host's one call per period gives each agent the same command, to
-    the bit, as twelve agents each stepped alone from the same inputs; at one instant (a
-    host's period), or each at its own (the batch simulator's agents between two
-    deliveries)."""
+    with dropout and a stall that makes every neighbour stale: the host's one call per
+    period gives each agent the same command, to the bit, as twelve agents each stepped
+    alone from the same inputs; at one instant (a host's period), or each at its own (the
+    batch simulator's agents between two deliveries)."""
     rng = np.random.default_rng(3)
     n = 12
     pos = np.array([[0.5 + 0.7 * (k // 4), -1.2 + 0.8 * (k % 4)] for k in range(n)])
@@ -47,6 +47,8 @@ def test_a_hosted_agent_gets_what_it_gets_alone(exit_area, instants):
         t = k * period
         seen = rng.random(n) > 0.1
         frame = pos + rng.normal(0.0, 0.005, pos.shape)
+        if 300 <= k < 312:  # a stall: no poses for 0.24 s, neighbours go stale
+            seen[:] = False
         for i in np.flatnonzero(seen):
             hosted[i].on_own_pose(frame[i], 0.0, "world", 0.02, t)
             alone[i].cores[0].on_own_pose(frame[i], 0.0, "world", 0.02, t)
@@ -58,6 +60,9 @@ def test_a_hosted_agent_gets_what_it_gets_alone(exit_area, instants):
         for a, b in zip(together, each, strict=True):
             assert np.array_equal(a.velocity, b.velocity), (k, a.message, b.message)
             assert (a.state, a.neighbours, a.level) == (b.state, b.neighbours, b.level)
+        if k == 311:
+            stale = group.cores[0].tracker.views([t])
+            assert stale.uncertainty[0, stale.fresh[0]].min() > 0.1  # grown (1.2 m/s x)
         commands = np.array([s.velocity for s in together])
         pos = pos + period * commands
         steps += sum(s.state == "flying" for s in together)
