@@ -541,7 +541,7 @@ class AgentCore:
         return np.array([c * body[0] - s * body[1], s * body[0] + c * body[1]])
 
 
-def tracker_key(tracker: NeighbourTracker) -> tuple[float, float, float]:
+def tracker_key(tracker: NeighbourTracker) -> tuple[float, float, float, float, float]:
     """``(gate, timeout, response_time, latency_bound, stale_speed)`` of a tracker (see
     ``AgentCore.tracker_settings``)."""
     return (tracker.gate, tracker.timeout, tracker.response_time, tracker.latency_bound,

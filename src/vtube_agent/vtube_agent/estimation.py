@@ -399,9 +399,10 @@ class NeighbourTracker:
                                        + (ahead + self.response_time) ** 2 / sxx[None])
         uncertainty = UNCERTAINTY_SIGMAS * spread
         late = times[:, None] - last[None] - self.latency_bound
-        if (late > STALE_SLACK).any():  # (else exactly the line's uncertainty)
+        stale = late > STALE_SLACK
+        if stale.any():  # (else exactly the line's uncertainty)
             speed = self.stale_speed + np.hypot(velocity[:, 0], velocity[:, 1])
-            uncertainty = uncertainty + speed[None] * np.where(late > STALE_SLACK, late, 0.0)
+            uncertainty = uncertainty + speed[None] * np.where(stale, late, 0.0)
         return TrackViews(position=position, velocity=velocity,
                           lead=position + self.response_time * velocity[None],
                           uncertainty=uncertainty,
