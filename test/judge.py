@@ -1,10 +1,15 @@
 """Judging a run from its bag alone, with distances computed here (not by the report code
 and not from controller internals)."""
 
+import itertools
+
 import numpy as np
+from rosbags.highlevel import AnyReader
 from scipy.spatial import cKDTree
 
-from vtube_analysis.bag import read_trajectories
+from vtube_analysis.bag import BagError, read_trajectories, recover
+
+_probes = itertools.count()
 
 
 def _segment_distance(p, a, b):
@@ -102,3 +107,21 @@ def judge_flight(path, rate=100.0, slots=None, blocked_centres=None, cell=0.0):
         out["parked"] = int(min(near.any(axis=1).sum(), near.any(axis=0).sum()))
     out["traj"] = traj
     return out
+
+
+def recorded_counts(bag, scratch) -> dict:
+    """Messages per topic in a bag still being written (read from a recovered copy, in a
+    new directory under ``scratch``, of what is on disk so far); ``{}`` before its first
+    chunk is on disk. Tests poll this rather than sleep a fixed time."""
+    if not bag.exists():
+        return {}
+    probe = scratch / f"probe{next(_probes)}"
+    try:
+        recover(bag, probe)
+    except BagError:
+        return {}  # no MCAP file yet
+    with AnyReader([probe]) as reader:
+        counts = {}
+        for conn, _, _ in reader.messages():
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+        return counts

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from judge import judge_bag
+from judge import judge_bag, recorded_counts
 from procs import children
 from rosbags.highlevel import AnyReader
 
@@ -130,20 +130,6 @@ def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
 
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("mount") is None,
                     reason="mounting a small tmpfs needs root")
-def _bag_has(bag, topic: str, probe) -> bool:
-    """Whether the bag being written already holds a message on ``topic`` (read from a
-    recovered copy of what is on disk so far)."""
-    if not bag.exists():
-        return False
-    try:
-        recover(bag, probe)
-    except BagError:
-        return False  # no MCAP file yet
-    with AnyReader([probe]) as reader:
-        conns = [c for c in reader.connections if c.topic == topic]
-        return bool(conns) and any(True for _ in reader.messages(connections=conns))
-
-
 def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(tmp_path):
     from vtube_bringup.environment import pick_domain_id, ros_environment
 
@@ -162,9 +148,8 @@ def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(tmp_path):
                                        env=env)]
         # The poses fill 256 kB in a second or two: let the latched tube reach the bag
         # first (on a loaded machine the tube server may start later than the sim).
-        deadline, probes = time.monotonic() + 90, 0
-        while not _bag_has(disk / "bag", TUBE_TOPIC, tmp_path / f"probe{probes}"):
-            probes += 1
+        deadline = time.monotonic() + 90
+        while not recorded_counts(disk / "bag", tmp_path).get(TUBE_TOPIC):
             assert time.monotonic() < deadline, "the recorder never got the tube"
             time.sleep(0.5)
         procs.append(subprocess.Popen([sys.executable, "-m", "vtube_sim.sim_node",

@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from judge import judge_bag, judge_flight
+from judge import judge_bag, judge_flight, recorded_counts
 from procs import children
 
 from vtube_analysis.bag import read_trajectories
 from vtube_bringup.environment import pick_domain_id, ros_environment
 from vtube_msgs_py.scenario import load_scenario
+from vtube_msgs_py.topics import TUBE_TOPIC, pose_topic
 
 LAB = load_scenario("config/paper_lab.yaml")
 LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
@@ -191,6 +192,11 @@ def test_ctrl_c_stops_everything_and_keeps_a_complete_bag(tmp_path):
     assert (out / "summary.json").exists()
 
 
+def _holds_tube_and_poses(counts: dict) -> bool:
+    return counts.get(TUBE_TOPIC, 0) > 0 and all(
+        counts.get(pose_topic(n), 0) > 120 for n in LAB.names)
+
+
 def test_recorder_bag_is_readable_after_sigterm(tmp_path):
     env = ros_environment(pick_domain_id())
     bag = tmp_path / "bag"
@@ -202,7 +208,12 @@ def test_recorder_bag_is_readable_after_sigterm(tmp_path):
     server = subprocess.Popen([sys.executable, "-m", "vtube_tube_server.node", "--ros-args",
                                "-p", "tube_file:=config/paper_lab.yaml"], env=env)
     try:
-        time.sleep(6.0)
+        # On a loaded machine the three may take long to start and find each other: poll
+        # the bag on disk until it holds the latched tube and a second of every pose.
+        deadline = time.monotonic() + 120
+        while not _holds_tube_and_poses(recorded_counts(bag, tmp_path)):
+            assert time.monotonic() < deadline, recorded_counts(bag, tmp_path)
+            time.sleep(0.5)
         rec.send_signal(signal.SIGTERM)
         _, err = rec.communicate(timeout=30)
         assert rec.returncode == 0, err

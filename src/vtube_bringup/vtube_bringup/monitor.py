@@ -41,6 +41,7 @@ class Monitor(TickingNode):
         self.min_pair, self.min_boundary = np.inf, np.inf
         self.states = {}  # agent: state from its last diagnostics
         self.recorded_truth = 0  # ground truth messages the recorder has
+        self.recorded_tube = 0  # tube messages the recorder has (the latched one: 1)
         self.command = None
         self.request_pub = self.create_publisher(String, COMMAND_REQUEST_TOPIC,
                                                  qos.COMMAND_REQUEST_QOS)
@@ -60,12 +61,14 @@ class Monitor(TickingNode):
                 self.states[status.hardware_id] = values.get("state", "")
             elif status.name == "vtube_recorder":
                 self.recorded_truth = int(values.get("ground_truth_messages", 0))
+                self.recorded_tube = int(values.get("tube_messages", 0))
 
     def ready(self) -> bool:
         """Whether every agent reports that it waits for go (it has its tube and pose) and
-        the recorder is recording the ground truth."""
-        return self.recorded_truth > 0 and all(self.states.get(n) == "waiting"
-                                               for n in self.scenario.names)
+        the recorder has the tube and is recording the ground truth: a run stopped at
+        any moment after go leaves a bag that can be judged."""
+        return self.recorded_truth > 0 and self.recorded_tube > 0 and all(
+            self.states.get(n) == "waiting" for n in self.scenario.names)
 
     def request(self, command: str) -> None:
         """Ask the tube server to set the swarm command."""

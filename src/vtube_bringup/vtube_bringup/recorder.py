@@ -142,10 +142,12 @@ class Recorder(TickingNode):
             self.bag = None  # nothing more is written, and close() is not attempted
 
     def _publish_diagnostics(self, now: float) -> None:
-        """What is being recorded: the launcher waits for the poses before it says go."""
+        """What is being recorded: the launcher waits for the ground truth and the tube
+        before it says go, so that a run stopped at any moment after go has both."""
         values = {"topics": len(self.counts), "messages": sum(self.counts.values()),
                   "ground_truth_messages": self.counts.get(GROUND_TRUTH_TOPIC, 0),
-                  "poses_messages": self.counts.get(POSES_TOPIC, 0)}
+                  "poses_messages": self.counts.get(POSES_TOPIC, 0),
+                  "tube_messages": self.counts.get(TUBE_TOPIC, 0)}
         level, message = (2, self.failure) if self.failure else \
             (0, f"recording {values['topics']} topics")
         self.diag_pub.publish(diagnostics(self.get_clock().now().to_msg(), "vtube_recorder",
