@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vtube_agent.agent_core import ERROR, OK, PERIOD_WINDOW, REJECT_MEMORY, WARN, AgentCore
-from vtube_agent.estimation import STALE_SLACK, NeighbourTracker
+from vtube_agent.estimation import NeighbourTracker
 from vtube_agent.guard import Guard
 from vtube_agent.laws import make_law, velocity_command
 from vtube_msgs_py.scenario import load_scenario
@@ -219,12 +219,15 @@ def test_neighbours_are_carried_to_now_with_their_velocity():
     np.testing.assert_allclose(est.position[theirs], [[3.0, -1.0 + 2.0 * 0.2]], atol=1e-9)
 
 
-def test_a_neighbour_seen_late_grows_uncertain_as_fast_as_it_could_fly():
-    """A neighbour's newest pose older than the declared latency by more than STALE_SLACK
-    (a starved process takes its frames late, or they arrive late): it may have flown off
-    its line at up to the agent's own v_m plus its fitted speed since the latency ran out,
-    and its uncertainty says so. Within the slack it is exactly the line's."""
-    c = core(max_speed=1.0, latency_bound=0.03)
+@pytest.mark.parametrize("response_time", [0.0, 0.25])
+def test_a_neighbour_seen_late_grows_uncertain_as_far_as_it_could_fly(response_time):
+    """A neighbour's newest pose older than the declared latency by ``s`` (a starved
+    process takes its frames late, or they arrive late, or frames are missed): since the
+    latency ran out it may have changed its velocity by up to the agent's own v_m plus its
+    fitted speed, and through its lag ``T`` flown off its line by that times
+    ``s - T (1 - exp(-s / T))``; its uncertainty says so. Within the latency it is exactly
+    the line's."""
+    c = core(max_speed=1.0, latency_bound=0.03, response_time=response_time)
     line = NeighbourTracker(c.tracker.gate, c.tracker.timeout, c.tracker.response_time)
     for k in range(12):  # 2 m/s along y, frames 30 ms old on arrival
         t = k / 120
@@ -232,12 +235,20 @@ def test_a_neighbour_seen_late_grows_uncertain_as_fast_as_it_could_fly():
         c.on_pose_frame(frame, "world", 0.03, received=t + 0.03)
         line.observe_frame((t + 0.03) - 0.03, np.array(frame))  # the capture, as the core
     newest = 11 / 120
-    on_time, late = newest + 0.03 + 0.9 * STALE_SLACK, newest + 0.03 + 0.3
-    views, plain = c.tracker.views([on_time, late]), line.views([on_time, late])
+    ages = [0.02, 0.3]  # past the latency
+    times = [newest + 0.025] + [newest + 0.03 + a for a in ages]
+    views, plain = c.tracker.views(times), line.views(times)
     assert views.uncertainty[0].tobytes() == plain.uncertainty[0].tobytes()
-    np.testing.assert_allclose(views.uncertainty[1],
-                               plain.uncertainty[1] + (1.0 + np.hypot(*views.velocity.T)) * 0.3)
-    assert views.uncertainty[1, 1] > 0.9  # (1 + 2 m/s) x 0.3 s
+    speed = 1.0 + np.hypot(*views.velocity.T)
+    for row, a in enumerate(ages, start=1):
+        off = a if response_time == 0 else a - response_time * (1 - math.exp(-a / response_time))
+        np.testing.assert_allclose(views.uncertainty[row], plain.uncertainty[row] + speed * off,
+                                   rtol=1e-9)
+    if response_time == 0:
+        assert views.uncertainty[2, 1] > 0.9  # (1 + 2 m/s) x 0.3 s
+    else:  # through the lag: 20 ms late, 2.3 mm (not 60 mm); 0.3 s late, 0.38 m (not 0.9)
+        assert 0.002 < views.uncertainty[1, 1] - plain.uncertainty[1, 1] < 0.0025
+        assert 0.37 < views.uncertainty[2, 1] - plain.uncertainty[2, 1] < 0.38
     np.testing.assert_array_equal(views.position, plain.position)  # the line is the same
 
 

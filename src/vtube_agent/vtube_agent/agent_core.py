@@ -336,7 +336,7 @@ class AgentCore:
         """``(gate, neighbour_timeout, response_time, latency_bound, neighbour_speed)`` of its
         neighbour tracker: agents with the same ones can share one
         (``vtube_agent.hosting``). A neighbour whose newest pose is older than the declared
-        latency by more than ``STALE_SLACK`` is uncertain, as if it flew at
+        latency is uncertain by as far as it could have flown off its line since, at up to
         ``neighbour_speed`` (``NeighbourTracker``; unset: as fast as this agent may)."""
         s = self.settings
         speed = self.max_speed if s.neighbour_speed is None else s.neighbour_speed

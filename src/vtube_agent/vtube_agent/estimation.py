@@ -50,10 +50,16 @@ TRACK_WINDOW = 0.1
 TRACK_MIN_SAMPLES, TRACK_MIN_SPAN = 3, 0.015
 #: Estimation uncertainties are this many standard deviations.
 UNCERTAINTY_SIGMAS = 3.0
-#: A neighbour's newest sample may be this much older than the declared latency before its
-#: track counts as stale [s]: a few missed frames (the harshest campaign loop, 10 %
-#: dropout at 120 Hz, reaches 42 ms past its latency on lab_park, 49 ms on the crowd).
-STALE_SLACK = 0.1
+
+
+def off_line(s, response_time: float):
+    """How far a vehicle can depart from the line it flew, per m/s of change in its
+    velocity, ``s`` [s] after the change began (``s`` a float or an array): the first-order
+    lag's ``s - T (1 - exp(-s / T))`` [m per m/s]; ``T`` = ``response_time`` [s], 0: ``s``
+    (the velocity changes at once). Quadratic for ``s`` well below ``T``, then linear."""
+    if response_time <= 0.0:
+        return s
+    return s + response_time * np.expm1(-np.asarray(s) / response_time)
 
 
 def lag_xy(px, py, vx, vy, ux, uy, dt: float, response_time: float):
@@ -287,13 +293,13 @@ class NeighbourTracker:
             is unambiguous.
         timeout: A track with no sample for this long is dropped [s].
         response_time: ``T`` for the lead points [s].
-        latency_bound: The declared latency [s]. A track whose newest sample is older
-            than it by more than ``STALE_SLACK`` is **stale**: the neighbour may have done
-            anything since its latency ran out, so its uncertainty grows by
-            ``(stale_speed + |v|) (age - latency_bound)`` (``|v|`` its fitted speed), as far
-            as it could have flown off its line. Poses that arrive, or are taken, late (a
-            starved process, a starved motion capture or network) then widen every gap the
-            guard keeps instead of hiding a neighbour's moves. Default: never stale.
+        latency_bound: The declared latency [s]. Once a track's newest sample is older
+            than that by ``s``, the neighbour may have done anything since: its uncertainty
+            grows by :func:`off_line` ``(s, response_time)`` ``(stale_speed + |v|)`` (``|v|``
+            its fitted speed), as far as a vehicle with that lag could have flown off its
+            line. Poses that arrive, or are taken, late (a starved process, a starved motion
+            capture or network, missed frames) then widen every gap the guard keeps instead
+            of hiding a neighbour's moves. Default: never late.
         stale_speed: The fastest a neighbour may fly [m/s] (an agent's
             ``neighbour_speed``, by default its own ``v_m``).
     """
@@ -399,10 +405,10 @@ class NeighbourTracker:
                                        + (ahead + self.response_time) ** 2 / sxx[None])
         uncertainty = UNCERTAINTY_SIGMAS * spread
         late = times[:, None] - last[None] - self.latency_bound
-        stale = late > STALE_SLACK
-        if stale.any():  # (else exactly the line's uncertainty)
+        if (late > 0.0).any():  # (else exactly the line's uncertainty)
             speed = self.stale_speed + np.hypot(velocity[:, 0], velocity[:, 1])
-            uncertainty = uncertainty + speed[None] * np.where(stale, late, 0.0)
+            uncertainty = uncertainty + speed[None] * off_line(np.maximum(late, 0.0),
+                                                               self.response_time)
         return TrackViews(position=position, velocity=velocity,
                           lead=position + self.response_time * velocity[None],
                           uncertainty=uncertainty,

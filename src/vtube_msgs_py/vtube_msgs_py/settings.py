@@ -213,9 +213,10 @@ class AgentSettings(Settings):
     neighbour_timeout: float = setting(0.5, "neighbour tracks older than this are dropped",
                                        "s", 0.0, 60.0, low_open=True)
     neighbour_speed: float | None = setting(
-        None, "the fastest a neighbour may fly: a neighbour whose newest pose is late "
-        "(older than latency_bound + 0.1 s) is uncertain by as far as this takes it "
-        "(unset: this agent's max_speed)", "m/s", 0.0, 100.0, low_open=True, optional=True)
+        None, "the fastest a neighbour may fly: a neighbour whose newest pose is older "
+        "than latency_bound is uncertain by as far as it could have flown off its line "
+        "since, at this speed through response_time (unset: this agent's max_speed)",
+        "m/s", 0.0, 100.0, low_open=True, optional=True)
     command_timeout: float = setting(
         0.2, "the vehicle stops when its command is older than this (its failsafe; the sim's "
         "cmd_timeout); the agent's model of itself does the same", "s", 0.0, 60.0,
