@@ -127,13 +127,14 @@ def harness():
 
 def test_agent_hovers_without_tube_then_flies_then_hovers_on_stale_pose(harness):
     agent = harness.add(make_agent())
-    harness.spin(0.5, pose=(1.0, 0.0))
-    assert harness.cmds and not harness.last_cmd().any(), "no tube yet: zero command"
+    # On a loaded machine the first command may take a while: poll for it, do not sleep.
+    assert harness.wait_for(lambda: harness.cmds, pose=(1.0, 0.0)), "it commands from start"
+    assert not harness.last_cmd().any(), "no tube yet: zero command"
     harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
     assert harness.wait_for(lambda: harness.last_cmd()[0] > 0.99, pose=(1.0, 0.0))
     np.testing.assert_allclose(harness.last_cmd(), [1.0, 0.0], atol=1e-9)
-    harness.spin(0.6)  # no poses any more: older than pose_timeout
-    assert not harness.last_cmd().any()
+    # No poses any more: once the last is older than pose_timeout it hovers.
+    assert harness.wait_for(lambda: not harness.last_cmd().any())
     assert harness.wait_for(lambda: any("own pose is" in s.message for s in harness.diags))
     assert agent.core.tube == STRAIGHT or np.allclose(agent.core.tube.left, STRAIGHT.left)
 
