@@ -1,15 +1,14 @@
 """Judging a run from its bag alone, with distances computed here (not by the report code
 and not from controller internals)."""
 
-import itertools
+import tempfile
+from pathlib import Path
 
 import numpy as np
 from rosbags.highlevel import AnyReader
 from scipy.spatial import cKDTree
 
 from vtube_analysis.bag import BagError, read_trajectories, recover
-
-_probes = itertools.count()
 
 
 def _segment_distance(p, a, b):
@@ -110,18 +109,18 @@ def judge_flight(path, rate=100.0, slots=None, blocked_centres=None, cell=0.0):
 
 
 def recorded_counts(bag, scratch) -> dict:
-    """Messages per topic in a bag still being written (read from a recovered copy, in a
-    new directory under ``scratch``, of what is on disk so far); ``{}`` before its first
-    chunk is on disk. Tests poll this rather than sleep a fixed time."""
+    """Messages per topic in a bag still being written (from a recovered copy, in a
+    temporary directory under ``scratch``, of what is on disk so far); ``{}`` before its
+    first chunk is on disk. Tests poll this rather than sleep a fixed time."""
     if not bag.exists():
         return {}
-    probe = scratch / f"probe{next(_probes)}"
-    try:
-        recover(bag, probe)
-    except BagError:
-        return {}  # no MCAP file yet
-    with AnyReader([probe]) as reader:
-        counts = {}
-        for conn, _, _ in reader.messages():
-            counts[conn.topic] = counts.get(conn.topic, 0) + 1
-        return counts
+    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+        try:
+            recover(bag, Path(tmp) / "bag")
+        except BagError:
+            return {}  # no MCAP file yet
+        with AnyReader([Path(tmp) / "bag"]) as reader:
+            counts = {}
+            for conn in reader.connections:
+                counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
+            return counts

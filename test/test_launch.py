@@ -211,8 +211,8 @@ def test_recorder_bag_is_readable_after_sigterm(tmp_path):
         # On a loaded machine the three may take long to start and find each other: poll
         # the bag on disk until it holds the latched tube and a second of every pose.
         deadline = time.monotonic() + 120
-        while not _holds_tube_and_poses(recorded_counts(bag, tmp_path)):
-            assert time.monotonic() < deadline, recorded_counts(bag, tmp_path)
+        while not _holds_tube_and_poses(counts := recorded_counts(bag, tmp_path)):
+            assert time.monotonic() < deadline, counts
             time.sleep(0.5)
         rec.send_signal(signal.SIGTERM)
         _, err = rec.communicate(timeout=30)
