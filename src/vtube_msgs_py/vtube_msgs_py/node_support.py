@@ -15,6 +15,7 @@ import math
 import signal
 import sys
 import time
+from typing import NamedTuple
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -34,6 +35,14 @@ from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.validate_topic_name import validate_topic_name
 
 from vtube_msgs_py import settings
+
+
+class Arrival(NamedTuple):
+    """When the middleware received a message, and when its publisher published it
+    (wall clock [s]; on one host one clock, across hosts as synchronised as the clocks)."""
+
+    received: float
+    sent: float
 
 
 def declare_settings(node, cls, defaults: dict | None = None, skip: tuple = ()):
@@ -171,8 +180,9 @@ class TickingNode(Node):
     def subscribe(self, msg_type, topic: str, callback, qos_profile, with_info: bool = False,
                   **kwargs):
         """``create_subscription`` whose messages :meth:`take_all` takes directly. With
-        ``with_info`` the callback gets ``(msg, received)``, ``received`` the time the
-        middleware received it (wall clock [s]), not the later moment it is handled."""
+        ``with_info`` the callback gets ``(msg, arrival)``, an :class:`Arrival`: when the
+        middleware received it, not the later moment it is handled, and when it was
+        published."""
         sub = self.create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
         sub.vtube_with_info = with_info
         self._direct.append(sub)
@@ -187,7 +197,9 @@ class TickingNode(Node):
                 with sub.handle:
                     while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
                         if sub.vtube_with_info:
-                            sub.callback(taken[0], 1e-9 * taken[1]["received_timestamp"])
+                            info = taken[1]
+                            sub.callback(taken[0], Arrival(1e-9 * info["received_timestamp"],
+                                                           1e-9 * info["source_timestamp"]))
                         else:
                             sub.callback(taken[0])
                         count += 1

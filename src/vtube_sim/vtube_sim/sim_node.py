@@ -30,7 +30,7 @@ from std_msgs.msg import String
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_twist, encode_pose_array, encode_pose_stamped, encode_string
 from vtube_msgs_py.conversions import diagnostics
-from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
+from vtube_msgs_py.node_support import Arrival, TickingNode, declare_settings, spin_node
 from vtube_msgs_py.scenario import ScenarioError, load_scenario
 from vtube_msgs_py.settings import LoopSettings, Settings, setting
 from vtube_msgs_py.topics import (
@@ -91,6 +91,7 @@ class SimNode(TickingNode):
         self.command_time = np.full(m, -np.inf)
         self.pending: list[tuple[float, int, np.ndarray]] = []  # (arrival, agent, command)
         self.rejected = 0
+        self.delays: list[float] = []  # publish to arrival of the commands since the last report
         self.cmd_timeout = p.cmd_timeout
         self.physics_step = 1.0 / p.physics_rate
         self.mocap = make_mocap(loop)
@@ -105,13 +106,13 @@ class SimNode(TickingNode):
                                               qos.DIAGNOSTICS_QOS)
         for i, name in enumerate(self.names):
             self.subscribe(Twist, cmd_topic(name),
-                           lambda data, received, i=i: self._on_cmd(i, data, received),
+                           lambda data, arrival, i=i: self._on_cmd(i, data, arrival),
                            qos.CMD_QOS, raw=True, with_info=True)
         self.last_physics = time.monotonic()
         self.every(1.0 / mocap_rate, self._on_mocap)
         self.every(1.0, self._publish_diagnostics)
 
-    def _on_cmd(self, i: int, data: bytes, received: float) -> None:
+    def _on_cmd(self, i: int, data: bytes, arrival: Arrival) -> None:
         try:
             v = decode_twist(data)
         except ValueError:
@@ -121,7 +122,8 @@ class SimNode(TickingNode):
             return
         # A command acts from when it arrived, not from when this loop got to it: if the
         # loop stalls, the vehicles still followed each command in its turn.
-        self.pending.append((received - self.clock_offset, i, v))
+        self.pending.append((arrival.received - self.clock_offset, i, v))
+        self.delays.append(arrival.received - arrival.sent)
 
     def advance(self, now: float) -> None:
         """Physics: integrate from the last advance to ``now`` [s, monotonic], applying each
@@ -170,9 +172,16 @@ class SimNode(TickingNode):
                 n for n, s in zip(self.names, stale, strict=True) if s)
         else:
             level, message = 0, "all agents commanded"
+        # How late commands reach the vehicles (publish to arrival, over the last second): a
+        # delay that the agents' model of themselves does not have.
+        delays = np.array(self.delays) * 1e3
+        self.delays.clear()
+        values = {"agents": len(self.names), "rejected_commands": self.rejected}
+        if len(delays):
+            values["command_delay_p99_ms"] = f"{np.percentile(delays, 99):.1f}"
+            values["command_delay_max_ms"] = f"{delays.max():.1f}"
         self.diag_pub.publish(diagnostics(
-            self.get_clock().now().to_msg(), "vtube_sim", "sim", level, message,
-            {"agents": len(self.names), "rejected_commands": self.rejected}))
+            self.get_clock().now().to_msg(), "vtube_sim", "sim", level, message, values))
 
 
 def main(args=None) -> int:
