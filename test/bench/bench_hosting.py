@@ -11,7 +11,7 @@
   and walls on ground truth, completion against the batch's ideal run. These are the
   figures of docs/speed.md's hosting table.
 
-    .venv/bin/python test/bench/bench_hosting.py [--live] [--sizes 20 60 100]
+    .venv/bin/python test/bench/bench_hosting.py [--live] [--sizes 20 60 100] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -95,16 +95,21 @@ def batch_speed(n: int, per_process: int, duration: float | None = None) -> dict
     return {"wall": wall, "simulated": summary["duration"], "summary": summary}
 
 
-def live(n: int) -> None:
+def live(n: int, keep: Path | None = None) -> None:
+    """One live run of ``n`` agents; its scenario, bags, logs and summaries go in
+    ``keep / f"live{n}"`` if given (a run that comes inside can be examined), else in a
+    temporary folder."""
     from vtube_bringup.launch import Options, run
 
     per = LIVE_HOSTING.get(n, 25)
     with tempfile.TemporaryDirectory() as tmp:
-        path = wide(n, Path(tmp) / f"wide{n}.yaml")
-        ideal = simulate(load_scenario(path), Path(tmp) / "ideal", progress=False)
-        code, summary = run(path, Path(tmp) / "live",
+        folder = Path(tmp) if keep is None else keep / f"live{n}"
+        folder.mkdir(parents=True, exist_ok=keep is None)
+        path = wide(n, folder / f"wide{n}.yaml")
+        ideal = simulate(load_scenario(path), folder / "ideal", progress=False)
+        code, summary = run(path, folder / "live",
                             Options(progress=False, agents_per_process=per))
-        (Path(tmp) / "summary.json").write_text(json.dumps(summary))
+        (folder / "summary.json").write_text(json.dumps(summary, default=str))
     usage = summary["process_usage"]
     cpu = sum(v["cpu_percent"] for v in usage.values())
     diags = summary["agent_diagnostics"].values()
@@ -135,12 +140,16 @@ def main() -> None:
     parser.add_argument("--live", action="store_true", help="also fly live (minutes)")
     parser.add_argument("--sizes", nargs="+", type=int, default=[20, 60, 100])
     parser.add_argument("--live-only", action="store_true", help="only the live runs")
+    parser.add_argument("--keep", type=Path, metavar="DIR",
+                        help="keep each live run in DIR/liveN (a new folder)")
     args = parser.parse_args()
+    if args.keep is not None and any((args.keep / f"live{n}").exists() for n in args.sizes):
+        parser.error(f"--keep: {args.keep} already holds a live run; give a new folder")
     warm_up()
     if args.live_only:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n)
+            live(n, args.keep)
         return
     print("a hosted agent, per control step (own pose, its share of one frame, one step):")
     for k in (1, 5, 25, 100):
@@ -154,7 +163,7 @@ def main() -> None:
     if args.live:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n)
+            live(n, args.keep)
 
 
 if __name__ == "__main__":
