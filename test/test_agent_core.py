@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vtube_agent.agent_core import ERROR, OK, PERIOD_WINDOW, REJECT_MEMORY, WARN, AgentCore
-from vtube_agent.estimation import NeighbourTracker
+from vtube_agent.estimation import NeighbourTracker, OwnModel
 from vtube_agent.guard import Guard
 from vtube_agent.laws import make_law, velocity_command
 from vtube_msgs_py.scenario import load_scenario
@@ -204,6 +204,35 @@ def test_the_own_model_knows_the_lag_and_leads_by_its_velocity():
     x = 1.0 + 1.0 - 0.25 * (1.0 - math.exp(-1.0 / 0.25))
     np.testing.assert_allclose(est.position, [x, 0.0], atol=1e-9)
     np.testing.assert_allclose(est.lead, est.position + 0.25 * est.velocity)
+
+
+@pytest.mark.parametrize("response_time", [0.0, 0.25])
+def test_a_command_published_late_acts_from_when_it_left(response_time):
+    """A loaded host publishes a command some time after the tick it was computed for: the
+    own model has the vehicle follow the previous command until it left (the node tells it
+    with ``AgentCore.sent``), exactly as if it had been commanded then."""
+    late, on_time, told = (OwnModel(response_time, 0.3, 0.3, command_timeout=0.2)
+                           for _ in range(3))
+    for m in (late, on_time, told):
+        m.command(0.0, [1.0, 0.0])
+    late.command(0.1, [0.0, 1.0])
+    late.sent(0.16)  # computed for 0.1 s, published at 0.16 s
+    on_time.command(0.1, [0.0, 1.0])
+    told.command(0.16, [0.0, 1.0])
+    late.sent(0.15)  # not later than it already acts: nothing changes
+    for t in (0.12, 0.16, 0.3, 0.5):
+        for got, want in zip(late.displacement(t), told.displacement(t), strict=True):
+            np.testing.assert_array_equal(got, want)
+    # Until it left, the previous command: 6 cm further along x at 1 m/s when T = 0.
+    dx = late.displacement(0.3)[0][0] - on_time.displacement(0.3)[0][0]
+    assert dx > 0.0 and (response_time > 0.0 or math.isclose(dx, 0.06))
+    # Through the core: the step's command, then the moment it left.
+    c = core(response_time=response_time)
+    c.on_own_pose([0.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    c.step(0.1)
+    moved = c.own.estimate(0.3).position
+    c.sent(0.15)
+    assert not np.array_equal(c.own.estimate(0.3).position, moved)
 
 
 def test_neighbours_are_carried_to_now_with_their_velocity():

@@ -471,6 +471,13 @@ class AgentCore:
         self.own.command(now, self._world(result.output))
         return result
 
+    def sent(self, at: float) -> None:
+        """The last step's command was published at ``at`` [s, the receive clock], after
+        the instant it was computed for: the own model has the vehicle follow the previous
+        command until then. (On a saturated host an agent's command leaves tens of
+        milliseconds after its tick.)"""
+        self.own.sent(at)
+
     def speed_limit(self) -> float:
         """``v_m``, scaled down while this agent's process falls behind (see
         :data:`OVERLOAD_SLACK`) [m/s]."""

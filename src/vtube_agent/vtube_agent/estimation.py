@@ -167,6 +167,15 @@ class OwnModel:
             self._t.pop(0)
             self._seg.pop(0)
 
+    def sent(self, t: float) -> None:
+        """The newest command left at ``t`` [s], later than the instant it was computed
+        for (a loaded host computes, then publishes): the vehicle followed the previous
+        command until then."""
+        if not self._t or t <= self._t[-1]:
+            return
+        self._t.pop()
+        self.command(t, self._seg.pop()[4:])
+
     # ------------------------------------------------------------------------ poses
     def pose(self, capture: float, position) -> str:
         """A pose captured at ``capture``. Returns ``"ok"``, ``"suspect"`` or ``"jump"``

@@ -137,9 +137,11 @@ class AgentNode(TickingNode):
             self.periods.append(now - self.last_tick)
         self.last_tick = now
         self.cmd_pub.publish(encode_twist(step.output[0], step.output[1]))
+        sent = time.monotonic()
+        self.core.sent(sent)  # the vehicle acts on it from now, not from the tick
         if step.land:
             self.land_pub.publish(Empty())
-        self.compute.append(time.monotonic() - now)
+        self.compute.append(sent - now)
         if step.pose_age is not None:
             self.latencies.append(step.pose_age)
         self.guarded.append(step.guarded)
