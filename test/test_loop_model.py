@@ -179,3 +179,31 @@ def test_a_real_loop_is_the_same_for_the_same_seed(tmp_path):
     a, b, c = (read_trajectories(tmp_path / n / "bag") for n in "abc")
     assert all(np.array_equal(a.positions[n], b.positions[n]) for n in LAB.names)
     assert not all(np.array_equal(a.positions[n], c.positions[n]) for n in LAB.names)
+
+
+def _first_command(bag, name):
+    """(time since the bag's start [s], command) of the first non-zero ``/name/cmd_vel``
+    in a batch bag."""
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        conns = [c for c in r.connections if c.topic == f"/{name}/cmd_vel"]
+        for conn, t, raw in r.messages(connections=conns):
+            msg = r.deserialize(raw, conn.msgtype)
+            if msg.linear.x or msg.linear.y:
+                return (t - r.start_time) * 1e-9, (msg.linear.x, msg.linear.y)
+    raise AssertionError(f"{name} never moved")
+
+
+def test_the_vehicles_act_on_a_command_after_the_command_latency(tmp_path):
+    """sim.command_latency: the batch's vehicles act on each step's command that long after
+    the step. The agents (one process, one control phase) take their first step on the
+    same start either way, so they compute the same first commands; the vehicles act on
+    them 0.15 s later (to the 100 Hz record)."""
+    loop = dict(control_rate=10.0, mocap_rate=100.0, duration=1.5,
+                agents_per_process=LAB.n_agents)
+    _lab(tmp_path / "now", **loop)
+    _lab(tmp_path / "late", command_latency=0.15, **loop)
+    for name in LAB.names:
+        (t_now, u_now), (t_late, u_late) = (_first_command(tmp_path / k / "bag", name)
+                                            for k in ("now", "late"))
+        assert u_late == u_now, name
+        assert t_late - t_now == pytest.approx(0.15, abs=0.011), name

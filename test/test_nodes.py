@@ -397,6 +397,36 @@ def test_the_sim_holds_an_agent_whose_commands_stop(harness, tmp_path):
     assert 0.0 <= p99 <= worst < 1e3
 
 
+def test_the_sim_acts_on_a_command_after_its_command_latency(harness, tmp_path):
+    """command_latency (the loop's): the vehicle acts on a command that long after it
+    arrives, so no pose captured within 0.2 s of the first command's publication has
+    moved, and a later one has."""
+    from vtube_sim.sim_node import SimNode
+
+    scenario = tmp_path / "one.yaml"
+    scenario.write_text("tube: {left: [[0, 2], [10, 2]], right: [[0, -2], [10, -2]]}\n"
+                        "agents: {safety_radius: 0.3, avoidance_radius: 0.6, "
+                        "positions: [[1, 0]], max_speed: 1.0}\n")
+    poses = []
+    harness.node.create_subscription(PoseStamped, pose_topic("agent_0"), poses.append,
+                                     qos.POSE_QOS)
+    cmd = harness.node.create_publisher(Twist, cmd_topic("agent_0"), qos.CMD_QOS)
+    harness.add(SimNode(parameter_overrides=[
+        Parameter("scenario_file", value=str(scenario)),
+        Parameter("command_latency", value=0.2)]))
+    assert harness.wait_for(lambda: poses, timeout=10.0)
+    first = time.time()
+    start = time.monotonic()
+    while time.monotonic() - start < 1.0:
+        cmd.publish(cdr.encode_twist(1.0, 0.0))
+        harness.step()
+    assert harness.wait_for(lambda: poses[-1].pose.position.x > 1.2, timeout=5.0)
+    stamped = [(p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec, p.pose.position.x)
+               for p in poses]
+    early = [x for t, x in stamped if first <= t < first + 0.2 - 1e-3]
+    assert early and all(x == 1.0 for x in early), "it acted before its command latency"
+
+
 def _tube_server(harness, tmp_path):
     path = tmp_path / "t.yaml"
     path.write_text("left: [[0, 2], [10, 2]]\nright: [[0, -2], [10, -2]]\n")

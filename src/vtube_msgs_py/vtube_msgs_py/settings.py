@@ -208,6 +208,10 @@ class AgentSettings(Settings):
     response_time: float = setting(
         0.0, "time constant of the vehicle's first-order velocity response (0: at once)",
         "s", 0.0, 10.0)
+    command_latency: float = setting(
+        0.0, "the vehicle acts on a command this long after it is published (its link: "
+        "radio, Wi-Fi, a driver's queue); the agent plans for the moment it acts", "s", 0.0,
+        10.0)
     pose_timeout: float = setting(0.5, "own pose older than this: hover", "s", 0.0, 60.0,
                                   low_open=True)
     neighbour_timeout: float = setting(0.5, "neighbour tracks older than this are dropped",
@@ -280,6 +284,9 @@ class LoopSettings(Settings):
         0.0, "how late after capture poses are stamped, so their stamps do not show this "
         "much of the latency (vrpn_mocap stamps on arrival at the ground host)", "s", 0.0,
         10.0)
+    command_latency: float = setting(
+        0.0, "the vehicles act on a command this long after it is sent (batch: after the "
+        "agent's step; vtube-sim: after it arrives)", "s", 0.0, 10.0)
     noise_std: float = setting(0.0, "pose noise, standard deviation per axis", "m", 0.0,
                                10.0)
     dropout: float = setting(0.0, "probability that one pose sample of one body is lost",
@@ -315,4 +322,4 @@ class LoopSettings(Settings):
         """Whether this is the paper's ideal loop (exact poses at every step, no lag)."""
         return (self.control_rate is None and self.mocap_rate is None and self.latency == 0
                 and self.noise_std == 0 and self.dropout == 0 and self.response_time == 0
-                and self.start_spread == 0)
+                and self.start_spread == 0 and self.command_latency == 0)

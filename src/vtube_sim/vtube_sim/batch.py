@@ -32,6 +32,7 @@ import argparse
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -210,17 +211,24 @@ class _Deferred:
     def record(self, t: float) -> None:
         self.events.append((self.RECORD, t))
 
-    def step(self, t: float, due: np.ndarray) -> None:
+    def step(self, t: float, due: np.ndarray, apply: bool = True) -> _Pending:
         """Agents ``due`` step at ``t``: computed with the others before the next delivery
-        (at once if one of them still waits: its step needs its last command)."""
+        (at once if one of them still waits: its step needs its last command). The
+        vehicles act on it now, or (``apply`` false) when :meth:`apply` says so."""
         if self.waits[due].any():
             self.compute()
         step = _Pending(t, due)
-        self.events.append((self.APPLY, step))
+        if apply:
+            self.apply(step)
         self.waiting.append(step)
         self.waits[due] = True
         if not self.batched:
             self.compute()
+        return step
+
+    def apply(self, step: _Pending) -> None:
+        """The vehicles act on a step's commands from now on."""
+        self.events.append((self.APPLY, step))
 
     def compute(self) -> None:
         """Every waiting step, in one call."""
@@ -291,11 +299,14 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     # A process ticks at phase + k period; each agent from its first tick after its start.
     ticks = np.maximum(np.ceil((start - phase) / period - EPSILON), 0).astype(np.int64)
     frames = records = 0
+    # Steps whose commands the vehicles act on only command_latency later: (when, step).
+    acting: deque[tuple[float, _Pending]] = deque()
     t = 0.0
     while True:
         next_tick = phase + ticks * period
         t_next = min(frames * frame_period, records / RECORD_RATE, float(next_tick.min()),
-                     mocap.pending[0].arrival if mocap.pending else math.inf, run.duration)
+                     mocap.pending[0].arrival if mocap.pending else math.inf, run.duration,
+                     acting[0][0] if acting else math.inf)
         if t_next > t:
             world.move(t_next - t)
             t = t_next
@@ -311,9 +322,13 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
             for i in np.flatnonzero(frame.visible & (start <= t + EPSILON)):
                 cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, t)
             group.on_pose_frame(seen, frame_id, age, t)
+        while acting and acting[0][0] <= t + EPSILON:
+            world.apply(acting.popleft()[1])
         due = np.flatnonzero(next_tick <= t + EPSILON)
         if len(due):
-            world.step(t, due)
+            step = world.step(t, due, apply=not loop.command_latency)
+            if loop.command_latency:
+                acting.append((t + loop.command_latency, step))
             ticks[due] += 1
         if records / RECORD_RATE <= t + EPSILON:
             world.record(t)

@@ -60,7 +60,8 @@ COMPLETION_TARGET = 1.3
 def _told(loop: dict) -> dict:
     """What agents are told about a loop: its true bounds."""
     return {"latency_bound": loop.get("latency", 0.0),
-            "response_time": loop.get("response_time", 0.0)}
+            "response_time": loop.get("response_time", 0.0),
+            "command_latency": loop.get("command_latency", 0.0)}
 
 
 def run_cell(path: str, name: str, loop: dict, told: dict, law: str | None, out: str) -> dict:

@@ -12,8 +12,8 @@ sensor-data QoS, stamped with the capture time) and the aggregated ``/vtube/pose
 that a run is judged on where the agents really were. The physics step never publishes.
 
 The loop (``mocap_rate``, ``latency``, ``stamp_delay``, ``noise_std``, ``dropout``,
-``response_time``, ``seed``) defaults to the scenario file's ``sim`` section; parameters
-override it.
+``response_time``, ``command_latency``, ``seed``) defaults to the scenario file's ``sim``
+section; parameters override it.
 """
 
 from __future__ import annotations
@@ -93,6 +93,7 @@ class SimNode(TickingNode):
         self.rejected = 0
         self.delays: list[float] = []  # publish to arrival of the commands since the last report
         self.cmd_timeout = p.cmd_timeout
+        self.command_latency = loop.command_latency  # the link's, on top of delivery
         self.physics_step = 1.0 / p.physics_rate
         self.mocap = make_mocap(loop)
         self.clock_offset = time.time() - time.monotonic()
@@ -122,14 +123,18 @@ class SimNode(TickingNode):
             return
         # A command acts from when it arrived, not from when this loop got to it: if the
         # loop stalls, the vehicles still followed each command in its turn.
-        self.pending.append((arrival.received - self.clock_offset, i, v))
+        self.pending.append((arrival.received - self.clock_offset + self.command_latency, i,
+                             v))
         self.delays.append(arrival.received - arrival.sent)
 
     def advance(self, now: float) -> None:
         """Physics: integrate from the last advance to ``now`` [s, monotonic], applying each
-        command from its arrival, in steps of at most ``physics_step``."""
+        command from its arrival (and ``command_latency`` after it), in steps of at most
+        ``physics_step``."""
         events = sorted(self.pending, key=lambda e: e[0])
-        self.pending.clear()
+        # Commands that act only later (command_latency) wait for a later advance.
+        self.pending = [e for e in events if e[0] > now]
+        events = events[:len(events) - len(self.pending)]
         t = self.last_physics
         for at, i, v in [*events, (now, -1, None)]:
             at = min(max(at, t), now)
