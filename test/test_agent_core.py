@@ -235,6 +235,29 @@ def test_a_command_published_late_acts_from_when_it_left(response_time):
     assert not np.array_equal(c.own.estimate(0.3).position, moved)
 
 
+def test_told_a_command_latency_the_agent_plans_for_when_its_vehicle_acts():
+    """``command_latency``: the vehicle acts on a command that long after it is sent. The
+    own model starts each command then, and the step plans with its own estimate and its
+    neighbours' carried to that moment: with the latency 0.2 s, a neighbour flying at it
+    is 0.2 s nearer, so the step at 0 is the step at 0.2 of an agent told nothing."""
+    told, untold, untold_now = core(command_latency=0.2), core(), core()
+    for c in (told, untold, untold_now):
+        c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.0)
+        for k in range(12):  # a neighbour at 1 m/s along -x, straight at the agent
+            t = k / 120
+            c.on_pose_frame([[1.0, 0.0], [2.1 - 1.0 * t, 0.0]], "world", 0.0, received=t)
+    t = 11 / 120
+    step = told.step(t)
+    # Until t + 0.2 the vehicle still follows what it had (nothing): it has not moved.
+    np.testing.assert_array_equal(told.own.estimate(t + 0.2).position, [1.0, 0.0])
+    moved = told.own.estimate(t + 0.3).position - [1.0, 0.0]
+    np.testing.assert_allclose(moved, 0.1 * step.velocity, atol=1e-12)
+    # Planned 0.2 s ahead: the command of an agent told nothing, stepped 0.2 s later.
+    np.testing.assert_array_equal(step.velocity, untold.step(t + 0.2).velocity)
+    now = untold_now.step(t).velocity
+    assert np.hypot(*now) > 0.0 and not np.array_equal(step.velocity, now)
+
+
 def test_neighbours_are_carried_to_now_with_their_velocity():
     c = core(latency_bound=0.03)
     c.on_own_pose([1.0, 0.0], 0.0, "world", 0.0, received=0.0)

@@ -67,3 +67,28 @@ def test_poses_that_come_late_make_neighbours_uncertain_not_a_collision(tmp_path
     moved = max(np.linalg.norm(traj.positions[n][-1] - traj.positions[n][0])
                 for n in traj.names)
     assert moved > 1.0
+
+
+@pytest.mark.parametrize("told", [True, False])
+def test_a_command_latency_told_is_planned_for_and_untold_comes_inside(tmp_path, told):
+    """The harshest loop, and the vehicles act on each command 0.3 s after it is sent (a
+    slow link). Agents told it plan each command for the moment it acts: the whole flight
+    into the exit area stays apart and inside, and all park. Told nothing, they believed
+    each command acted at once, and came inside (0.973 x 2 r_s and 0.896 r_s here): the
+    reason for the setting."""
+    park = load_scenario("config/paper_sim_park.yaml")
+    loop = {**LOOPS[HARSH], "command_latency": 0.3}
+    agent = replace(park.agent, latency_bound=loop["latency"],
+                    response_time=loop["response_time"],
+                    command_latency=loop["command_latency"] if told else 0.0)
+    summary = simulate(replace(park, agent=agent), tmp_path, progress=False,
+                       loop=replace(park.sim, **loop), figures=False)
+    _, passed, min_pair, min_boundary = judge_bag(tmp_path / "bag")
+    inside = summary["flight_pair_violation_samples"] + \
+        summary["flight_boundary_violation_samples"]
+    if told:
+        assert passed.all() and summary["parked"] == park.n_agents
+        assert min_pair > 2 * park.safety_radius and min_boundary > park.safety_radius
+        assert inside == 0
+    else:
+        assert inside > 0

@@ -415,7 +415,8 @@ class AgentCore:
                                      f"(pose_timeout {s.pose_timeout:g} s){suspect}",
                                pose_age=age)
         tube, flight = self.law.tube, self.flight
-        own = self.own.estimate(now)
+        # Planned for the moment the vehicle will act on this command.
+        own = self.own.estimate(now + s.command_latency)
         eps_0 = getattr(self.law.settings, "eps_0", 0.0)
         q, violation = tube.locate_with_violation(own.position, eps_0)
         q, violation = int(q[0]), float(violation[0])
@@ -468,15 +469,15 @@ class AgentCore:
         if notes:
             result.level = max(result.level, WARN)
             result.message = "; ".join([result.message, *notes])
-        self.own.command(now, self._world(result.output))
+        self.own.command(now + self.settings.command_latency, self._world(result.output))
         return result
 
     def sent(self, at: float) -> None:
         """The last step's command was published at ``at`` [s, the receive clock], after
         the instant it was computed for: the own model has the vehicle follow the previous
-        command until then. (On a saturated host an agent's command leaves tens of
-        milliseconds after its tick.)"""
-        self.own.sent(at)
+        command until then, and ``command_latency`` more. (On a saturated host an agent's
+        command leaves tens of milliseconds after its tick.)"""
+        self.own.sent(at + self.settings.command_latency)
 
     def speed_limit(self) -> float:
         """``v_m``, scaled down while this agent's process falls behind (see
@@ -636,7 +637,10 @@ def step_cores(cores: list[AgentCore], now) -> list[Step]:
             batches.setdefault((id(core.flight), id(core.guard), id(core.tracker)),
                                []).append(k)
     for ks in batches.values():
-        for k, step in zip(ks, _fly([results[k] for k in ks], times[ks]), strict=True):
+        # Each row planned for the moment its vehicle will act: its own estimate and the
+        # neighbours' carried there (command_latency after the step).
+        acting = times[ks] + np.array([results[k].core.settings.command_latency for k in ks])
+        for k, step in zip(ks, _fly([results[k] for k in ks], acting), strict=True):
             results[k] = step
     return [core._end(result, float(t))
             for core, result, t in zip(cores, results, times, strict=True)]
