@@ -6,9 +6,26 @@ from pathlib import Path
 
 import numpy as np
 from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 from scipy.spatial import cKDTree
 
 from vtube_analysis.bag import BagError, read_trajectories, recover
+
+
+def read_commands(bag, names):
+    """Each agent's ``/name/cmd_vel`` as recorded: ``{name: (times since the bag's start
+    (K,) [s], linear x, y (K, 2) [m/s])}``."""
+    out = {}
+    with AnyReader([Path(bag)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        for name in names:
+            conns = [c for c in r.connections if c.topic == f"/{name}/cmd_vel"]
+            times, commands = [], []
+            for conn, t, raw in r.messages(connections=conns):
+                msg = r.deserialize(raw, conn.msgtype)
+                times.append((t - r.start_time) * 1e-9)
+                commands.append((msg.linear.x, msg.linear.y))
+            out[name] = (np.array(times), np.array(commands).reshape(-1, 2))
+    return out
 
 
 def _segment_distance(p, a, b):

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from judge import read_commands
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -184,13 +185,10 @@ def test_a_real_loop_is_the_same_for_the_same_seed(tmp_path):
 def _first_command(bag, name):
     """(time since the bag's start [s], command) of the first non-zero ``/name/cmd_vel``
     in a batch bag."""
-    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
-        conns = [c for c in r.connections if c.topic == f"/{name}/cmd_vel"]
-        for conn, t, raw in r.messages(connections=conns):
-            msg = r.deserialize(raw, conn.msgtype)
-            if msg.linear.x or msg.linear.y:
-                return (t - r.start_time) * 1e-9, (msg.linear.x, msg.linear.y)
-    raise AssertionError(f"{name} never moved")
+    times, commands = read_commands(bag, [name])[name]
+    moving = np.flatnonzero(np.any(commands != 0.0, axis=1))
+    assert len(moving), f"{name} never moved"
+    return times[moving[0]], tuple(commands[moving[0]])
 
 
 def test_the_vehicles_act_on_a_command_after_the_command_latency(tmp_path):

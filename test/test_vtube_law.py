@@ -10,7 +10,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-from judge import judge_bag, judge_flight
+from judge import judge_bag, judge_flight, read_commands
 from strategies import tubes_and_agents
 
 from vtube_agent.guard import Guard
@@ -27,26 +27,72 @@ R_S, R_A = 0.35, 0.7
 WIDE = Tube([[0, 3.5], [30, 3.5]], [[0, -3.5], [30, -3.5]])
 
 
-def _avoidance(law, pos):
-    """The law's avoidance terms of every row (before the line term and saturation)."""
+def _avoidance(law, pos, dt=None):
+    """The law's avoidance terms of every row (before the line term and saturation), for
+    commands held ``dt``."""
     pos = np.asarray(pos, dtype=float)
     _, k = law.locate(pos)
     pair_i, pair_j = neighbour_pairs(pos, law.reach, np.ones(len(pos), bool))
-    return law.avoidance(pos, k, pair_i, pair_j, len(pos))
+    return law.avoidance(pos, k, pair_i, pair_j, len(pos), dt)
 
 
-def test_without_passing_vtube_is_modified_bit_for_bit():
+@pytest.mark.parametrize("dt", [None, 0.02])
+def test_without_passing_vtube_is_modified_bit_for_bit(dt):
+    """No passing and no hold cap (k_hold 0, or no control period given)."""
     paper = load_scenario("config/paper_sim.yaml")
     rng = np.random.default_rng(3)
     pos = paper.positions + rng.normal(0.0, 0.3, paper.positions.shape)
-    still = make_law("vtube", paper.tube, 0.5, 0.8, {"k_pass": 0.0})
+    still = make_law("vtube", paper.tube, 0.5, 0.8,
+                     {"k_pass": 0.0, **({} if dt is None else {"k_hold": 0.0})})
     modified = make_law("modified", paper.tube, 0.5, 0.8)
-    assert np.array_equal(still.commands(pos, paper.max_speeds).velocity,
-                          modified.commands(pos, paper.max_speeds).velocity)
+    assert np.array_equal(still.commands(pos, paper.max_speeds, dt=dt).velocity,
+                          modified.commands(pos, paper.max_speeds, dt=dt).velocity)
     tube, pos, vm = wide_swarm(300)  # the k-d tree path
     assert np.array_equal(make_law("vtube", tube, 0.5, 0.8, {"k_pass": 0.0})
                           .commands(pos, vm).velocity,
                           make_law("modified", tube, 0.5, 0.8).commands(pos, vm).velocity)
+
+
+@pytest.mark.parametrize("k_hold", [1.0, 2.0])
+def test_held_for_a_period_a_push_moves_an_agent_at_most_back_to_the_range_edge(k_hold):
+    """k_hold: a pair's push apart, held for k_hold control periods, brings the pair at
+    most back to r_a + r_s; where the paper's barrier pushes less it is the paper's."""
+    paper = make_law("modified", WIDE, R_S, R_A)
+    vtube = make_law("vtube", WIDE, R_S, R_A, {"k_pass": 0.0, "k_hold": k_hold})
+    reach, dt = R_S + R_A, 0.02
+    for r in np.linspace(2 * R_S + 0.01, reach - 1e-4, 40):
+        pos = [[10.0, 0.0], [10.0 + r, 0.0]]  # side by side along the tube, j ahead
+        theirs, ours = _avoidance(paper, pos)[0], _avoidance(vtube, pos, dt)[0]
+        cap = (reach - r) / (k_hold * dt)
+        assert ours[1] == 0.0 and ours[0] <= 0.0  # straight back, away from j
+        np.testing.assert_allclose(-ours[0], min(-theirs[0], cap), rtol=1e-9)  # rounding
+    # At 50 Hz the paper's barrier is stiffer than the hold all through the range (about
+    # 140 m/s per metre inside the edge): the cap binds. Held 1 ms (the ideal loop's
+    # step), near the edge it does not, and the push is the paper's to the bit.
+    edge = [[10.0, 0.0], [10.0 + reach - 1e-4, 0.0]]
+    assert -_avoidance(vtube, edge, dt)[0][0] < -_avoidance(paper, edge)[0][0]
+    np.testing.assert_array_equal(_avoidance(vtube, edge, 0.001), _avoidance(paper, edge))
+
+
+def test_a_push_no_stiffer_than_the_hold_chatters_less_and_passes_sooner(tmp_path):
+    """lab_park at 50 Hz: with the paper's barrier (k_hold 0) the back row chatters at the
+    edge of the avoidance range, its command changing by up to 2 v_m from one period to
+    the next; with k_hold 1 the commands change less in all, and the last agent passes
+    sooner (14.16 s against 14.96 s when this was written)."""
+    lab = load_scenario("config/lab_park.yaml")
+    loop = replace(lab.sim, control_rate=50.0, mocap_rate=120.0)
+    variation, done = {}, {}
+    for k_hold in (0.0, 1.0):
+        out = tmp_path / f"k{k_hold:g}"
+        s = simulate(replace(lab, controller={**lab.controller, "k_hold": k_hold}), out,
+                     progress=False, loop=loop, law="vtube", figures=False)
+        traj = read_commands(out / "bag", lab.names)
+        variation[k_hold] = sum(
+            float(np.abs(np.diff(u[t < s["pass_times"][name]], axis=0)).sum())
+            for name, (t, u) in traj.items())
+        done[k_hold] = s["completion_time"]
+    assert variation[1.0] < 0.8 * variation[0.0]
+    assert done[1.0] < done[0.0]
 
 
 def test_a_neighbour_ahead_turns_the_avoidance_round_it_and_changes_no_distance():

@@ -685,7 +685,7 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
     speeds = np.array([p.speed for p in plans])
     if flight.law.neighbour_lists:
         planned = flight.commands(lead, speeds, rows=rows, arrived=arrived,
-                                  candidates=(pair_i, pair_j))
+                                  dt=first.control_period, candidates=(pair_i, pair_j))
         nominal, slots = planned.velocity, planned.slot
     else:  # a law with state or its own neighbour search: one agent at a time
         nominal, slots = np.zeros((rows, 2)), np.full(rows, -1, np.int64)

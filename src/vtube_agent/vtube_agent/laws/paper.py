@@ -237,13 +237,14 @@ class _PaperLaw(Law):
             done = done | np.asarray(arrived, dtype=bool)
         active = np.ones(len(pos), bool) if keep_arrived else ~done
         pair_i, pair_j = pairs_within(pos, self.reach, active, rows, candidates)
-        out = _commands(pos, vm, k, done, self.avoidance(pos, k, pair_i, pair_j, rows), rows,
-                        self.geometry, self.gains, self.panel)
+        out = _commands(pos, vm, k, done, self.avoidance(pos, k, pair_i, pair_j, rows, dt),
+                        rows, self.geometry, self.gains, self.panel)
         return Commands(out, np.where(done, self.tube.n_quads + 1, q)[:rows], done[:rows])
 
-    def avoidance(self, pos, k, pair_i, pair_j, rows: int) -> np.ndarray:
+    def avoidance(self, pos, k, pair_i, pair_j, rows: int, dt=None) -> np.ndarray:
         """``sum_j b_ij (p_i - p_j)`` of rows ``0..rows-1`` over the pairs, ``(rows, 2)``
-        [m/s]; ``k`` is each position's trapezoid (for laws that add to it)."""
+        [m/s]; ``k`` is each position's trapezoid and ``dt`` how long the command is held
+        (for laws that use them; the paper's does not)."""
         g = self.gains
         return avoidance_sums(pos, pair_i, pair_j, rows, g[0], g[1], g[3], g[5], g[6])
 

@@ -4,7 +4,19 @@ ROS).
 Room: layer 1, pure maths, beside ``vtube_agent.laws.paper`` (which stays the paper's,
 bit for bit). Everything of ``modified`` is kept: the line term, the keeping barrier, the
 entry wall, the switching logic, saturation and arrival. Only the agent avoidance term
-changes, and with ``k_pass = 0`` the law is ``modified`` bit for bit.
+changes, and with ``k_pass = 0`` and ``k_hold = 0`` (or no control period given) the law
+is ``modified`` bit for bit.
+
+**A push no stiffer than the hold** (``k_hold``). The paper's avoidance is a
+continuous-time barrier: just inside the avoidance range (``r_a + r_s``) its push grows
+by hundreds of m/s per metre. An agent that holds each command for a control period ``h``
+then crosses the range's edge back and forth, and its command chatters from one period to
+the next (lab_park at 50 Hz: 0.15 to 0.21 m/s a step, across its line; 1.6 s of its 2.7 s
+lost in the harshest loop). vtube caps each pair's push so that, held for ``k_hold h``, it
+moves the agent at most back to the edge: ``|b_ij (p_i - p_j)| <= (r_a + r_s - |p_i -
+p_j|) / (k_hold h)``. With ``k_hold = 1`` the pair's distance settles within one period
+(a deadbeat step) where the paper's overshoots. Near contact the cap still exceeds any
+speed the line term asks for, and safety under held commands stays the guard's.
 
 **Passing** (``k_pass``). With the paper's law an agent right behind a slower one is held
 by the avoidance term ``b_ij (p_i - p_j)``, which points straight back, and trails it: the
@@ -65,6 +77,10 @@ class VtubeSettings(PaperSettings):
     k_pass: float = setting(0.25, "vtube law: passing gain, the quarter-turned avoidance "
                             "towards a neighbour ahead over the paper's (0: modified)", "",
                             0.0, BIG)
+    k_hold: float = setting(1.0, "vtube law: a pair's push apart, held for a control "
+                            "period, moves an agent at most back to the edge of the avoidance "
+                            "range in this many periods (0: the paper's barrier)", "",
+                            0.0, BIG)
     ahead_share: float = setting(0.1, "vtube law: the real loop's guard leaves an agent "
                                  "clearly ahead this share of a pair's gap, the one behind "
                                  "the rest (0.5: the reciprocal halves)", "", 0.0, 0.5,
@@ -72,7 +88,7 @@ class VtubeSettings(PaperSettings):
 
 
 @njit(cache=True)
-def passing_avoidance(pos, k, pair_i, pair_j, rows, t, u, lat, gains, k_pass):
+def passing_avoidance(pos, k, pair_i, pair_j, rows, t, u, lat, gains, k_pass, hold):
     """``sum_j b_ij (p_i - p_j)`` (as :func:`~vtube_agent.barrier.avoidance_sums`, summed in
     the same order) plus the passing term of the module text, for rows ``0..rows-1``,
     ``(rows, 2)`` [m/s]. ``k`` is each position's trapezoid; ``gains`` as the paper law's."""
@@ -104,6 +120,10 @@ def passing_avoidance(pos, k, pair_i, pair_j, rows, t, u, lat, gains, k_pass):
         dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
         r = math.sqrt(dx * dx + dy * dy)
         b = avoidance_gain(r, r_s, r_a, k2, eps_m, eps_s)
+        if hold > 0.0 and b > 0.0:
+            # Held for `hold`, the push away from j moves i at most back to the edge of
+            # the avoidance range: no stiffer than the hold can follow (no chatter).
+            b = min(b, (reach - r) / (hold * max(r, MIN_DISTANCE)))
         out[i, 0] += b * dx
         out[i, 1] += b * dy
         if b == 0.0 or k_pass == 0.0:
@@ -153,7 +173,8 @@ class VtubeLaw(_PaperLaw):
         return Split(self.tube, self.settings.ahead_share, self.safety_radius,
                      self.safety_radius)
 
-    def avoidance(self, pos, k, pair_i, pair_j, rows: int) -> np.ndarray:
+    def avoidance(self, pos, k, pair_i, pair_j, rows: int, dt=None) -> np.ndarray:
         geo = self.geometry
+        hold = self.settings.k_hold * dt if dt else 0.0
         return passing_avoidance(pos, k, pair_i, pair_j, rows, geo.t, geo.u, geo.lat,
-                                 self.gains, self.settings.k_pass)
+                                 self.gains, self.settings.k_pass, hold)
