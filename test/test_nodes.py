@@ -20,7 +20,7 @@ from vtube_agent.node import AgentNode
 from vtube_bringup.environment import pick_domain_id, ros_environment
 from vtube_msgs_py import cdr, qos
 from vtube_msgs_py.conversions import polygon_to_tube, tube_to_polygon
-from vtube_msgs_py.node_support import make_executor, step_nodes
+from vtube_msgs_py.node_support import Arrival, make_executor, step_nodes
 from vtube_msgs_py.topics import (
     COMMAND_REQUEST_TOPIC,
     DIAGNOSTICS_TOPIC,
@@ -425,6 +425,25 @@ def test_the_sim_acts_on_a_command_after_its_command_latency(harness, tmp_path):
                for p in poses]
     early = [x for t, x in stamped if first <= t < first + 0.2 - 1e-3]
     assert early and all(x == 1.0 for x in early), "it acted before its command latency"
+
+
+def test_a_command_stamped_after_now_acts_now(harness, tmp_path):
+    """A wall clock stepped forward between the middleware's receipt stamp and the sim's
+    clock must not date a command in the future and hold the vehicle back."""
+    from vtube_sim.sim_node import SimNode
+
+    scenario = tmp_path / "one.yaml"
+    scenario.write_text("tube: {left: [[0, 2], [10, 2]], right: [[0, -2], [10, -2]]}\n"
+                        "agents: {safety_radius: 0.3, avoidance_radius: 0.6, "
+                        "positions: [[1, 0]], max_speed: 1.0}\n")
+    sim = harness.add(SimNode(parameter_overrides=[
+        Parameter("scenario_file", value=str(scenario))]))
+    ahead = time.time() + 100.0  # the receipt, by a clock 100 s ahead
+    sim._on_cmd(0, cdr.encode_twist(1.0, 0.0), Arrival(received=ahead, sent=ahead))
+    start = sim.last_physics
+    sim.advance(start + 0.1)
+    assert not sim.pending, "a command dated after now waits for nothing"
+    np.testing.assert_allclose(sim.state.position[0], [1.1, 0.0], atol=0.01)
 
 
 def _tube_server(harness, tmp_path):

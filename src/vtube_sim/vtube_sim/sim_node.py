@@ -122,9 +122,10 @@ class SimNode(TickingNode):
             self.rejected += 1
             return
         # A command acts from when it arrived, not from when this loop got to it: if the
-        # loop stalls, the vehicles still followed each command in its turn.
-        self.pending.append((arrival.received - self.clock_offset + self.command_latency, i,
-                             v))
+        # loop stalls, the vehicles still followed each command in its turn. It cannot have
+        # arrived after now: a wall clock stepped forward (NTP) must not hold it back.
+        arrived = min(arrival.received - self.clock_offset, time.monotonic())
+        self.pending.append((arrived + self.command_latency, i, v))
         self.delays.append(arrival.received - arrival.sent)
 
     def advance(self, now: float) -> None:
