@@ -19,6 +19,7 @@ from procs import children
 
 from vtube_analysis.bag import read_trajectories
 from vtube_bringup.environment import pick_domain_id, ros_environment
+from vtube_bringup.launch import AGENT_NICE
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.topics import TUBE_TOPIC, pose_topic
 
@@ -59,6 +60,10 @@ def test_lab_scenario_through_dds_is_complete_and_safe(lab_run):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["all_passed"] and summary["crashed"] == []
     assert summary["parked"] == PARK.n_agents and summary["rest_time"] is not None
+    # The agents yield the CPU to the world and the record (AGENT_NICE steps below them).
+    usage = summary["process_usage"]
+    assert {usage[n]["nice"] - usage["sim"]["nice"] for n in PARK.names} == {AGENT_NICE}
+    assert usage["recorder"]["nice"] == usage["sim"]["nice"] == usage["tube_server"]["nice"]
     # It stopped once all were parked, long before the scenario's duration after go (the
     # bag also holds the start-up before go, long on a loaded machine).
     assert summary["duration"] - summary["go_time"] < PARK.duration
@@ -357,6 +362,15 @@ def test_a_discovery_server_port_in_use_is_refused(tmp_path):
     assert res.returncode == 2
     assert res.stderr.strip() == f"vtube-launch: error: --discovery-server: port {port} is " \
                                  f"not a free UDP port"
+
+
+@pytest.mark.parametrize("nice", ["-1", "20"])
+def test_an_agent_niceness_out_of_range_is_refused(tmp_path, nice):
+    res = subprocess.run([*LAUNCH, "config/paper_lab.yaml", "--out", str(tmp_path / "x"),
+                          "--agent-nice", nice], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.strip() == f"vtube-launch: error: --agent-nice: must be 0 to 19, got {nice}"
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_saturated_computer_flies_slower_not_into_contact(tmp_path):

@@ -3,7 +3,8 @@
 Room: orchestration. Validates the scenario (law, tube, agents' settings), picks a free
 ``ROS_DOMAIN_ID`` (``environment``), plans the processes (recorder, tube server, sim, one
 ``vtube-agent`` per agent or K per ``vtube-agent-container``, each agent started at a random
-time within the scenario's ``start_spread``), starts and watches them (``supervisor``),
+time within the scenario's ``start_spread``; agents ``--agent-nice`` steps below the
+others), starts and watches them (``supervisor``),
 shows a live progress line (``monitor``), stops when every agent has passed (``fly_on``) or
 reports it is parked in its slot (plus a margin)
 or at ``--duration``, shuts every child down (SIGINT, then SIGTERM, then SIGKILL; children
@@ -53,6 +54,13 @@ RECORDER_HEAD_START = 1.5
 STARTUP_TIMEOUT = 60.0
 #: Agents' control rate when neither the scenario nor the command line sets one [Hz].
 DEFAULT_CONTROL_RATE = 50.0
+#: How far below the sim, the recorder and the tube server the agent processes run by
+#: default (nice steps; CFS gives a process at nice 5 about a third of the CPU of one at 0
+#: when both want it). A saturated computer then starves its agents, which slow down to
+#: match (their guard's horizon grows with the periods they get), not the simulated
+#: world, which a real one never is, nor the flight record.
+AGENT_NICE = 5
+MAX_NICE = 19
 #: Keys of the sim section that the sim node takes as parameters.
 SIM_NODE_KEYS = ("mocap_rate", "latency", "stamp_delay", "noise_std", "dropout",
                  "response_time", "vehicle", "damping", "seed")
@@ -96,6 +104,7 @@ class Options:
     autostart: bool = True  # the launcher says go once every agent is ready
     foxglove: int | None = None  # port of a live view (vtube-foxglove), if any
     discovery_server: int | None = None  # UDP port of a discovery server to start and use
+    agent_nice: int = AGENT_NICE  # agent processes run this many nice steps below the others
 
 
 def apply_overrides(scenario: Scenario, overrides) -> Scenario:
@@ -140,6 +149,7 @@ class Process:
     name: str
     cmd: list[str]
     critical: bool
+    nice: int = 0
 
 
 def plan(scenario_path: Path, scenario: Scenario, out: Path, opts: Options,
@@ -176,7 +186,7 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path, opts: Options,
         else:
             cmd = [sys.executable, "-m", "vtube_agent.container", "--names", *names, *ex, *tail]
         rest.append(Process("+".join(names) if len(names) < 4 else f"{names[0]}..{names[-1]}",
-                            cmd, critical=False))
+                            cmd, critical=False, nice=opts.agent_nice))
     return recorder, rest
 
 
@@ -201,6 +211,8 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         raise ValueError(f"--duration: must be finite and > 0, got {duration}")
     if opts.agents_per_process < 1:
         raise ValueError(f"--agents-per-process: must be >= 1, got {opts.agents_per_process}")
+    if not 0 <= opts.agent_nice <= MAX_NICE:
+        raise ValueError(f"--agent-nice: must be 0 to {MAX_NICE}, got {opts.agent_nice}")
     bag = out / "bag"
     if bag.exists():
         raise ValueError(f"{bag}: already exists; choose a new output directory")
@@ -234,7 +246,7 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         spinner = make_executor(opts.executor)
         spinner.add_node(monitor)
         for p in rest:
-            sup.start(p.name, p.cmd, p.critical)
+            sup.start(p.name, p.cmd, p.critical, p.nice)
         start, done_at, last_print, go_at = time.monotonic(), None, 0.0, None
         asked = False  # said go, waiting for the tube server's latched echo
         snapshot, snapshot_at = {}, start
@@ -349,6 +361,10 @@ def main(argv=None) -> int:
     parser.add_argument("--discovery-server", type=int, metavar="PORT",
                         help="start a Fast DDS discovery server on this UDP port and have "
                              "every process discover through it (no multicast)")
+    parser.add_argument("--agent-nice", type=int, default=AGENT_NICE, metavar="N",
+                        help="run the agent processes N nice steps below the sim, recorder "
+                             f"and tube server (default {AGENT_NICE}: a saturated computer "
+                             "slows its agents, not the world or the record; 0: all equal)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     # This process joins the run's domain for its monitor: localhost discovery only.
@@ -358,7 +374,8 @@ def main(argv=None) -> int:
             duration=args.duration, control_rate=args.control_rate, executor=args.executor,
             agents_per_process=args.agents_per_process, progress=not args.quiet,
             overrides=tuple(args.set), autostart=not args.no_autostart,
-            foxglove=args.foxglove, discovery_server=args.discovery_server))
+            foxglove=args.foxglove, discovery_server=args.discovery_server,
+            agent_nice=args.agent_nice))
     except (ScenarioError, TubeError, ValueError, RuntimeError) as exc:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2

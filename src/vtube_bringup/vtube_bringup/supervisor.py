@@ -49,11 +49,17 @@ class Supervisor:
         self.children: list[Child] = []
         logs.mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, cmd: list[str], critical: bool = True) -> Child:
+    def start(self, name: str, cmd: list[str], critical: bool = True, nice: int = 0) -> Child:
+        """Start ``cmd`` with its log, ``nice`` steps below this process's priority."""
         log = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 (kept open for the child)
+
+        def in_child():
+            _set_pdeathsig()
+            if nice:
+                os.nice(nice)
         process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
                                    stdin=subprocess.DEVNULL, start_new_session=True,
-                                   preexec_fn=_set_pdeathsig)
+                                   preexec_fn=in_child)
         log.close()
         child = Child(name, process, critical)
         self.children.append(child)
@@ -75,22 +81,27 @@ class Supervisor:
     def crashed(self) -> list[Child]:
         return [c for c in self.children if c.crashed()]
 
-    def cpu_seconds(self) -> dict:
-        """CPU time used so far by each live child [s], from /proc."""
-        ticks = os.sysconf("SC_CLK_TCK")
+    def _stat(self) -> dict:
+        """Each live child's /proc stat fields, from its state (field 3) on."""
         out = {}
         for c in self.children:
             try:
-                fields = Path(f"/proc/{c.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[c.name] = Path(f"/proc/{c.process.pid}/stat").read_text() \
+                    .rsplit(")", 1)[1].split()
             except OSError:
                 continue
-            out[c.name] = (int(fields[11]) + int(fields[12])) / ticks
         return out
+
+    def cpu_seconds(self) -> dict:
+        """CPU time used so far by each live child [s], from /proc."""
+        ticks = os.sysconf("SC_CLK_TCK")
+        return {name: (int(f[11]) + int(f[12])) / ticks for name, f in self._stat().items()}
 
     def usage(self, since: dict, wall: float) -> dict:
         """Per live child: CPU since the ``since`` snapshot as a share of one core over
-        ``wall`` seconds [%], and peak resident memory [MiB]."""
+        ``wall`` seconds [%], peak resident memory [MiB] and niceness."""
         out = {}
+        nice = {name: int(f[16]) for name, f in self._stat().items()}
         for name, cpu in self.cpu_seconds().items():
             child = next(c for c in self.children if c.name == name)
             try:
@@ -101,5 +112,5 @@ class Supervisor:
                         if line.startswith("VmHWM:")), 0)
             out[name] = {"cpu_percent": round(100.0 * (cpu - since.get(name, 0.0))
                                               / max(wall, 1e-9), 2),
-                         "peak_rss_mib": round(hwm / 1024.0, 1)}
+                         "peak_rss_mib": round(hwm / 1024.0, 1), "nice": nice.get(name)}
         return out
