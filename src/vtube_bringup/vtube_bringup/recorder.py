@@ -57,8 +57,9 @@ class RecorderParams(Settings):
                                   "loses at most this much", "s", 0.05, 60.0)
 
 
-#: How often pending messages are written [Hz]; queues are deep enough for several periods.
-DRAIN_RATE = 100.0
+#: How often pending messages are written [Hz]; queues are deep enough for several periods
+#: (and each turn tries every subscription, 130 of them at 60 agents, messages or not).
+DRAIN_RATE = 25.0
 #: Queue depth of recorded best-effort pose topics (120 Hz mocap: 0.4 s).
 RECORD_DEPTH = 50
 
@@ -136,10 +137,13 @@ class Recorder(TickingNode):
         try:
             write()
         except OSError as exc:
-            self.failure = (f"recording stopped: cannot write {self.path}: {exc.strerror}; "
-                            f"what was written until now is readable with vtube-bag recover")
-            self.get_logger().error(self.failure)
-            self.bag = None  # nothing more is written, and close() is not attempted
+            self._stop(exc)
+
+    def _stop(self, exc: OSError) -> None:
+        self.failure = (f"recording stopped: cannot write {self.path}: {exc.strerror}; "
+                        f"what was written until now is readable with vtube-bag recover")
+        self.get_logger().error(self.failure)
+        self.bag = None  # nothing more is written, and close() is not attempted
 
     def _publish_diagnostics(self, now: float) -> None:
         """What is being recorded: the launcher waits for the ground truth and the tube
@@ -162,8 +166,12 @@ class Recorder(TickingNode):
             raw=True)
 
     def _write(self, topic: str, data: bytes) -> None:
-        stamp = time.time_ns()  # the node's clock (system time): 0.1 us, not 3.6 us
-        self._guarded(lambda: self.bag.write_raw(topic, stamp, data))
+        # Once per message (10 000 a second at 60 agents): no closure, no wrapper.
+        if self.bag is not None:
+            try:  # stamped by the node's clock (system time): 0.1 us, not 3.6 us
+                self.bag.write_raw(topic, time.time_ns(), data)
+            except OSError as exc:
+                self._stop(exc)
         self.counts[topic] += 1
 
     def _discover(self, now: float) -> None:
