@@ -235,6 +235,37 @@ def test_a_command_published_late_acts_from_when_it_left(response_time):
     assert not np.array_equal(c.own.estimate(0.3).position, moved)
 
 
+def test_commands_that_leave_late_lengthen_the_guards_horizon():
+    """A saturated host steps every 0.15 s and publishes each command 0.1 s after its step.
+    The vehicle holds a command until command_timeout after it arrived, so it may act until
+    0.1 s later than the step assumed: the guard's horizon grows by how late commands left
+    (their 99th percentile), and the agent nears a neighbour ahead that much more slowly."""
+    cores = {lag: AgentCore("agent_0", 1.0, 0.3, 0.6, AgentSettings(command_timeout=0.2),
+                            control_period=0.15) for lag in (0.0, 0.1)}
+    for lag, c in cores.items():
+        c.set_tube(TUBE)
+        for k in range(20):  # at 1 m/s from when the first command left
+            t = 0.15 * k
+            c.on_own_pose([2.0 + max(0.0, t - lag), 0.0], 0.0, "world", 0.0, received=t)
+            c.step(t)
+            c.sent(t + lag)
+    assert cores[0.0].guard_horizon == pytest.approx(0.2)  # command_timeout, > 0.15 s
+    assert cores[0.1].guard_horizon == pytest.approx(0.3)
+    t = 3.0
+    for lag, c in cores.items():
+        c.on_own_pose([2.0 + t - lag, 0.0], 0.0, "world", 0.0, received=t)
+        own = c.own.estimate(t).position
+        np.testing.assert_allclose(own, [2.0 + t - lag, 0.0], atol=1e-9)
+        ahead = own + [0.95, 0.0]
+        c.on_pose_frame([own, ahead], "world", 0.0, received=t)
+        law = velocity_command(LAW, own, 1.0, [ahead])
+        guarded = Guard(TUBE.leg_segments, 0.3).apply(law[None], [own, ahead],
+                                                       horizon=c.guard_horizon)[0]
+        np.testing.assert_allclose(c.step(t).velocity, guarded)
+        # Half of the 0.35 m gap over the horizon: 0.875 m/s prompt, 0.58 m/s late.
+        assert guarded[0] == pytest.approx(0.35 / (2 * c.guard_horizon))
+
+
 def test_told_a_command_latency_the_agent_plans_for_when_its_vehicle_acts():
     """``command_latency``: the vehicle acts on a command that long after it is sent. The
     own model starts each command then, and the step plans with its own estimate and its

@@ -95,7 +95,7 @@ def batch_speed(n: int, per_process: int, duration: float | None = None) -> dict
     return {"wall": wall, "simulated": summary["duration"], "summary": summary}
 
 
-def live(n: int, keep: Path | None = None) -> None:
+def live(n: int, keep: Path | None = None, agent_nice: int | None = None) -> None:
     """One live run of ``n`` agents; its scenario, bags, logs and summaries go in
     ``keep / f"live{n}"`` if given (a run that comes inside can be examined), else in a
     temporary folder."""
@@ -108,7 +108,9 @@ def live(n: int, keep: Path | None = None) -> None:
         path = wide(n, folder / f"wide{n}.yaml")
         ideal = simulate(load_scenario(path), folder / "ideal", progress=False)
         code, summary = run(path, folder / "live",
-                            Options(progress=False, agents_per_process=per))
+                            Options(progress=False, agents_per_process=per,
+                                    **({} if agent_nice is None else
+                                       {"agent_nice": agent_nice})))
         (folder / "summary.json").write_text(json.dumps(summary, default=str))
     usage = summary["process_usage"]
     cpu = sum(v["cpu_percent"] for v in usage.values())
@@ -142,6 +144,8 @@ def main() -> None:
     parser.add_argument("--live-only", action="store_true", help="only the live runs")
     parser.add_argument("--keep", type=Path, metavar="DIR",
                         help="keep each live run in DIR/liveN (a new folder)")
+    parser.add_argument("--agent-nice", type=int, metavar="N",
+                        help="live runs: vtube-launch --agent-nice N (default: its default)")
     args = parser.parse_args()
     if args.keep is not None and any((args.keep / f"live{n}").exists() for n in args.sizes):
         parser.error(f"--keep: {args.keep} already holds a live run; give a new folder")
@@ -149,7 +153,7 @@ def main() -> None:
     if args.live_only:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n, args.keep)
+            live(n, args.keep, args.agent_nice)
         return
     print("a hosted agent, per control step (own pose, its share of one frame, one step):")
     for k in (1, 5, 25, 100):
@@ -163,7 +167,7 @@ def main() -> None:
     if args.live:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n, args.keep)
+            live(n, args.keep, args.agent_nice)
 
 
 if __name__ == "__main__":

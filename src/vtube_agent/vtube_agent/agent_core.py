@@ -63,7 +63,8 @@ CLOCK_TOLERANCE = 0.05
 TRACK_RANGE = 4.0
 #: The guard's horizon is the longest of the nominal control period and this quantile of
 #: the last PERIOD_WINDOW measured periods: on a loaded machine a period runs long, and the
-#: command is held that long.
+#: command is held that long; plus this quantile of how late the last commands were
+#: published after their step (the node says when, ``AgentCore.sent``).
 PERIOD_QUANTILE, PERIOD_WINDOW = 99.0, 250
 #: A process that falls behind slows its agents: while the measured periods' 90th
 #: percentile exceeds this many nominal periods (an overload: a tenth of the periods long;
@@ -207,6 +208,10 @@ class AgentCore:
         self._step_times: deque[float] = deque(maxlen=PERIOD_WINDOW + 1)
         self.horizon = self.control_period
         self.typical_period = self.control_period  # OVERLOAD_QUANTILE of the periods [s]
+        # How long after its step each command was published (sent()), and their
+        # PERIOD_QUANTILE [s]: a command acts that much later, and so that much longer.
+        self._lags: deque[float] = deque(maxlen=PERIOD_WINDOW)
+        self.publish_lag = 0.0
         self.steps = 0
 
     # --------------------------------------------------------------------- inputs
@@ -395,6 +400,8 @@ class AgentCore:
             typical, p99 = percentiles(gaps, (OVERLOAD_QUANTILE, PERIOD_QUANTILE))
             self.horizon = max(self.control_period, float(p99))
             self.typical_period = max(self.control_period, float(typical))
+            if self._lags:
+                self.publish_lag = float(percentiles(self._lags, (PERIOD_QUANTILE,))[0])
         if self.law is None:
             return self._hover(WARN, "hovering: no tube received yet", "waiting")
         if not self.own.has_pose:
@@ -476,8 +483,20 @@ class AgentCore:
         """The last step's command was published at ``at`` [s, the receive clock], after
         the instant it was computed for: the own model has the vehicle follow the previous
         command until then, and ``command_latency`` more. (On a saturated host an agent's
-        command leaves tens of milliseconds after its tick.)"""
+        command leaves tens of milliseconds after its tick.) The guard's horizon grows by
+        how late commands recently left (:attr:`publish_lag`): the vehicle holds a command
+        until its failsafe (``command_timeout``) counted from when it arrived, not from the
+        step."""
         self.own.sent(at + self.settings.command_latency)
+        if self._step_times:
+            self._lags.append(max(0.0, at - self._step_times[-1]))
+
+    @property
+    def guard_horizon(self) -> float:
+        """How long the guard takes this agent's next command to act [s]: the longer of
+        the measured periods (:attr:`horizon`) and the vehicle's ``command_timeout``, plus
+        how late commands recently left (:attr:`publish_lag`)."""
+        return max(self.horizon, self.settings.command_timeout) + self.publish_lag
 
     def speed_limit(self) -> float:
         """``v_m``, scaled down while this agent's process falls behind (see
@@ -701,8 +720,7 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
     velocity = nominal
     guarded = np.array([p.core.settings.guard for p in plans])
     if guarded.any():
-        horizon = np.array([max(p.core.horizon, p.core.settings.command_timeout)
-                            for p in plans])
+        horizon = np.array([p.core.guard_horizon for p in plans])
         safe = guard.apply(nominal, lead, current, horizon,
                            inside=np.array([p.inside for p in plans]),
                            uncertainty=uncertainty, candidates=(pair_i, pair_j))

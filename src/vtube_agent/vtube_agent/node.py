@@ -223,6 +223,7 @@ class AgentNode(TickingNode):
             "stamp_to_command_p99_ms": latency[1],
             "measured_pose_age_ms": f"{self.core.last_age * 1e3:.3f}",
             "compute_median_ms": _ms(self.compute, (50,))[0],
+            "guard_horizon_ms": f"{self.core.guard_horizon * 1e3:.1f}",
             "guard_active_percent": f"{100.0 * np.mean(np.array(self.guarded) > 1e-9):.1f}"
             if self.guarded else "nan",
         }
