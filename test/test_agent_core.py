@@ -266,6 +266,23 @@ def test_commands_that_leave_late_lengthen_the_guards_horizon():
         assert guarded[0] == pytest.approx(0.35 / (2 * c.guard_horizon))
 
 
+def test_a_host_that_starts_to_starve_lengthens_the_guards_horizon_at_once():
+    """The percentiles of the periods and of the publication delays lag behind a host that
+    starts to starve (at go every agent starts computing): the last period and the last
+    delay count at once."""
+    c = core(command_timeout=0.2)
+    for k in range(30):
+        c.on_own_pose([2.0, 0.0], 0.0, "world", 0.0, received=0.02 * k)
+        c.step(0.02 * k)
+        c.sent(0.02 * k)
+    assert c.guard_horizon == pytest.approx(0.2)
+    c.step(0.58 + 0.5)  # half a second since the last step
+    assert c.guard_horizon == pytest.approx(0.5 + 0.0)
+    c.sent(0.58 + 0.5 + 0.15)  # and its command left 0.15 s after it
+    assert c.guard_horizon == pytest.approx(0.5 + 0.15)
+    assert c.horizon == pytest.approx(0.02)  # the 99th percentile: not yet
+
+
 def test_told_a_command_latency_the_agent_plans_for_when_its_vehicle_acts():
     """``command_latency``: the vehicle acts on a command that long after it is sent. The
     own model starts each command then, and the step plans with its own estimate and its

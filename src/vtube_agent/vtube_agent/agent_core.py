@@ -493,10 +493,15 @@ class AgentCore:
 
     @property
     def guard_horizon(self) -> float:
-        """How long the guard takes this agent's next command to act [s]: the longer of
-        the measured periods (:attr:`horizon`) and the vehicle's ``command_timeout``, plus
-        how late commands recently left (:attr:`publish_lag`)."""
-        return max(self.horizon, self.settings.command_timeout) + self.publish_lag
+        """How long the guard takes this agent's next command to act [s]: the longest of
+        the measured periods (:attr:`horizon`), the last one and the vehicle's
+        ``command_timeout``, plus how late commands recently left (:attr:`publish_lag`, or
+        the last one if later). The last ones count at once: when a host starts to starve
+        (at go, every agent starts computing), the percentiles lag behind."""
+        times, lags = self._step_times, self._lags
+        last = times[-1] - times[-2] if len(times) > 1 else 0.0
+        return max(self.horizon, last, self.settings.command_timeout) + \
+            max(self.publish_lag, lags[-1] if lags else 0.0)
 
     def speed_limit(self) -> float:
         """``v_m``, scaled down while this agent's process falls behind (see
