@@ -99,8 +99,9 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None) -> Non
     """One live run of ``n`` agents; its scenario, bags, logs and summaries go in
     ``keep / f"live{n}"`` if given (a run that comes inside can be examined), else in a
     temporary folder."""
-    from vtube_bringup.launch import Options, run
+    from vtube_bringup.launch import AGENT_NICE, Options, run
 
+    agent_nice = AGENT_NICE if agent_nice is None else agent_nice
     per = LIVE_HOSTING.get(n, 25)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) if keep is None else keep / f"live{n}"
@@ -109,8 +110,7 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None) -> Non
         ideal = simulate(load_scenario(path), folder / "ideal", progress=False)
         code, summary = run(path, folder / "live",
                             Options(progress=False, agents_per_process=per,
-                                    **({} if agent_nice is None else
-                                       {"agent_nice": agent_nice})))
+                                    agent_nice=agent_nice))
         (folder / "summary.json").write_text(json.dumps(summary, default=str))
     usage = summary["process_usage"]
     cpu = sum(v["cpu_percent"] for v in usage.values())

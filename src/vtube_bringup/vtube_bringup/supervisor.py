@@ -81,36 +81,39 @@ class Supervisor:
     def crashed(self) -> list[Child]:
         return [c for c in self.children if c.crashed()]
 
-    def _stat(self) -> dict:
-        """Each live child's /proc stat fields, from its state (field 3) on."""
-        out = {}
+    def _stat(self) -> list[tuple[Child, list[str]]]:
+        """Each live child with its /proc stat fields, from its state (field 3) on."""
+        out = []
         for c in self.children:
             try:
-                out[c.name] = Path(f"/proc/{c.process.pid}/stat").read_text() \
-                    .rsplit(")", 1)[1].split()
+                stat = Path(f"/proc/{c.process.pid}/stat").read_text()
             except OSError:
                 continue
+            out.append((c, stat.rsplit(")", 1)[1].split()))
         return out
+
+    @staticmethod
+    def _cpu(fields: list[str]) -> float:
+        """CPU time used (user + system) [s] from a child's stat fields."""
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
     def cpu_seconds(self) -> dict:
         """CPU time used so far by each live child [s], from /proc."""
-        ticks = os.sysconf("SC_CLK_TCK")
-        return {name: (int(f[11]) + int(f[12])) / ticks for name, f in self._stat().items()}
+        return {c.name: self._cpu(f) for c, f in self._stat()}
 
     def usage(self, since: dict, wall: float) -> dict:
         """Per live child: CPU since the ``since`` snapshot as a share of one core over
         ``wall`` seconds [%], peak resident memory [MiB] and niceness."""
         out = {}
-        nice = {name: int(f[16]) for name, f in self._stat().items()}
-        for name, cpu in self.cpu_seconds().items():
-            child = next(c for c in self.children if c.name == name)
+        for child, fields in self._stat():
             try:
                 status = Path(f"/proc/{child.process.pid}/status").read_text()
             except OSError:
                 continue
             hwm = next((int(line.split()[1]) for line in status.splitlines()
                         if line.startswith("VmHWM:")), 0)
-            out[name] = {"cpu_percent": round(100.0 * (cpu - since.get(name, 0.0))
-                                              / max(wall, 1e-9), 2),
-                         "peak_rss_mib": round(hwm / 1024.0, 1), "nice": nice.get(name)}
+            cpu = self._cpu(fields) - since.get(child.name, 0.0)
+            out[child.name] = {"cpu_percent": round(100.0 * cpu / max(wall, 1e-9), 2),
+                               "peak_rss_mib": round(hwm / 1024.0, 1),
+                               "nice": int(fields[16])}
         return out
