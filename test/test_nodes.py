@@ -347,15 +347,21 @@ def test_a_jumping_own_pose_is_suspect_through_dds(harness):
     assert not any(s.level == b"\x02" for s in harness.diags)
 
 
+def _one_agent_scenario(tmp_path):
+    """A straight 4 m wide tube and one agent at (1, 0), for the sim node's tests."""
+    scenario = tmp_path / "one.yaml"
+    scenario.write_text("tube: {left: [[0, 2], [10, 2]], right: [[0, -2], [10, -2]]}\n"
+                        "agents: {safety_radius: 0.3, avoidance_radius: 0.6, "
+                        "positions: [[1, 0]], max_speed: 1.0}\n")
+    return scenario
+
+
 def test_the_sim_holds_an_agent_whose_commands_stop(harness, tmp_path):
     """cmd_timeout: a vehicle whose last command is older than this stops (zero velocity).
     Its diagnostics say how late the commands reached it (publish to arrival)."""
     from vtube_sim.sim_node import SimNode
 
-    scenario = tmp_path / "one.yaml"
-    scenario.write_text("tube: {left: [[0, 2], [10, 2]], right: [[0, -2], [10, -2]]}\n"
-                        "agents: {safety_radius: 0.3, avoidance_radius: 0.6, "
-                        "positions: [[1, 0]], max_speed: 1.0}\n")
+    scenario = _one_agent_scenario(tmp_path)
     poses, delays = [], []
     harness.node.create_subscription(PoseStamped, pose_topic("agent_0"), poses.append,
                                      qos.POSE_QOS)
@@ -403,10 +409,7 @@ def test_the_sim_acts_on_a_command_after_its_command_latency(harness, tmp_path):
     moved, and a later one has."""
     from vtube_sim.sim_node import SimNode
 
-    scenario = tmp_path / "one.yaml"
-    scenario.write_text("tube: {left: [[0, 2], [10, 2]], right: [[0, -2], [10, -2]]}\n"
-                        "agents: {safety_radius: 0.3, avoidance_radius: 0.6, "
-                        "positions: [[1, 0]], max_speed: 1.0}\n")
+    scenario = _one_agent_scenario(tmp_path)
     poses = []
     harness.node.create_subscription(PoseStamped, pose_topic("agent_0"), poses.append,
                                      qos.POSE_QOS)
@@ -432,10 +435,7 @@ def test_a_command_stamped_after_now_acts_now(harness, tmp_path):
     clock must not date a command in the future and hold the vehicle back."""
     from vtube_sim.sim_node import SimNode
 
-    scenario = tmp_path / "one.yaml"
-    scenario.write_text("tube: {left: [[0, 2], [10, 2]], right: [[0, -2], [10, -2]]}\n"
-                        "agents: {safety_radius: 0.3, avoidance_radius: 0.6, "
-                        "positions: [[1, 0]], max_speed: 1.0}\n")
+    scenario = _one_agent_scenario(tmp_path)
     sim = harness.add(SimNode(parameter_overrides=[
         Parameter("scenario_file", value=str(scenario))]))
     ahead = time.time() + 100.0  # the receipt, by a clock 100 s ahead
