@@ -146,6 +146,23 @@ def test_registry_holds_the_papers_laws_and_the_baselines():
     assert law_class("cbf").name == "cbf"
 
 
+def test_the_installed_laws_are_looked_up_once_per_process(monkeypatch):
+    # Scanning the installed distributions for entry points takes about 20 ms: a
+    # container of 25 agents, or a campaign cell, must not pay it once per agent.
+    import vtube_agent.laws as laws
+
+    scans = []
+    monkeypatch.setattr(laws, "entry_points", lambda **kw: scans.append(kw) or ())
+    laws._registry.cache_clear()
+    try:
+        for _ in range(5):
+            make_law("modified", PAPER.tube, 0.5, 0.8)
+        assert available_laws()[:3] == ("modified", "panel", "vtube")
+        assert len(scans) == 1
+    finally:
+        laws._registry.cache_clear()  # the real entry points for the other tests
+
+
 def test_bad_inputs_raise():
     with pytest.raises(ValueError, match="position: non-finite"):
         velocity_command(LAW, [np.nan, 0.0], 1.0, [])

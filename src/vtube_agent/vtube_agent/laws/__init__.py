@@ -19,6 +19,7 @@ every row is a neighbour of the others. No IDs: a row is only a position.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import ClassVar
@@ -109,7 +110,11 @@ class Law:
         raise NotImplementedError
 
 
+@functools.cache
 def _registry() -> dict:
+    """The laws by name: the paper's and vtube's, then the ``vtube.laws`` entry points.
+    Built once per process: scanning the installed distributions for entry points takes
+    about 20 ms, and every agent of a container, a batch run and a campaign cell asks."""
     from vtube_agent.laws.paper import ModifiedLaw, PanelLaw
     from vtube_agent.laws.vtube import VtubeLaw
 
