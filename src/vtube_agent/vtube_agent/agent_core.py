@@ -206,6 +206,7 @@ class AgentCore:
         self.heartbeat_at = -math.inf
         self.last_age = math.nan  # measured age of the newest own pose at arrival [s]
         self._step_times: deque[float] = deque(maxlen=PERIOD_WINDOW + 1)
+        self._periods: deque[float] = deque(maxlen=PERIOD_WINDOW)  # between those steps
         self.horizon = self.control_period
         self.typical_period = self.control_period  # OVERLOAD_QUANTILE of the periods [s]
         # How long after its step each command was published (sent()), and their
@@ -309,7 +310,8 @@ class AgentCore:
 
     def _usable(self, position, frame_id: str, now: float, what: str) -> np.ndarray | None:
         position = np.asarray(position, dtype=float)
-        if not np.all(np.isfinite(position)):
+        if not (math.isfinite(position[0]) and math.isfinite(position[1])
+                if position.shape == (2,) else np.all(np.isfinite(position))):
             self.reject(f"{what}: non-finite position {position.tolist()}", now)
             return None
         if self.frame_id is not None and frame_id and frame_id != self.frame_id:
@@ -393,11 +395,12 @@ class AgentCore:
     def _begin(self, now: float) -> Step | _Plan:
         """First half of a step: the failsafes and gates (a final Step), or what the law
         needs (a plan)."""
+        if self._step_times:
+            self._periods.append(now - self._step_times[-1])
         self._step_times.append(now)
         self.steps += 1
         if self.steps % 10 == 0:
-            gaps = np.diff(self._step_times)
-            typical, p99 = percentiles(gaps, (OVERLOAD_QUANTILE, PERIOD_QUANTILE))
+            typical, p99 = percentiles(self._periods, (OVERLOAD_QUANTILE, PERIOD_QUANTILE))
             self.horizon = max(self.control_period, float(p99))
             self.typical_period = max(self.control_period, float(typical))
             if self._lags:
@@ -498,9 +501,9 @@ class AgentCore:
         ``command_timeout``, plus how late commands recently left (:attr:`publish_lag`, or
         the last one if later). The last ones count at once: when a host starts to starve
         (at go, every agent starts computing), the percentiles lag behind."""
-        times, lags = self._step_times, self._lags
-        last = times[-1] - times[-2] if len(times) > 1 else 0.0
-        return max(self.horizon, last, self.settings.command_timeout) + \
+        periods, lags = self._periods, self._lags
+        return max(self.horizon, periods[-1] if periods else 0.0,
+                   self.settings.command_timeout) + \
             max(self.publish_lag, lags[-1] if lags else 0.0)
 
     def speed_limit(self) -> float:

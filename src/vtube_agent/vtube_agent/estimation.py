@@ -224,12 +224,21 @@ class OwnModel:
         """Mean offset x, y, its scatter (root of the summed variances) [m], newest
         capture [s]."""
         if self._stats is None:
-            n = len(self._poses)
-            mx = sum(o[1] for o in self._poses) / n
-            my = sum(o[2] for o in self._poses) / n
-            var = sum((o[1] - mx) ** 2 + (o[2] - my) ** 2 for o in self._poses) / n
-            newest = max(o[0] for o in self._poses)
-            self._stats = (mx, my, math.sqrt(var) if n > 1 else 0.0, newest)
+            # Plain loops (every agent, every pose and step): the sums in order, as sum().
+            poses = self._poses
+            n = len(poses)
+            sx = sy = 0.0
+            newest = -math.inf
+            for capture, ox, oy in poses:
+                sx += ox
+                sy += oy
+                if capture > newest:
+                    newest = capture
+            mx, my = sx / n, sy / n
+            var = 0.0
+            for _, ox, oy in poses:
+                var += (ox - mx) ** 2 + (oy - my) ** 2
+            self._stats = (mx, my, math.sqrt(var / n) if n > 1 else 0.0, newest)
         return self._stats
 
     @property
