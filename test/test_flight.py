@@ -164,6 +164,50 @@ def test_a_parked_agent_keeps_its_slot_when_another_arrives():
     # Only agents that park take part; the others get none.
     mask = np.array([True, True, True, True, True, False])
     assert assign_slots(pos, mask, area.slots, area.t)[-1] == -1
+    # What the agents fly by, parked agents pinned to their slots first, gives the same.
+    parking = Parking(tube, area, R_S, R_A)
+    rng = np.random.default_rng(3)
+    settled = np.vstack([parked + rng.uniform(-0.05, 0.05, parked.shape), newcomer])
+    for perm in (np.arange(6), np.array([3, 5, 0, 1, 4, 2])):
+        np.testing.assert_array_equal(
+            parking.targets(settled[perm], np.ones(6, bool), pinned=True), slot[perm])
+        np.testing.assert_array_equal(
+            parking.targets(settled[perm], np.ones(6, bool)), slot[perm])
+
+
+def test_a_parked_agent_is_not_sent_away_on_a_near_tie():
+    # A parked agent slightly off its slot, on the straight way of a newcomer to a free
+    # deeper slot: by least total distance alone the parked agent would fly on to the
+    # deeper slot (a near-tie, decided by noise); pinned, it stays.
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)
+    parking = Parking(tube, area, R_S, R_A)
+    deep, mine = area.slots[0], area.slots[1]
+    way = (mine - deep) / np.hypot(*(mine - deep))
+    pos = np.array([mine - 0.05 * way, mine + 2.0 * way])  # parked; the newcomer behind
+    assert parking.targets(pos, np.ones(2, bool)).tolist() == [0, 1]
+    assert parking.targets(pos, np.ones(2, bool), pinned=True).tolist() == [1, 0]
+
+
+def test_slot_distances_are_numpys_norm_to_the_bit():
+    from vtube_agent.parking import _distances
+
+    rng = np.random.default_rng(1)
+    for scale in (1e-3, 1.0, 1e3):
+        a, b = rng.normal(0, scale, (37, 2)), rng.normal(0, scale, (23, 2))
+        assert np.array_equal(_distances(a, b),
+                              np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2))
+
+
+def test_two_agents_on_one_slot_are_not_pinned_to_it():
+    tube = straight()
+    area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)
+    parking = Parking(tube, area, R_S, R_A)
+    pos = np.array([area.slots[0] + [0.02, 0.0], area.slots[0] - [0.02, 0.0],
+                    area.slots[1]])
+    slot = parking.targets(pos, np.ones(3, bool), pinned=True)
+    assert sorted(slot.tolist()) == [0, 1, 2]
+    assert slot[2] == 1 and slot.tolist() == parking.targets(pos, np.ones(3, bool)).tolist()
 
 
 def test_grid_slots_fit_a_trapezoid():

@@ -41,7 +41,7 @@ PARK_GAIN = 2.0
 
 
 def assign_slots(positions: np.ndarray, parking: np.ndarray, slots: np.ndarray,
-                 t: np.ndarray) -> np.ndarray:
+                 t: np.ndarray, pin_radius: float = 0.0) -> np.ndarray:
     """The slot of each parking agent: index into ``slots`` (fill order), -1 for the others.
 
     Args:
@@ -50,6 +50,9 @@ def assign_slots(positions: np.ndarray, parking: np.ndarray, slots: np.ndarray,
             once it has arrived).
         slots: ``(S, 2)`` in fill order [m], ``S >= parking.sum()``.
         t: ``t_c,N`` (depth direction).
+        pin_radius: An agent within this of a slot in use, and the only one, keeps it
+            [m]; the others share the rest by least total distance. 0: all share all
+            (see :func:`_pinned`).
     """
     out = np.full(len(positions), -1, np.int64)
     idx = np.flatnonzero(parking)
@@ -61,10 +64,45 @@ def assign_slots(positions: np.ndarray, parking: np.ndarray, slots: np.ndarray,
     # theirs, and the order is the same whatever the rows.
     order = np.lexsort((p @ np.array([t[1], -t[0]]), -np.round(p @ t, 9)))
     idx, p = idx[order][:n], p[order][:n]
-    cost = np.linalg.norm(p[:, None, :] - slots[None, :n, :], axis=2)
+    cost = _distances(p, slots[:n])
+    if pin_radius > 0.0:
+        pinned, own = _pinned(cost, pin_radius)
+        out[idx[pinned]] = own[pinned]
+        free_rows = np.flatnonzero(~pinned)
+        free_cols = np.setdiff1d(np.arange(n), own[pinned], assume_unique=True)
+        rows, cols = linear_sum_assignment(cost[np.ix_(free_rows, free_cols)])
+        out[idx[free_rows[rows]]] = free_cols[cols]
+        return out
     rows, cols = linear_sum_assignment(cost)
     out[idx[rows]] = cols
     return out
+
+
+def _pinned(cost: np.ndarray, pin_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which agents (rows of ``cost``, agents x slots in use [m]) sit on a slot, and the
+    nearest slot of each: within ``pin_radius`` of it, and no other agent is.
+
+    Why: the assignment of least total distance keeps a parked agent on its slot when
+    another arrives (the module's docstring), so taking the parked ones out first gives
+    the same slots, while the problem left is the agents still on their way. Every
+    agent solved the whole ``n x n`` problem at every step, which for 40 to 100 agents
+    past the line cost 0.05 to 0.65 ms per agent and step on these machines: a host of
+    many agents, and the batch, spent most of the end of a flight there. Slots are
+    ``2 r_a`` apart, so two agents within ``PARK_TOLERANCE r_s`` of one slot are in
+    contact; should it happen, neither is pinned."""
+    nearest = cost.argmin(axis=1)
+    pinned = cost[np.arange(len(cost)), nearest] <= pin_radius
+    taken = np.bincount(nearest[pinned], minlength=cost.shape[1])
+    return pinned & (taken[nearest] == 1), nearest
+
+
+def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(len(a), len(b))`` distances between points ``(.., 2)`` [m]: what
+    ``np.linalg.norm(a[:, None] - b[None], axis=2)`` gives, to the bit (the same squares,
+    one sum, one root), without its general path (4 to 6 times slower for 40 to 100
+    agents; every parking agent builds this matrix at every step)."""
+    return np.sqrt(np.square(a[:, 0, None] - b[None, :, 0]) +
+                   np.square(a[:, 1, None] - b[None, :, 1]))
 
 
 @njit(cache=True)
@@ -141,10 +179,14 @@ class Parking:
         """Whether each position ``(M, 2)`` is past the finishing line."""
         return self.exit_area.depth(positions) >= 0.0
 
-    def targets(self, positions, parking) -> np.ndarray:
-        """Slot index of each agent (-1: not parking), see :func:`assign_slots`."""
+    def targets(self, positions, parking, pinned: bool = False) -> np.ndarray:
+        """Slot index of each agent (-1: not parking), see :func:`assign_slots`: by least
+        total distance over all (how a run is judged), or with the agents on a slot
+        pinned to it first (``pinned``: what the agents fly by, the same slots where
+        they are parked, for a fraction of the work)."""
         return assign_slots(np.asarray(positions, dtype=float), np.asarray(parking, bool),
-                            self.slots, self.t)
+                            self.slots, self.t,
+                            PARK_TOLERANCE * self.safety_radius if pinned else 0.0)
 
     def commands(self, positions, max_speeds, parking, rows: int | None = None,
                  candidates=None):
@@ -162,7 +204,7 @@ class Parking:
         pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
         rows = pos.shape[0] if rows is None else rows
         vm = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speeds, float), (rows,)))
-        slot = self.targets(pos, parking)[:rows] if candidates is None else \
+        slot = self.targets(pos, parking, pinned=True)[:rows] if candidates is None else \
             self._own_slots(pos, parking, rows, candidates)
         targets = np.zeros((rows, 3))
         has = slot >= 0
@@ -180,7 +222,7 @@ class Parking:
         slot = np.full(rows, -1, np.int64)
         for a in np.flatnonzero(parking[:rows]):
             view = np.concatenate([[a], pair_j[starts[a]:starts[a + 1]]])
-            slot[a] = self.targets(pos[view], parking[view])[0]
+            slot[a] = self.targets(pos[view], parking[view], pinned=True)[0]
         return slot
 
     def parked(self, positions, velocities, slot) -> np.ndarray:
@@ -189,6 +231,8 @@ class Parking:
         pos = np.atleast_2d(positions)
         ok = slot >= 0
         near = np.zeros(len(pos), bool)
-        near[ok] = np.linalg.norm(pos[ok] - self.slots[slot[ok]], axis=1) <= \
+        off = pos[ok] - self.slots[slot[ok]]
+        near[ok] = np.sqrt(np.square(off[:, 0]) + np.square(off[:, 1])) <= \
             PARK_TOLERANCE * self.safety_radius
-        return near & (np.linalg.norm(np.atleast_2d(velocities), axis=1) <= REST_SPEED)
+        vel = np.atleast_2d(velocities)
+        return near & (np.sqrt(np.square(vel[:, 0]) + np.square(vel[:, 1])) <= REST_SPEED)
