@@ -310,8 +310,10 @@ class AgentCore:
 
     def _usable(self, position, frame_id: str, now: float, what: str) -> np.ndarray | None:
         position = np.asarray(position, dtype=float)
-        if not (math.isfinite(position[0]) and math.isfinite(position[1])
-                if position.shape == (2,) else np.all(np.isfinite(position))):
+        # A pose's (2,) position checked with math: np.isfinite costs more than the rest.
+        finite = math.isfinite(position[0]) and math.isfinite(position[1]) \
+            if position.shape == (2,) else bool(np.all(np.isfinite(position)))
+        if not finite:
             self.reject(f"{what}: non-finite position {position.tolist()}", now)
             return None
         if self.frame_id is not None and frame_id and frame_id != self.frame_id:
