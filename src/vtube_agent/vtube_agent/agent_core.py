@@ -205,8 +205,8 @@ class AgentCore:
         self.command_at: float | None = None  # autostart: the first step
         self.heartbeat_at = -math.inf
         self.last_age = math.nan  # measured age of the newest own pose at arrival [s]
-        self._step_times: deque[float] = deque(maxlen=PERIOD_WINDOW + 1)
-        self._periods: deque[float] = deque(maxlen=PERIOD_WINDOW)  # between those steps
+        self._last_step: float | None = None  # when the last step was taken [s]
+        self._periods: deque[float] = deque(maxlen=PERIOD_WINDOW)  # between the steps [s]
         self.horizon = self.control_period
         self.typical_period = self.control_period  # OVERLOAD_QUANTILE of the periods [s]
         # How long after its step each command was published (sent()), and their
@@ -397,9 +397,9 @@ class AgentCore:
     def _begin(self, now: float) -> Step | _Plan:
         """First half of a step: the failsafes and gates (a final Step), or what the law
         needs (a plan)."""
-        if self._step_times:
-            self._periods.append(now - self._step_times[-1])
-        self._step_times.append(now)
+        if self._last_step is not None:
+            self._periods.append(now - self._last_step)
+        self._last_step = now
         self.steps += 1
         if self.steps % 10 == 0:
             typical, p99 = percentiles(self._periods, (OVERLOAD_QUANTILE, PERIOD_QUANTILE))
@@ -493,8 +493,8 @@ class AgentCore:
         until its failsafe (``command_timeout``) counted from when it arrived, not from the
         step."""
         self.own.sent(at + self.settings.command_latency)
-        if self._step_times:
-            self._lags.append(max(0.0, at - self._step_times[-1]))
+        if self._last_step is not None:
+            self._lags.append(max(0.0, at - self._last_step))
 
     @property
     def guard_horizon(self) -> float:
