@@ -190,13 +190,14 @@ def test_a_parked_agent_is_not_sent_away_on_a_near_tie():
 
 
 def test_slot_distances_are_numpys_norm_to_the_bit():
-    from vtube_agent.parking import _distances
+    from vtube_agent.parking import _distances, _lengths
 
     rng = np.random.default_rng(1)
     for scale in (1e-3, 1.0, 1e3):
         a, b = rng.normal(0, scale, (37, 2)), rng.normal(0, scale, (23, 2))
         assert np.array_equal(_distances(a, b),
                               np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2))
+        assert np.array_equal(_lengths(a), np.linalg.norm(a, axis=1))
 
 
 def test_two_agents_on_one_slot_are_not_pinned_to_it():

@@ -105,6 +105,12 @@ def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                    np.square(a[:, 1, None] - b[None, :, 1]))
 
 
+def _lengths(v: np.ndarray) -> np.ndarray:
+    """``(K,)`` lengths of vectors ``(K, 2)``: ``np.linalg.norm(v, axis=1)`` to the bit
+    (see :func:`_distances`)."""
+    return np.sqrt(np.square(v[:, 0]) + np.square(v[:, 1]))
+
+
 @njit(cache=True)
 def _park(pos, vm, targets, rows, pair_i, pair_j, walls, gains, spring):
     """Commands of the parking rows among 0..rows-1 (``targets[a]`` >= 0 row by row, a
@@ -231,8 +237,6 @@ class Parking:
         pos = np.atleast_2d(positions)
         ok = slot >= 0
         near = np.zeros(len(pos), bool)
-        off = pos[ok] - self.slots[slot[ok]]
-        near[ok] = np.sqrt(np.square(off[:, 0]) + np.square(off[:, 1])) <= \
+        near[ok] = _lengths(pos[ok] - self.slots[slot[ok]]) <= \
             PARK_TOLERANCE * self.safety_radius
-        vel = np.atleast_2d(velocities)
-        return near & (np.sqrt(np.square(vel[:, 0]) + np.square(vel[:, 1])) <= REST_SPEED)
+        return near & (_lengths(np.atleast_2d(velocities)) <= REST_SPEED)
