@@ -186,3 +186,52 @@ def test_a_batched_real_loop_is_the_loop_stepped_as_it_comes(tmp_path, name, hos
     assert len(batched) > 1000 and batched == alone
     if duration is None:
         assert runs[0]["parked"] == scenario.n_agents
+
+
+def _still_samples(bag, until: float) -> int:
+    """Ground-truth samples, from 0.5 s after go to ``until`` [s], at which a vehicle has not
+    moved since the sample before, summed over the vehicles."""
+    from vtube_analysis.bag import read_trajectories
+
+    traj = read_trajectories(bag)
+    t = traj.times[traj.names[0]]
+    p = np.stack([traj.positions[n] for n in traj.names], axis=1)
+    still = np.abs(np.diff(p, axis=0)).max(axis=2) == 0.0
+    window = (t[1:] > (traj.go or 0.0) + 0.5) & (t[1:] < until)
+    return int(still[window].sum())
+
+
+def test_a_stalled_process_slows_its_agents_and_the_failsafe_stops_its_vehicles(tmp_path):
+    """An overloaded host, on purpose: each of two processes that compute the agents stalls
+    for 0.6 s, on average every 2 s. The vehicles hold each command until their failsafe
+    (``cmd_timeout``) stops them, the agents slow down, and the whole flight stays outside
+    ``2 r_s`` and ``r_s`` of the walls, judged on ground truth from the bag. Without the
+    failsafe no vehicle stands still while its process stalls."""
+    scenario = load_scenario("config/lab_park.yaml")
+    base = {**LOOPS["50 Hz"], "agents_per_process": 2}
+    plain = simulate(scenario, tmp_path / "plain", loop=replace(scenario.sim, **base),
+                     progress=False)
+    stalled = {**base, "stall_every": 2.0, "stall_length": 0.6}
+    runs = {name: simulate(scenario, tmp_path / name, loop=replace(
+        scenario.sim, **stalled, **extra), progress=False)
+        for name, extra in (("failsafe", {"cmd_timeout": 0.2}), ("held", {}))}
+    s = runs["failsafe"]
+    assert s["flight_pair_violation_samples"] == 0
+    assert s["flight_boundary_violation_samples"] == 0
+    assert s["parked"] == scenario.n_agents
+    assert s["completion_time"] > plain["completion_time"] + 1.0
+    # Until the first agents arrive (4 s before the last), every vehicle flies: a still
+    # one is one whose failsafe holds it (0.4 s of each 0.6 s stall, 100 records a second).
+    until = plain["completion_time"] - 4.0
+    assert _still_samples(tmp_path / "failsafe" / "bag", until) > 40
+    assert _still_samples(tmp_path / "held" / "bag", until) == 0
+    assert _still_samples(tmp_path / "plain" / "bag", until) == 0
+
+
+@pytest.mark.parametrize("key", ["stall_every", "link_burst_share"])
+def test_stalls_and_link_bursts_need_the_real_loop(key):
+    from vtube_msgs_py.settings import LoopSettings
+
+    with pytest.raises(ValueError, match=f"sim.{key}: needs a control_rate .*got 0.5 without"):
+        LoopSettings(**{key: 0.5})
+    LoopSettings(control_rate=50.0, **{key: 0.5})

@@ -306,10 +306,29 @@ class LoopSettings(Settings):
         1, "batch: agents hosted by one process, stepped together at one control phase "
         "(1: each agent its own process and phase; as vtube-launch --agents-per-process)",
         "", 1, 100000)
+    stall_every: float = setting(
+        0.0, "batch: each process stalls on average this often, computing nothing for "
+        "stall_length (an overloaded host; 0: never)", "s", 0.0, 1e6)
+    stall_length: float = setting(0.3, "batch: how long one stall of a process lasts", "s",
+                                  0.0, 60.0)
+    link_burst_share: float = setting(
+        0.0, "batch: this share of the commands reaches the vehicles late, by a random "
+        "delay of mean link_burst, and every command after one too, in order (a starved "
+        "world or a radio's burst; the agents are not told)", "", 0.0, 1.0)
+    link_burst: float = setting(0.15, "batch: the mean extra delay of a late command "
+                                "(exponential)", "s", 0.0, 60.0)
+    cmd_timeout: float | None = setting(
+        None, "batch: a vehicle whose command is older than this stops (its failsafe, as "
+        "vtube-sim's cmd_timeout; unset: it holds its command)", "s", 0.0, 60.0,
+        low_open=True, optional=True)
     seed: int = setting(0, "random seed of noise, dropout, start times and control phases",
                         "", 0, 2**31 - 1)
 
     def check(self) -> None:
+        for key in ("stall_every", "link_burst_share"):
+            if getattr(self, key) and self.control_rate is None:
+                raise ValueError(f"sim.{key}: needs a control_rate (the real loop), got "
+                                 f"{getattr(self, key):g} without one")
         if self.stamp_delay > self.latency:
             raise ValueError(f"sim.stamp_delay: {self.stamp_delay:g} s must not exceed the "
                              f"latency {self.latency:g} s")

@@ -29,11 +29,12 @@ seconds) plus simulated time.
 from __future__ import annotations
 
 import argparse
+import heapq
 import math
 import sys
 import time
-from collections import deque
 from dataclasses import dataclass, replace
+from itertools import count
 from pathlib import Path
 
 import numpy as np
@@ -190,7 +191,7 @@ class _Deferred:
     then played back: the run is the one of stepping each agent as it comes, to the bit
     (``test/test_batch.py``)."""
 
-    MOVE, CAPTURE, APPLY, RECORD = range(4)
+    MOVE, CAPTURE, APPLY, RECORD, EXPIRE = range(5)
 
     def __init__(self, group: AgentGroup, vehicle, mocap, state: VehicleState,
                  commands: np.ndarray, rec: Recording, run: _Run, batched: bool = True):
@@ -230,6 +231,11 @@ class _Deferred:
         """The vehicles act on a step's commands from now on."""
         self.events.append((self.APPLY, step))
 
+    def expire(self, which: np.ndarray) -> None:
+        """The vehicles ``which`` stop from now on: their commands are too old (their
+        failsafe)."""
+        self.events.append((self.EXPIRE, which))
+
     def compute(self) -> None:
         """Every waiting step, in one call."""
         if not self.waiting:
@@ -260,6 +266,8 @@ class _Deferred:
             elif kind == self.APPLY:
                 self.commands[value.due] = value.velocities
                 self.run.step_times.extend([value.spent] * len(value.due))
+            elif kind == self.EXPIRE:
+                self.commands[value] = 0.0
             else:
                 self.rec.write(value, self.state.position, self.commands)
                 if self.run.record(value, self.state.position, self.state.velocity):
@@ -267,6 +275,31 @@ class _Deferred:
                     break
         self.events.clear()
         return over
+
+
+class _Stalls:
+    """When each process stalls: stalls of ``length`` [s] start as a Poisson process with a
+    mean gap of ``every`` [s], one at a time."""
+
+    def __init__(self, every: float, length: float, processes: int, duration: float, rng):
+        self.starts, self.ends = [], []
+        for _ in range(processes):
+            starts, t = [], 0.0
+            while (t := t + rng.exponential(every)) < duration:
+                starts.append(t)
+                t += length
+            self.starts.append(np.array(starts))
+            self.ends.append(np.array(starts) + length)
+
+    def end(self, hosts: np.ndarray, t: float) -> np.ndarray:
+        """When the stall of each process in ``hosts`` that holds at ``t`` [s] ends, or -inf
+        for a process not stalled then."""
+        out = np.full(len(hosts), -math.inf)
+        for k, h in enumerate(hosts):
+            i = int(np.searchsorted(self.starts[h], t + EPSILON, side="right")) - 1
+            if i >= 0 and t < self.ends[h][i] - EPSILON:
+                out[k] = self.ends[h][i]
+        return out
 
 
 def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
@@ -277,7 +310,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     agent steps."""
     m = scenario.n_agents
     rng = np.random.default_rng(loop.seed)
-    start_rng, phase_rng, mocap_rng = rng.spawn(3)
+    start_rng, phase_rng, mocap_rng, stall_rng, burst_rng = rng.spawn(5)
     period = 1.0 / loop.control_rate if loop.control_rate else loop.dt
     frame_period = 1.0 / loop.mocap_rate if loop.mocap_rate else loop.dt
     start = start_rng.uniform(0.0, loop.start_spread, m) if loop.start_spread else np.zeros(m)
@@ -298,15 +331,24 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
                       batched)
     # A process ticks at phase + k period; each agent from its first tick after its start.
     ticks = np.maximum(np.ceil((start - phase) / period - EPSILON), 0).astype(np.int64)
+    stalls = _Stalls(loop.stall_every, loop.stall_length, host[-1] + 1, run.duration,
+                     stall_rng) if loop.stall_every else None
+
+    # The vehicles' failsafe: when each one's command stops acting (inf: never).
+    timeout = loop.cmd_timeout if loop.cmd_timeout is not None else math.inf
+    expires = np.full(m, math.inf)
     frames = records = 0
     # Steps whose commands the vehicles act on only command_latency later: (when, step).
-    acting: deque[tuple[float, _Pending]] = deque()
+    # (a burst on the link: later, and every command after it too), in order of when.
+    acting: list[tuple[float, int, _Pending]] = []
+    order, link_free = count(), 0.0
+    delayed = bool(loop.command_latency or loop.link_burst_share)
     t = 0.0
     while True:
         next_tick = phase + ticks * period
         t_next = min(frames * frame_period, records / RECORD_RATE, float(next_tick.min()),
                      mocap.pending[0].arrival if mocap.pending else math.inf, run.duration,
-                     acting[0][0] if acting else math.inf)
+                     acting[0][0] if acting else math.inf, float(expires.min()))
         if t_next > t:
             world.move(t_next - t)
             t = t_next
@@ -322,13 +364,31 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
             for i in np.flatnonzero(frame.visible & (start <= t + EPSILON)):
                 cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, t)
             group.on_pose_frame(seen, frame_id, age, t)
+        if (gone := expires <= t + EPSILON).any():
+            world.expire(np.flatnonzero(gone))
+            expires[gone] = math.inf
         while acting and acting[0][0] <= t + EPSILON:
-            world.apply(acting.popleft()[1])
+            step = heapq.heappop(acting)[2]
+            world.apply(step)
+            expires[step.due] = t + timeout
         due = np.flatnonzero(next_tick <= t + EPSILON)
+        if stalls is not None and len(due):
+            # A stalled process steps none of its agents until the stall is over.
+            ends = stalls.end(host[due], t)
+            held = due[ends > t]
+            ticks[held] = np.ceil((ends[ends > t] - phase[held]) / period - EPSILON)
+            due = due[ends <= t]
         if len(due):
-            step = world.step(t, due, apply=not loop.command_latency)
-            if loop.command_latency:
-                acting.append((t + loop.command_latency, step))
+            step = world.step(t, due, apply=not delayed)
+            if delayed:
+                at = t + loop.command_latency
+                if loop.link_burst_share and burst_rng.random() < loop.link_burst_share:
+                    at += burst_rng.exponential(loop.link_burst)
+                # One link, in order: what follows a late command arrives after it.
+                link_free = max(at, link_free)
+                heapq.heappush(acting, (link_free, next(order), step))
+            else:
+                expires[due] = t + timeout
             ticks[due] += 1
         if records / RECORD_RATE <= t + EPSILON:
             world.record(t)

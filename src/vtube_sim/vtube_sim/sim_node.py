@@ -47,7 +47,8 @@ from vtube_sim.vehicle import VehicleState, make_vehicle
 #: Motion capture rate when neither the scenario nor a parameter sets one [Hz].
 DEFAULT_MOCAP_RATE = 120.0
 #: Keys of the scenario's sim section that only the batch simulator or the launcher use.
-BATCH_ONLY = ("dt", "duration", "control_rate", "start_spread", "agents_per_process")
+BATCH_ONLY = ("dt", "duration", "control_rate", "start_spread", "agents_per_process",
+              "stall_every", "stall_length", "link_burst_share", "link_burst", "cmd_timeout")
 #: A command that arrives less than this after the previous one acts with it [s]: an agent
 #: container sends its agents' commands in one burst, and a physics step for each cost the
 #: sim a step per agent and period (0.1 ms at 1 m/s is 0.1 mm).
