@@ -313,10 +313,10 @@ class LoopSettings(Settings):
                                   0.0, 60.0)
     link_burst_share: float = setting(
         0.0, "batch: this share of the commands reaches the vehicles late, by a random "
-        "delay of mean link_burst, and every command after one too, in order (a starved "
+        "delay of up to link_burst, and every command after one too, in order (a starved "
         "world or a radio's burst; the agents are not told)", "", 0.0, 1.0)
-    link_burst: float = setting(0.15, "batch: the mean extra delay of a late command "
-                                "(exponential)", "s", 0.0, 60.0)
+    link_burst: float = setting(0.3, "batch: the longest extra delay of a late command "
+                                "(uniform from 0)", "s", 0.0, 60.0)
     cmd_timeout: float | None = setting(
         None, "batch: a vehicle whose command is older than this stops (its failsafe, as "
         "vtube-sim's cmd_timeout; unset: it holds its command)", "s", 0.0, 60.0,

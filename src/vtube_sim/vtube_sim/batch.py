@@ -383,7 +383,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
             if delayed:
                 at = t + loop.command_latency
                 if loop.link_burst_share and burst_rng.random() < loop.link_burst_share:
-                    at += burst_rng.exponential(loop.link_burst)
+                    at += burst_rng.uniform(0.0, loop.link_burst)
                 # One link, in order: what follows a late command arrives after it.
                 link_free = max(at, link_free)
                 heapq.heappush(acting, (link_free, next(order), step))
