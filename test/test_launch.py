@@ -103,12 +103,17 @@ def test_the_lab_lands_each_drone_once_in_its_slot(tmp_path):
     assert j["min_pair"] > 2 * PARK.safety_radius and j["parked"] == PARK.n_agents
 
 
+def _topic_counts(bag: Path) -> dict:
+    """Messages per topic of a closed bag, from its metadata.yaml."""
+    import yaml
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())
+    return {t["topic_metadata"]["name"]: t["message_count"]
+            for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
+
+
 def test_bag_holds_every_vtube_topic(lab_run):
     out, _ = lab_run
-    import yaml
-    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())
-    topics = {t["topic_metadata"]["name"]: t["message_count"]
-              for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
+    topics = _topic_counts(out / "bag")
     assert topics["/vtube/tube"] >= 1 and topics["/vtube/tube_markers"] >= 1
     assert topics["/vtube/exit"] >= 1 and topics["/vtube/exit_slots"] >= 1
     assert topics["/vtube/poses"] > 500 and topics["/diagnostics"] > 10
@@ -262,14 +267,20 @@ def test_colcon_builds_a_ros2_workspace(tmp_path):
 
 def test_lab_scenario_in_a_real_loop_through_dds_is_safe(tmp_path):
     """The sim at 30 ms latency, 5 % dropout and a 0.15 s response, agents told: judged on
-    the sim's ground truth from the bag."""
+    the sim's ground truth from the bag. Recorded without the agents' pose topics
+    (``--no-agent-poses``): the ground truth and ``/vtube/poses`` still hold the flight."""
     out = tmp_path / "run"
     loop = ["--set", "sim.latency=0.03", "--set", "sim.dropout=0.05",
             "--set", "sim.response_time=0.15", "--set", "agents.latency_bound=0.03",
             "--set", "agents.response_time=0.15"]
     res = subprocess.run([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
-                          *loop], capture_output=True, text=True, timeout=300)
+                          "--no-agent-poses", *loop], capture_output=True, text=True,
+                         timeout=300)
     assert res.returncode == 0, res.stderr
+    counts = _topic_counts(out / "bag")
+    assert not any(pose_topic(name) in counts for name in LAB.names), counts
+    assert counts["/vtube/poses"] > 500 and counts["/vtube/ground_truth"] > 500
+    assert all(counts[f"/{name}/cmd_vel"] > 200 for name in LAB.names)
     traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
     assert traj.source == "ground truth"
     assert passed.all()

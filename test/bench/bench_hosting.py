@@ -95,7 +95,8 @@ def batch_speed(n: int, per_process: int, duration: float | None = None) -> dict
     return {"wall": wall, "simulated": summary["duration"], "summary": summary}
 
 
-def live(n: int, keep: Path | None = None, agent_nice: int | None = None) -> None:
+def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
+         agent_poses: bool = True) -> None:
     """One live run of ``n`` agents; its scenario, bags, logs and summaries go in
     ``keep / f"live{n}"`` if given (a run that comes inside can be examined), else in a
     temporary folder."""
@@ -110,7 +111,7 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None) -> Non
         ideal = simulate(load_scenario(path), folder / "ideal", progress=False)
         code, summary = run(path, folder / "live",
                             Options(progress=False, agents_per_process=per,
-                                    agent_nice=agent_nice))
+                                    agent_nice=agent_nice, agent_poses=agent_poses))
         (folder / "summary.json").write_text(json.dumps(summary, default=str))
     usage = summary["process_usage"]
     cpu = sum(v["cpu_percent"] for v in usage.values())
@@ -146,6 +147,8 @@ def main() -> None:
                         help="keep each live run in DIR/liveN (a new folder)")
     parser.add_argument("--agent-nice", type=int, metavar="N",
                         help="live runs: vtube-launch --agent-nice N (default: its default)")
+    parser.add_argument("--no-agent-poses", action="store_true",
+                        help="live runs: vtube-launch --no-agent-poses")
     args = parser.parse_args()
     if args.keep is not None and any((args.keep / f"live{n}").exists() for n in args.sizes):
         parser.error(f"--keep: {args.keep} already holds a live run; give a new folder")
@@ -153,7 +156,7 @@ def main() -> None:
     if args.live_only:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n, args.keep, args.agent_nice)
+            live(n, args.keep, args.agent_nice, not args.no_agent_poses)
         return
     print("a hosted agent, per control step (own pose, its share of one frame, one step):")
     for k in (1, 5, 25, 100):
@@ -167,7 +170,7 @@ def main() -> None:
     if args.live:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n, args.keep, args.agent_nice)
+            live(n, args.keep, args.agent_nice, not args.no_agent_poses)
 
 
 if __name__ == "__main__":

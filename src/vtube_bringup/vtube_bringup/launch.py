@@ -105,6 +105,7 @@ class Options:
     foxglove: int | None = None  # port of a live view (vtube-foxglove), if any
     discovery_server: int | None = None  # UDP port of a discovery server to start and use
     agent_nice: int = AGENT_NICE  # agent processes run this many nice steps below the others
+    agent_poses: bool = True  # record every /<name>/pose (the sim's ground truth is recorded)
 
 
 def apply_overrides(scenario: Scenario, overrides) -> Scenario:
@@ -159,7 +160,8 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path, opts: Options,
     rate = opts.control_rate or scenario.sim.control_rate or DEFAULT_CONTROL_RATE
     recorder = Process("recorder", ros_command(
         "vtube_bringup.recorder", "vtube_recorder",
-        {"out": str(out / "bag"), "agents": list(scenario.names)}, ex), critical=True)
+        {"out": str(out / "bag"), "agents": list(scenario.names),
+         "agent_poses": opts.agent_poses}, ex), critical=True)
     sim_params = {"scenario_file": str(scenario_path),
                   **{k: v for k, v in scenario.sim.as_dict().items()
                      if k in SIM_NODE_KEYS and v is not None}}
@@ -365,6 +367,10 @@ def main(argv=None) -> int:
                         help="run the agent processes N nice steps below the sim, recorder "
                              f"and tube server (default {AGENT_NICE}: a saturated computer "
                              "slows its agents, not the world or the record; 0: all equal)")
+    parser.add_argument("--no-agent-poses", action="store_true",
+                        help="leave each agent's /<name>/pose out of the bag (the sim's "
+                             "ground truth and /vtube/poses hold the flight; at 100 agents "
+                             "they are most of the recorder's messages)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     # This process joins the run's domain for its monitor: localhost discovery only.
@@ -375,7 +381,7 @@ def main(argv=None) -> int:
             agents_per_process=args.agents_per_process, progress=not args.quiet,
             overrides=tuple(args.set), autostart=not args.no_autostart,
             foxglove=args.foxglove, discovery_server=args.discovery_server,
-            agent_nice=args.agent_nice))
+            agent_nice=args.agent_nice, agent_poses=not args.no_agent_poses))
     except (ScenarioError, TubeError, ValueError, RuntimeError) as exc:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2

@@ -52,11 +52,16 @@ class RecorderParams(Settings):
                             "the start")
     patterns: tuple = setting(("/*/pose", "/*/cmd_vel", "/*/land", "/vtube/*", "/diagnostics"),
                               "globs of further topics to record when discovery finds them")
+    agent_poses: bool = setting(True, "record each agent's /<name>/pose (false: in a sim run "
+                                "the ground truth and /vtube/poses hold the flight, and "
+                                "most of the recorder's messages are left out)")
     discovery_period: float = setting(0.5, "how often to look for new topics", "s", 0.05, 60.0)
     flush_period: float = setting(1.0, "how often the bag is written through to disk: a crash "
                                   "loses at most this much", "s", 0.05, 60.0)
 
 
+#: The topics that ``agent_poses`` false leaves out.
+AGENT_POSES = "/*/pose"
 #: How often pending messages are written [Hz]; queues are deep enough for several periods
 #: (and each turn tries every subscription, 130 of them at 60 agents, messages or not).
 DRAIN_RATE = 25.0
@@ -109,13 +114,15 @@ class Recorder(TickingNode):
         if not p.out:
             raise ValueError("parameter out: must name the bag directory to create")
         self.patterns = [x for x in p.patterns if x]
+        self.agent_poses = p.agent_poses
         self.bag = BagWriter(Path(p.out))
         self.bag.open()
         self.subs = {}
         self.counts = {}
         topics = dict(KNOWN)
         for name in filter(None, p.agents):
-            topics[pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
+            if p.agent_poses:
+                topics[pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
             topics[cmd_topic(name)] = "geometry_msgs/msg/Twist"
         for topic, msgtype in topics.items():
             self._record(topic, msgtype)
@@ -177,6 +184,8 @@ class Recorder(TickingNode):
     def _discover(self, now: float) -> None:
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subs or len(types) != 1:
+                continue
+            if not self.agent_poses and fnmatch.fnmatchcase(topic, AGENT_POSES):
                 continue
             if any(fnmatch.fnmatchcase(topic, pat) for pat in self.patterns):
                 self._record(topic, types[0])
