@@ -19,7 +19,10 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   model, integrated exactly between events. Every step between two deliveries of the
   motion capture is computed in one call, each agent at its own instant, and the world
   played back with its commands (:class:`_Deferred`): the run of stepping each as it comes,
-  to the bit, about twice as fast. Deterministic for a seed.
+  to the bit, about twice as fast. Deterministic for a seed. The world can also be worse
+  than the agents are told: processes that stall (``stall_every``), a link that is late
+  now and then (``link_burst_share``), and vehicles that stop on a stale command
+  (``cmd_timeout``, their failsafe).
 
 Bags hold ``/vtube/tube`` and, at 100 Hz, every agent's true position (``/<name>/pose``)
 and command (``/<name>/cmd_vel``), stamped with the run's start (wall clock, whole
@@ -29,12 +32,11 @@ seconds) plus simulated time.
 from __future__ import annotations
 
 import argparse
-import heapq
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, replace
-from itertools import count
 from pathlib import Path
 
 import numpy as np
@@ -333,15 +335,14 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     ticks = np.maximum(np.ceil((start - phase) / period - EPSILON), 0).astype(np.int64)
     stalls = _Stalls(loop.stall_every, loop.stall_length, host[-1] + 1, run.duration,
                      stall_rng) if loop.stall_every else None
-
     # The vehicles' failsafe: when each one's command stops acting (inf: never).
     timeout = loop.cmd_timeout if loop.cmd_timeout is not None else math.inf
     expires = np.full(m, math.inf)
     frames = records = 0
     # Steps whose commands the vehicles act on only command_latency later: (when, step).
-    # (a burst on the link: later, and every command after it too), in order of when.
-    acting: list[tuple[float, int, _Pending]] = []
-    order, link_free = count(), 0.0
+    # (a burst on the link: later, and every command after it too, so always in order).
+    acting: deque[tuple[float, _Pending]] = deque()
+    link_free = 0.0
     delayed = bool(loop.command_latency or loop.link_burst_share)
     t = 0.0
     while True:
@@ -368,7 +369,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
             world.expire(np.flatnonzero(gone))
             expires[gone] = math.inf
         while acting and acting[0][0] <= t + EPSILON:
-            step = heapq.heappop(acting)[2]
+            step = acting.popleft()[1]
             world.apply(step)
             expires[step.due] = t + timeout
         due = np.flatnonzero(next_tick <= t + EPSILON)
@@ -386,7 +387,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
                     at += burst_rng.uniform(0.0, loop.link_burst)
                 # One link, in order: what follows a late command arrives after it.
                 link_free = max(at, link_free)
-                heapq.heappush(acting, (link_free, next(order), step))
+                acting.append((link_free, step))
             else:
                 expires[due] = t + timeout
             ticks[due] += 1
