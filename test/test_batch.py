@@ -235,3 +235,24 @@ def test_stalls_and_link_bursts_need_the_real_loop(key):
     with pytest.raises(ValueError, match=f"sim.{key}: needs a control_rate .*got 0.5 without"):
         LoopSettings(**{key: 0.5})
     LoopSettings(control_rate=50.0, **{key: 0.5})
+
+
+def test_a_link_burst_of_no_length_changes_nothing_and_a_long_one_delays_the_vehicles(
+        tmp_path):
+    """Every command sent through the late link (``link_burst_share`` 1) but none late
+    (``link_burst`` 0): the same run, to the bit. Up to 0.3 s late: the vehicles act on
+    the first commands later than they were sent."""
+    scenario = load_scenario("config/lab_park.yaml")
+    base = {**LOOPS["50 Hz"], "agents_per_process": 2}
+    worlds = {"plain": {}, "none late": {"link_burst_share": 1.0, "link_burst": 0.0},
+              "late": {"link_burst_share": 1.0, "link_burst": 0.3}}
+    for name, extra in worlds.items():
+        simulate(scenario, tmp_path / name, 3.0, loop=replace(scenario.sim, **base, **extra),
+                 progress=False)
+    plain, none_late, late = (_recorded(tmp_path / name / "bag") for name in worlds)
+    assert len(plain) > 1000 and none_late == plain
+
+    def first_moving(records):  # a Twist's CDR after its 4-byte header: all zeros at rest
+        return min(t for topic, t, raw in records
+                   if topic.endswith("/cmd_vel") and any(raw[4:]))
+    assert first_moving(late) > first_moving(plain)
