@@ -32,6 +32,14 @@ LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
 PARK = load_scenario("config/lab_park.yaml")
 
 
+def _topic_counts(bag: Path) -> dict:
+    """Messages per topic of a closed bag, from its metadata.yaml."""
+    import yaml
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())
+    return {t["topic_metadata"]["name"]: t["message_count"]
+            for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
+
+
 @pytest.fixture(scope="module")
 def lab_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("lab") / "run"
@@ -91,24 +99,13 @@ def test_the_lab_lands_each_drone_once_in_its_slot(tmp_path):
                           "--set", "agents.on_arrival=land"], capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0, res.stderr
-    import yaml
-    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())
-    topics = {t["topic_metadata"]["name"]: t["message_count"]
-              for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
+    topics = _topic_counts(out / "bag")
     assert {n: topics.get(f"/{n}/land") for n in PARK.names} == {n: 1 for n in PARK.names}
     summary = json.loads((out / "summary.json").read_text())
     assert {v["state"] for v in summary["agent_diagnostics"].values()} == {"landed"}
     area = PARK.exit_area
     j = judge_flight(out / "bag", slots=(area.polygon, area.slots, PARK.safety_radius))
     assert j["min_pair"] > 2 * PARK.safety_radius and j["parked"] == PARK.n_agents
-
-
-def _topic_counts(bag: Path) -> dict:
-    """Messages per topic of a closed bag, from its metadata.yaml."""
-    import yaml
-    meta = yaml.safe_load((bag / "metadata.yaml").read_text())
-    return {t["topic_metadata"]["name"]: t["message_count"]
-            for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
 
 
 def test_bag_holds_every_vtube_topic(lab_run):

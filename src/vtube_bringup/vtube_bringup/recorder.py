@@ -42,6 +42,10 @@ from vtube_msgs_py.topics import (
     pose_topic,
 )
 
+#: The agents' pose topics: recorded when discovery finds them, unless ``agent_poses`` is
+#: false.
+AGENT_POSES = "/*/pose"
+
 
 @dataclass(frozen=True)
 class RecorderParams(Settings):
@@ -50,7 +54,7 @@ class RecorderParams(Settings):
     out: str = setting("", "bag directory to create (must not exist)")
     agents: tuple = setting((), "agent names whose pose and cmd_vel topics are recorded from "
                             "the start")
-    patterns: tuple = setting(("/*/pose", "/*/cmd_vel", "/*/land", "/vtube/*", "/diagnostics"),
+    patterns: tuple = setting((AGENT_POSES, "/*/cmd_vel", "/*/land", "/vtube/*", "/diagnostics"),
                               "globs of further topics to record when discovery finds them")
     agent_poses: bool = setting(True, "record each agent's /<name>/pose (false: in a sim run "
                                 "the ground truth and /vtube/poses hold the flight, and "
@@ -60,8 +64,6 @@ class RecorderParams(Settings):
                                   "loses at most this much", "s", 0.05, 60.0)
 
 
-#: The topics that ``agent_poses`` false leaves out.
-AGENT_POSES = "/*/pose"
 #: How often pending messages are written [Hz]; queues are deep enough for several periods
 #: (and each turn tries every subscription, 130 of them at 60 agents, messages or not).
 DRAIN_RATE = 25.0

@@ -335,8 +335,9 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     ticks = np.maximum(np.ceil((start - phase) / period - EPSILON), 0).astype(np.int64)
     stalls = _Stalls(loop.stall_every, loop.stall_length, host[-1] + 1, run.duration,
                      stall_rng) if loop.stall_every else None
-    # The vehicles' failsafe: when each one's command stops acting (inf: never).
-    timeout = loop.cmd_timeout if loop.cmd_timeout is not None else math.inf
+    # The vehicles' failsafe (if any): when each one's command stops acting (inf: never).
+    failsafe = loop.cmd_timeout is not None
+    timeout = loop.cmd_timeout if failsafe else math.inf
     expires = np.full(m, math.inf)
     frames = records = 0
     # Steps whose commands the vehicles act on only command_latency later: (when, step).
@@ -349,7 +350,8 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
         next_tick = phase + ticks * period
         t_next = min(frames * frame_period, records / RECORD_RATE, float(next_tick.min()),
                      mocap.pending[0].arrival if mocap.pending else math.inf, run.duration,
-                     acting[0][0] if acting else math.inf, float(expires.min()))
+                     acting[0][0] if acting else math.inf,
+                     float(expires.min()) if failsafe else math.inf)
         if t_next > t:
             world.move(t_next - t)
             t = t_next
@@ -365,7 +367,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
             for i in np.flatnonzero(frame.visible & (start <= t + EPSILON)):
                 cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, t)
             group.on_pose_frame(seen, frame_id, age, t)
-        if (gone := expires <= t + EPSILON).any():
+        if failsafe and (gone := expires <= t + EPSILON).any():
             world.expire(np.flatnonzero(gone))
             expires[gone] = math.inf
         while acting and acting[0][0] <= t + EPSILON:
@@ -376,9 +378,10 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
         if stalls is not None and len(due):
             # A stalled process steps none of its agents until the stall is over.
             ends = stalls.end(host[due], t)
-            held = due[ends > t]
-            ticks[held] = np.ceil((ends[ends > t] - phase[held]) / period - EPSILON)
-            due = due[ends <= t]
+            stalled = ends > t
+            held = due[stalled]
+            ticks[held] = np.ceil((ends[stalled] - phase[held]) / period - EPSILON)
+            due = due[~stalled]
         if len(due):
             step = world.step(t, due, apply=not delayed)
             if delayed:
