@@ -132,6 +132,21 @@ def test_locate_eps_0_counts_points_just_before_the_line():
     np.testing.assert_array_equal(tube.locate(pts, eps_0=0.01), [2, 1])
 
 
+def test_one_point_is_located_as_among_many():
+    """An agent locates its own estimate alone (``locate_one``) at every step: the same
+    quadrangle and violation as the array rule gives that point, in and around the tube,
+    before and past the finishing line, with and without ``eps_0``."""
+    tube = load_scenario("config/paper_sim.yaml").tube
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(-8, 40, 400), rng.uniform(-10, 10, 400)])
+    for eps_0 in (0.0, 0.3):
+        q, violation = tube.locate_with_violation(pts, eps_0)
+        one = [tube.locate_one(p, eps_0) for p in pts]
+        assert [a for a, _ in one] == q.tolist()
+        assert [b for _, b in one] == violation.tolist()
+    assert set(q.tolist()) == set(range(1, tube.n_quads + 2))  # every case was met
+
+
 @pytest.mark.parametrize("left, right, message", [
     ([[0, 1]], [[0, -1]], "at least two cross-sections"),
     ([[0, 1], [4, np.nan]], [[0, -1], [4, -1]], "tube.left[1]: non-finite"),

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vtube_agent.arrays import per_row
 from vtube_agent.estimation import NeighbourTracker, OwnEstimate, OwnModel
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.guard import Guard
@@ -430,8 +431,7 @@ class AgentCore:
         # Planned for the moment the vehicle will act on this command.
         own = self.own.estimate(now + s.command_latency)
         eps_0 = getattr(self.law.settings, "eps_0", 0.0)
-        q, violation = tube.locate_with_violation(own.position, eps_0)
-        q, violation = int(q[0]), float(violation[0])
+        q, violation = tube.locate_one(own.position, eps_0)
         self.arrived = self.arrived or q > tube.n_quads
         info = {"pose_age": age, "quadrangle": q}
         if self.arrived and not flight.parks:
@@ -657,7 +657,7 @@ def step_cores(cores: list[AgentCore], now) -> list[Step]:
     one law call and one guard call for all that fly with the same tube, law and tracker
     (their rows: each agent's own estimate, then its neighbours, carried to its own
     instant), then each its Step. Every agent gets exactly what it gets stepped alone."""
-    times = np.broadcast_to(np.asarray(now, dtype=float), (len(cores),))
+    times = per_row(now, len(cores))
     results: list = [core._begin(float(t)) for core, t in zip(cores, times, strict=True)]
     batches: dict = {}
     for k, result in enumerate(results):
@@ -736,8 +736,9 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
                            uncertainty=uncertainty, candidates=(pair_i, pair_j))
         velocity = np.where(guarded[:, None], safe, nominal)
     steps = []
+    counts = masks.sum(axis=1).tolist()
     for a, plan in enumerate(plans):
-        plan.info["neighbours"] = int(masks[a].sum())
+        plan.info["neighbours"] = counts[a]
         steps.append(plan.core._finish(plan, velocity[a], nominal[a], int(slots[a])))
     return steps
 

@@ -127,6 +127,7 @@ class OwnModel:
         # plain floats (this runs for every agent at every pose and step).
         self._t: list[float] = []
         self._seg: list[tuple[float, float, float, float, float, float]] = []
+        self._last = None  # (t, _displacement(t)) of the last instant asked for
         self._poses: list[tuple[float, float, float]] = []  # (capture, offset x, offset y)
         self._stats = None  # (mean offset, spread, newest capture) of _poses
         self._suspect: list[tuple[float, float, float]] = []
@@ -136,6 +137,14 @@ class OwnModel:
 
     # ------------------------------------------------------------------------ model
     def _displacement(self, t: float) -> tuple[float, float, float, float]:
+        # A step asks for one instant up to three times (the pose, the estimate, the
+        # command); the command log changes only in command() and sent(), which clear this.
+        if self._last is not None and self._last[0] == t:
+            return self._last[1]
+        self._last = (t, out := self._integrate(t))
+        return out
+
+    def _integrate(self, t: float) -> tuple[float, float, float, float]:
         k = bisect.bisect_right(self._t, t) - 1
         if k < 0:
             return 0.0, 0.0, 0.0, 0.0
@@ -162,6 +171,7 @@ class OwnModel:
             self._seg.pop()
         self._t.append(t)
         self._seg.append((px, py, vx, vy, float(u[0]), float(u[1])))
+        self._last = None
         keep_from = t - COMMAND_MEMORY
         while len(self._t) > 2 and self._t[1] <= keep_from:
             self._t.pop(0)
@@ -174,6 +184,7 @@ class OwnModel:
         if not self._t or t <= self._t[-1]:
             return
         self._t.pop()
+        self._last = None
         self.command(t, self._seg.pop()[4:])
 
     # ------------------------------------------------------------------------ poses
@@ -415,22 +426,17 @@ class NeighbourTracker:
         """Every track carried to each of ``times`` ``(R,)`` [s]: one row per instant (the
         agents of a host stepped at their own instants see the tracks as each would alone)."""
         t_mean, p_mean, velocity, sigma, sxx, n, last = self.fit()
-        times = np.asarray(times, dtype=float)
-        ahead = times[:, None] - t_mean[None]
-        position = p_mean[None] + velocity[None] * ahead[:, :, None]
-        # Standard error of the line at each instant and of the lead point's extra T v.
-        spread = sigma[None] * np.sqrt(1.0 / np.maximum(n, 1)[None]
-                                       + (ahead + self.response_time) ** 2 / sxx[None])
-        uncertainty = UNCERTAINTY_SIGMAS * spread
-        late = times[:, None] - last[None] - self.latency_bound
-        if (late > 0.0).any():  # (else exactly the line's uncertainty)
+        times = np.ascontiguousarray(times, dtype=float)
+        position, lead, uncertainty, fresh, late = _carry(
+            times, t_mean, p_mean, velocity, sigma, sxx, n, last, self.response_time,
+            self.latency_bound, self.timeout, UNCERTAINTY_SIGMAS)
+        if late:  # (else exactly the line's uncertainty)
+            late = times[:, None] - last[None] - self.latency_bound
             speed = self.stale_speed + np.hypot(velocity[:, 0], velocity[:, 1])
             uncertainty = uncertainty + speed[None] * off_line(np.maximum(late, 0.0),
                                                                self.response_time)
-        return TrackViews(position=position, velocity=velocity,
-                          lead=position + self.response_time * velocity[None],
-                          uncertainty=uncertainty,
-                          fresh=last[None] >= times[:, None] - self.timeout)
+        return TrackViews(position=position, velocity=velocity, lead=lead,
+                          uncertainty=uncertainty, fresh=fresh)
 
     def estimates(self, now: float) -> NeighbourEstimates:
         """Fresh tracks carried to ``now``."""
@@ -439,6 +445,39 @@ class NeighbourTracker:
         return NeighbourEstimates(position=v.position[0, fresh], velocity=v.velocity[fresh],
                                   lead=v.lead[0, fresh], uncertainty=v.uncertainty[0, fresh],
                                   rows=np.flatnonzero(fresh))
+
+
+@njit(cache=True)
+def _carry(times, t_mean, p_mean, velocity, sigma, sxx, n, last, response_time,
+           latency_bound, timeout, sigmas):
+    """Every track carried to each instant (see :meth:`NeighbourTracker.views`): position
+    and lead ``(R, n, 2)``, the line's uncertainty and freshness ``(R, n)``, and whether any
+    track is later than ``latency_bound`` at any instant. Element by element the
+    arithmetic of the array expressions it replaces, in their order (one compiled pass
+    instead of a dozen array operations, at every step of every host)."""
+    rows, tracks = times.shape[0], t_mean.shape[0]
+    position = np.empty((rows, tracks, 2))
+    lead = np.empty((rows, tracks, 2))
+    uncertainty = np.empty((rows, tracks))
+    fresh = np.empty((rows, tracks), np.bool_)
+    late = False
+    for r in range(rows):
+        t = times[r]
+        for c in range(tracks):
+            ahead = t - t_mean[c]
+            x = p_mean[c, 0] + velocity[c, 0] * ahead
+            y = p_mean[c, 1] + velocity[c, 1] * ahead
+            position[r, c, 0], position[r, c, 1] = x, y
+            lead[r, c, 0] = x + response_time * velocity[c, 0]
+            lead[r, c, 1] = y + response_time * velocity[c, 1]
+            # Standard error of the line at the instant and of the lead point's extra T v.
+            h = ahead + response_time
+            uncertainty[r, c] = sigmas * (sigma[c] * np.sqrt(1.0 / max(n[c], 1)
+                                                             + h * h / sxx[c]))
+            fresh[r, c] = last[c] >= t - timeout
+            if t - last[c] - latency_bound > 0.0:
+                late = True
+    return position, lead, uncertainty, fresh, late
 
 
 @njit(cache=True)

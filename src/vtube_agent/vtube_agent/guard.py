@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from vtube_agent.arrays import per_row
 from vtube_agent.neighbourhood import neighbour_pairs
 
 #: gamma: the fraction of a gap that one horizon H may close (see the module text).
@@ -203,9 +204,8 @@ class Guard:
             uncertainty, dtype=float)
         active = np.ones(m, bool) if active is None else np.asarray(active, dtype=bool)
         inside = np.ones(rows, bool) if inside is None else np.asarray(inside, dtype=bool)
-        horizons = np.ascontiguousarray(np.broadcast_to(np.asarray(horizon, dtype=float),
-                                                        (rows,)))
-        if not np.all(horizons > 0):
+        horizons = per_row(horizon, rows)
+        if not (horizons > 0).all():
             raise ValueError(f"guard horizon: must be > 0, got {horizon!r}")
         if candidates is None:
             speed = float(np.sqrt((u * u).sum(axis=1)).max()) if rows else 0.0

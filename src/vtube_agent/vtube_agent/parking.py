@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 from scipy.optimize import linear_sum_assignment
 
+from vtube_agent.arrays import per_row
 from vtube_agent.barrier import MIN_DISTANCE, avoidance_sums, barrier, saturate
 from vtube_agent.neighbourhood import pairs_within
 from vtube_msgs_py.exit_area import PARK_TOLERANCE, REST_SPEED, ExitArea, boundary_segments
@@ -209,7 +210,7 @@ class Parking:
         """
         pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
         rows = pos.shape[0] if rows is None else rows
-        vm = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speeds, float), (rows,)))
+        vm = per_row(max_speeds, rows)
         slot = self.targets(pos, parking, pinned=True)[:rows] if candidates is None else \
             self._own_slots(pos, parking, rows, candidates)
         targets = np.zeros((rows, 3))

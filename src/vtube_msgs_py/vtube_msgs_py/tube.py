@@ -419,6 +419,12 @@ class Tube:
         """
         return self.locate_with_violation(points, eps_0)[0]
 
+    def locate_one(self, point, eps_0: float = 0.0) -> tuple[int, float]:
+        """:meth:`locate_with_violation` of one point ``(2,)`` [m]: ``(q, violation)``."""
+        q, violation = locate_point(float(point[0]), float(point[1]), self.halfplane_table,
+                                    self.finish_line, float(eps_0))
+        return int(q), float(violation)
+
     def locate_with_violation(self, points: np.ndarray, eps_0: float = 0.0):
         """``(quadrangle (M,), violation (M,))``: :meth:`locate` and the largest half-plane
         violation of that quadrangle [m] (non-positive iff the point is in the closed
@@ -591,23 +597,29 @@ def locate_points(pos, halfplanes, finish, eps_0):
     Returns:
         ``(q (M,) int64, violation (M,) float64)``.
     """
-    m, n = pos.shape[0], halfplanes.shape[0]
+    m = pos.shape[0]
     q = np.empty(m, np.int64)
     violation = np.empty(m)
     for a in range(m):
-        px, py = pos[a, 0], pos[a, 1]
-        best, qi = np.inf, 0
-        for k in range(n):
-            worst = -np.inf
-            for e in range(4):
-                v = halfplanes[k, e, 2] - (halfplanes[k, e, 0] * px + halfplanes[k, e, 1] * py)
-                worst = max(worst, v)
-            if worst < best:
-                best, qi = worst, k
-        ahead = finish[0] * px + finish[1] * py - finish[2]
-        q[a] = n + 1 if (qi == n - 1 and ahead >= -eps_0) else qi + 1
-        violation[a] = best
+        q[a], violation[a] = locate_point(pos[a, 0], pos[a, 1], halfplanes, finish, eps_0)
     return q, violation
+
+
+@njit(cache=True)
+def locate_point(px, py, halfplanes, finish, eps_0):
+    """:func:`locate_points` for one point ``(px, py)`` [m]: ``(q, violation)`` (what an
+    agent asks of its own estimate at every step, without the arrays around it)."""
+    n = halfplanes.shape[0]
+    best, qi = np.inf, 0
+    for k in range(n):
+        worst = -np.inf
+        for e in range(4):
+            v = halfplanes[k, e, 2] - (halfplanes[k, e, 0] * px + halfplanes[k, e, 1] * py)
+            worst = max(worst, v)
+        if worst < best:
+            best, qi = worst, k
+    ahead = finish[0] * px + finish[1] * py - finish[2]
+    return (n + 1 if (qi == n - 1 and ahead >= -eps_0) else qi + 1), best
 
 
 def _as_vertices(value, name: str) -> np.ndarray:

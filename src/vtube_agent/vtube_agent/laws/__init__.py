@@ -26,6 +26,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from vtube_agent.arrays import per_row
 from vtube_msgs_py.settings import Settings
 from vtube_msgs_py.tube import Tube
 
@@ -191,14 +192,14 @@ def velocity_command(law: Law, position, max_speed: float, neighbour_positions) 
 def as_points(name: str, value) -> np.ndarray:
     """``(K, 2)`` contiguous float array; ``ValueError`` naming ``name`` if not finite."""
     arr = np.ascontiguousarray(value, dtype=float).reshape(-1, 2)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name}: non-finite value in {arr.tolist()}")
     return arr
 
 
 def as_speeds(value, rows: int) -> np.ndarray:
     """``(rows,)`` positive max speeds [m/s] from a scalar or an array."""
-    vm = np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float), (rows,)))
-    if not np.all(vm > 0):
+    vm = per_row(value, rows)
+    if not (vm > 0).all():
         raise ValueError(f"max_speeds: must all be > 0, got {vm.tolist()}")
     return vm

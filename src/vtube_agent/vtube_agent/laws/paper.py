@@ -210,7 +210,9 @@ class _PaperLaw(Law):
 
     def locate(self, positions) -> tuple[np.ndarray, np.ndarray]:
         """``(quadrangle (M,), trapezoid index (M,))`` of each position."""
-        pos = as_points("positions", positions)
+        return self._locate(as_points("positions", positions))
+
+    def _locate(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q, _ = locate_points(pos, self.tube.halfplane_table, self.tube.finish_line,
                              self.settings.eps_0)
         return q, trapezoid_index(pos, q, self.geometry.sections, self.geometry.inscribed)
@@ -231,7 +233,7 @@ class _PaperLaw(Law):
         pos = as_points("positions", positions)
         rows = pos.shape[0] if rows is None else rows
         vm = as_speeds(max_speeds, rows)
-        q, k = self.locate(pos)
+        q, k = self._locate(pos)
         done = q > self.tube.n_quads
         if arrived is not None:
             done = done | np.asarray(arrived, dtype=bool)
