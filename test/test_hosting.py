@@ -13,33 +13,37 @@ R_S, R_A = 0.3, 0.6
 TUBE = Tube([[0.0, 2.4], [6.0, 2.4]], [[0.0, -2.4], [6.0, -2.4]])
 EXIT = make_exit_area(TUBE, [[6.0, 2.4], [6.0, -2.4], [10.0, -2.4], [10.0, 2.4]],
                       safety_radius=R_S, avoidance_radius=R_A)
-# One neighbour_speed for all: agents of different max_speeds then share one tracker.
+# One neighbour_speed for all, or (None) each agent's own max_speed: either way the agents
+# of a host share one tracker, and each applies its own to the tracks that go stale.
 TOLD = AgentSettings(response_time=0.1, latency_bound=0.02, neighbour_speed=1.2)
+OWN_SPEEDS = AgentSettings(response_time=0.1, latency_bound=0.02)
 
 
-def cores(n, speeds, exit_area):
-    out = [AgentCore(f"agent_{k}", speeds[k], R_S, R_A, TOLD, own_key=f"/agent_{k}/pose")
+def cores(n, speeds, exit_area, told=TOLD):
+    out = [AgentCore(f"agent_{k}", speeds[k], R_S, R_A, told, own_key=f"/agent_{k}/pose")
            for k in range(n)]
     for c in out:
         c.set_tube(TUBE, exit_area)
     return out
 
 
+@pytest.mark.parametrize("told", [TOLD, OWN_SPEEDS], ids=["one_speed", "own_speeds"])
 @pytest.mark.parametrize("instants", ["one", "own"])
 @pytest.mark.parametrize("exit_area", [None, EXIT], ids=["fly_on", "park"])
-def test_a_hosted_agent_gets_what_it_gets_alone(exit_area, instants):
+def test_a_hosted_agent_gets_what_it_gets_alone(exit_area, instants, told):
     """Twelve agents in a 4 m wide tube, then past the finishing line, from noisy frames
     with dropout and a stall that makes every neighbour stale: the host's one call per
     period gives each agent the same command, to the bit, as twelve agents each stepped
     alone from the same inputs; at one instant (a host's period), or each at its own (the
-    batch simulator's agents between two deliveries)."""
+    batch simulator's agents between two deliveries); told one neighbour speed, or each
+    its own max speed (twelve speeds, one tracker)."""
     rng = np.random.default_rng(3)
     n = 12
     pos = np.array([[0.5 + 0.7 * (k // 4), -1.2 + 0.8 * (k % 4)] for k in range(n)])
     speeds = rng.uniform(0.6, 1.2, n)
-    hosted = cores(n, speeds, exit_area)
+    hosted = cores(n, speeds, exit_area, told)
     group = AgentGroup(hosted)
-    alone = [AgentGroup([c]) for c in cores(n, speeds, exit_area)]
+    alone = [AgentGroup([c]) for c in cores(n, speeds, exit_area, told)]
     assert len({id(c.tracker) for c in hosted}) == 1  # one tracker for the host
     period, steps, guarded, parking = 0.02, 0, 0, 0
     phase = rng.uniform(0.0, period, n) if instants == "own" else np.zeros(n)

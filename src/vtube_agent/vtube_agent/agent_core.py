@@ -184,11 +184,13 @@ class AgentCore:
         self.own = OwnModel(s.response_time, s.jump_threshold, s.jump_confirm,
                             s.command_timeout, s.pose_timeout)
         self.track_range = TRACK_RANGE * (self.avoidance_radius + self.safety_radius)
+        #: The fastest a late neighbour may fly [m/s] (``neighbour_speed``, else ``v_m``).
+        self.neighbour_speed = self.max_speed if s.neighbour_speed is None else \
+            float(s.neighbour_speed)
         if tracker is not None and tracker_key(tracker) != self.tracker_settings():
             raise ValueError(f"{name}: a shared neighbour tracker needs the same gate, "
-                             f"neighbour_timeout, response_time, latency_bound and "
-                             f"neighbour_speed: {tracker_key(tracker)} "
-                             f"against {self.tracker_settings()}")
+                             f"neighbour_timeout, response_time and latency_bound: "
+                             f"{tracker_key(tracker)} against {self.tracker_settings()}")
         self.tracker = tracker if tracker is not None else self.make_tracker()
         self.own_key = own_key
         self.guard: Guard | None = None
@@ -342,21 +344,20 @@ class AgentCore:
                               f"{self.settings.jump_threshold:g} m) and stayed: believed "
                               f"after {self.settings.jump_confirm:g} s", received)
 
-    def tracker_settings(self) -> tuple[float, float, float, float, float]:
-        """``(gate, neighbour_timeout, response_time, latency_bound, neighbour_speed)`` of its
-        neighbour tracker: agents with the same ones can share one
-        (``vtube_agent.hosting``). A neighbour whose newest pose is older than the declared
+    def tracker_settings(self) -> tuple[float, float, float, float]:
+        """``(gate, neighbour_timeout, response_time, latency_bound)`` of its neighbour
+        tracker: agents with the same ones can share one (``vtube_agent.hosting``),
+        whatever their speeds. A neighbour whose newest pose is older than the declared
         latency is uncertain by as far as it could have flown off its line since, at up to
-        ``neighbour_speed`` (``NeighbourTracker``; unset: as fast as this agent may)."""
+        :attr:`neighbour_speed`, which each agent applies to the tracks it sees."""
         s = self.settings
-        speed = self.max_speed if s.neighbour_speed is None else s.neighbour_speed
         return (min(s.jump_threshold, self.safety_radius), s.neighbour_timeout,
-                s.response_time, s.latency_bound, speed)
+                s.response_time, s.latency_bound)
 
     def make_tracker(self) -> NeighbourTracker:
-        gate, timeout, response_time, latency_bound, stale_speed = self.tracker_settings()
+        gate, timeout, response_time, latency_bound = self.tracker_settings()
         return NeighbourTracker(gate=gate, timeout=timeout, response_time=response_time,
-                                latency_bound=latency_bound, stale_speed=stale_speed)
+                                latency_bound=latency_bound, stale_speed=self.neighbour_speed)
 
     def frame_capture(self, positions: np.ndarray, frame_id: str, age: float,
                       received: float, bad: int = 0) -> float | None:
@@ -578,11 +579,10 @@ class AgentCore:
         return np.array([c * body[0] - s * body[1], s * body[0] + c * body[1]])
 
 
-def tracker_key(tracker: NeighbourTracker) -> tuple[float, float, float, float, float]:
-    """``(gate, timeout, response_time, latency_bound, stale_speed)`` of a tracker (see
+def tracker_key(tracker: NeighbourTracker) -> tuple[float, float, float, float]:
+    """``(gate, timeout, response_time, latency_bound)`` of a tracker (see
     ``AgentCore.tracker_settings``)."""
-    return (tracker.gate, tracker.timeout, tracker.response_time, tracker.latency_bound,
-            tracker.stale_speed)
+    return (tracker.gate, tracker.timeout, tracker.response_time, tracker.latency_bound)
 
 
 def observe_frame(cores: list[AgentCore], positions, frame_id: str, age: float,
@@ -675,14 +675,20 @@ def step_cores(cores: list[AgentCore], now) -> list[Step]:
             for core, result, t in zip(cores, results, times, strict=True)]
 
 
-def _instants(times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The distinct instants of ``times`` and each one's among them (``np.unique``, without
-    its sort where the times come in order: one instant for a host, a batch run's steps in
-    the order they were taken)."""
-    if len(times) < 2 or (times[1:] >= times[:-1]).all():
-        change = np.concatenate([[True], times[1:] != times[:-1]])
-        return times[change], np.cumsum(change) - 1
-    return np.unique(times, return_inverse=True)
+def _instants(times: np.ndarray, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray]:
+    """The distinct ``(instant, neighbour speed)`` of the rows, as ``(instants, speeds,
+    each row's among them)`` (``np.unique``, without its sort where every agent has one
+    neighbour speed and the times come in order: one instant for a host, a batch run's
+    steps in the order they were taken)."""
+    if len(times) < 2 or (speeds[1:] == speeds[0]).all():
+        if len(times) < 2 or (times[1:] >= times[:-1]).all():
+            change = np.concatenate([[True], times[1:] != times[:-1]])
+            return times[change], speeds[change], np.cumsum(change) - 1
+        instants, block = np.unique(times, return_inverse=True)
+        return instants, np.full(len(instants), speeds[0]), block.reshape(-1)
+    pairs, block = np.unique(np.column_stack([times, speeds]), axis=0, return_inverse=True)
+    return pairs[:, 0].copy(), pairs[:, 1].copy(), block.reshape(-1)
 
 
 def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
@@ -691,9 +697,11 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
     at two instants is two rows)."""
     first = plans[0].core
     flight, guard = first.flight, first.guard
-    # The tracks at each distinct instant; each row's at its own.
-    instants, block = _instants(times)
-    views = first.tracker.views(instants)
+    # The tracks at each distinct instant (and neighbour speed, for late tracks); each
+    # row's at its own.
+    instants, stale, block = _instants(times, np.array([p.core.neighbour_speed
+                                                        for p in plans]))
+    views = first.tracker.views(instants, stale)
     rows, n = len(plans), views.fresh.shape[1]
     own_positions = np.array([p.own.position for p in plans])
     masks = neighbour_masks([p.core for p in plans], own_positions, views.position[block],

@@ -38,6 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from vtube_agent.arrays import per_row
+
 #: Own poses whose offsets are averaged [s].
 OWN_WINDOW = 0.1
 #: How long the command log reaches back [s] (must cover the oldest pose still used).
@@ -330,7 +332,9 @@ class NeighbourTracker:
             capture or network, missed frames) then widen every gap the guard keeps instead
             of hiding a neighbour's moves. Default: never late.
         stale_speed: The fastest a neighbour may fly [m/s] (an agent's
-            ``neighbour_speed``, by default its own ``v_m``).
+            ``neighbour_speed``, by default its own ``v_m``), where :meth:`views` is not
+            given one: the agents of a host share one tracker whatever theirs, and each
+            passes its own.
     """
 
     def __init__(self, gate: float, timeout: float, response_time: float,
@@ -422,9 +426,12 @@ class NeighbourTracker:
         self._drop_stale(capture)
         return ok
 
-    def views(self, times) -> TrackViews:
+    def views(self, times, stale_speed=None) -> TrackViews:
         """Every track carried to each of ``times`` ``(R,)`` [s]: one row per instant (the
-        agents of a host stepped at their own instants see the tracks as each would alone)."""
+        agents of a host stepped at their own instants see the tracks as each would alone).
+        ``stale_speed``: the fastest a late neighbour may fly, per row ``(R,)`` or one for
+        all [m/s] (agents of one host may be told different ones); default the tracker's
+        :attr:`stale_speed`."""
         t_mean, p_mean, velocity, sigma, sxx, n, last = self.fit()
         times = np.ascontiguousarray(times, dtype=float)
         position, lead, uncertainty, fresh, late = _carry(
@@ -432,15 +439,17 @@ class NeighbourTracker:
             self.latency_bound, self.timeout, UNCERTAINTY_SIGMAS)
         if late:  # (else exactly the line's uncertainty)
             late = times[:, None] - last[None] - self.latency_bound
-            speed = self.stale_speed + np.hypot(velocity[:, 0], velocity[:, 1])
-            uncertainty = uncertainty + speed[None] * off_line(np.maximum(late, 0.0),
-                                                               self.response_time)
+            stale = per_row(self.stale_speed if stale_speed is None else stale_speed,
+                            len(times))
+            speed = stale[:, None] + np.hypot(velocity[:, 0], velocity[:, 1])[None]
+            uncertainty = uncertainty + speed * off_line(np.maximum(late, 0.0),
+                                                         self.response_time)
         return TrackViews(position=position, velocity=velocity, lead=lead,
                           uncertainty=uncertainty, fresh=fresh)
 
-    def estimates(self, now: float) -> NeighbourEstimates:
-        """Fresh tracks carried to ``now``."""
-        v = self.views([now])
+    def estimates(self, now: float, stale_speed: float | None = None) -> NeighbourEstimates:
+        """Fresh tracks carried to ``now`` (``stale_speed`` as in :meth:`views`)."""
+        v = self.views([now], stale_speed)
         fresh = v.fresh[0]
         return NeighbourEstimates(position=v.position[0, fresh], velocity=v.velocity[fresh],
                                   lead=v.lead[0, fresh], uncertainty=v.uncertainty[0, fresh],
