@@ -681,12 +681,10 @@ def _instants(times: np.ndarray, speeds: np.ndarray) -> tuple[np.ndarray, np.nda
     each row's among them)`` (``np.unique``, without its sort where every agent has one
     neighbour speed and the times come in order: one instant for a host, a batch run's
     steps in the order they were taken)."""
-    if len(times) < 2 or (speeds[1:] == speeds[0]).all():
-        if len(times) < 2 or (times[1:] >= times[:-1]).all():
-            change = np.concatenate([[True], times[1:] != times[:-1]])
-            return times[change], speeds[change], np.cumsum(change) - 1
-        instants, block = np.unique(times, return_inverse=True)
-        return instants, np.full(len(instants), speeds[0]), block.reshape(-1)
+    if len(times) < 2 or ((speeds[1:] == speeds[0]).all() and
+                          (times[1:] >= times[:-1]).all()):
+        change = np.concatenate([[True], times[1:] != times[:-1]])
+        return times[change], speeds[change], np.cumsum(change) - 1
     pairs, block = np.unique(np.column_stack([times, speeds]), axis=0, return_inverse=True)
     return pairs[:, 0].copy(), pairs[:, 1].copy(), block.reshape(-1)
 

@@ -434,10 +434,10 @@ class NeighbourTracker:
         :attr:`stale_speed`."""
         t_mean, p_mean, velocity, sigma, sxx, n, last = self.fit()
         times = np.ascontiguousarray(times, dtype=float)
-        position, lead, uncertainty, fresh, late = _carry(
+        position, lead, uncertainty, fresh, any_late = _carry(
             times, t_mean, p_mean, velocity, sigma, sxx, n, last, self.response_time,
             self.latency_bound, self.timeout, UNCERTAINTY_SIGMAS)
-        if late:  # (else exactly the line's uncertainty)
+        if any_late:  # (else exactly the line's uncertainty)
             late = times[:, None] - last[None] - self.latency_bound
             stale = per_row(self.stale_speed if stale_speed is None else stale_speed,
                             len(times))
