@@ -383,6 +383,58 @@ def test_an_arrived_agent_without_a_free_slot_stays_and_says_so():
     assert not np.any(step.velocity)
 
 
+def test_agents_park_from_r_a_plus_r_s_before_the_line_and_only_in_the_last_quadrangle():
+    sc = load_scenario("config/lab_park.yaml")  # finishing line x = 3, r_a + r_s = 0.6 m
+    parking = Parking(sc.tube, sc.exit_area, sc.safety_radius, sc.avoidance_radius)
+    assert parking.approach == pytest.approx(0.6)
+    pos = np.array([[2.39, 0.0], [2.41, 0.0], [2.99, 0.5], [3.0, 0.0], [4.0, 0.4],
+                    [1.0, 0.3]])
+    np.testing.assert_array_equal(parking.parkers(pos),
+                                  [False, True, True, True, True, False])
+    # Within r_a + r_s of the line's extension but not in the last quadrangle: not a
+    # parker (it could not reach a slot through the legs).
+    u_turn = Tube([[0.0, 1.0], [4.0, 1.0], [4.0, 3.0], [0.0, 3.0]],
+                  [[0.0, -1.0], [6.0, -1.0], [6.0, 5.0], [0.0, 5.0]])
+    area = make_exit_area(u_turn, [[0.0, 3.0], [0.0, 5.0], [-3.0, 5.0], [-3.0, 3.0]],
+                          avoidance_radius=R_A)
+    here = Parking(u_turn, area, R_S, R_A)
+    both = np.array([[0.3, 4.0], [0.3, 0.0]])  # quadrangle 3 and quadrangle 1, same depth
+    np.testing.assert_array_equal(area.depth(both) > -here.approach, [True, True])
+    np.testing.assert_array_equal(here.parkers(both), [True, False])
+
+
+def test_an_agent_held_before_the_line_by_a_parker_steers_round_it():
+    """Where lab_park stood still for good (four agents hosted in one process, 50 Hz): the
+    last agent 3 cm before the line, head-on behind the agent bound for the front slot in
+    its lane, the two ``r_a + r_s`` apart, each pushing straight at the other. The tube's
+    law only pushes on; from ``r_a + r_s`` before the line the agent parks: it counts in
+    the assignment of slots, which sends the one in its lane deeper, and it flies to its
+    own slot by the parking law."""
+    sc = load_scenario("config/lab_park.yaml")
+    flight = Flight(make_law("modified", sc.tube, sc.safety_radius, sc.avoidance_radius),
+                    sc.exit_area)
+    pos = np.array([[2.972, 0.5], [3.572, 0.502], [3.804, -0.051], [4.2, -0.5]])
+    out = flight.commands(pos, [0.4] * 4)
+    assert out.slot[0] >= 0 and sorted(out.slot.tolist()) == [0, 1, 2, 3]
+    # The agent in its lane was bound for the front slot there (3.4, 0.4): now a deep one.
+    assert sc.exit_area.slots[out.slot[1], 0] == pytest.approx(4.2)
+    # Farther back it is not parking yet: the tube's law, straight on.
+    pos[0, 0] = 2.3
+    out = flight.commands(pos, [0.4] * 4)
+    assert out.slot[0] == -1 and sorted(out.slot[1:].tolist()) == [0, 1, 2]
+
+
+def test_lab_park_hosted_four_per_process_comes_to_rest(tmp_path):
+    sc = load_scenario("config/lab_park.yaml")
+    loop = replace(sc.sim, **LOOPS["50 Hz"], agents_per_process=4, duration=40.0)
+    summary = simulate(sc, tmp_path / "run", progress=False, loop=loop, figures=False)
+    j = judge_flight(tmp_path / "run" / "bag", slots=(sc.exit_area.polygon,
+                                                      sc.exit_area.slots, sc.safety_radius))
+    assert j["parked"] == 4 and j["final_speed"] < 0.05
+    assert j["min_pair"] > 2 * sc.safety_radius and j["min_walls"] > sc.safety_radius
+    assert summary["rest_time"] is not None and summary["rest_time"] < 30.0
+
+
 def test_flight_commands_match_the_agent_core_row():
     tube = straight()
     area = make_exit_area(tube, rectangle(tube, 4.8), avoidance_radius=R_A)

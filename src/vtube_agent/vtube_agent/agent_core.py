@@ -528,7 +528,7 @@ class AgentCore:
         """The step of a plan, given the guarded command, the law's and the slot."""
         info = plan.info
         info["guarded"] = float(np.hypot(*(nominal - velocity)))
-        if self.arrived and slot >= 0:
+        if slot >= 0:
             return self._parking(velocity, plan.own, slot, plan.level, plan.message, info)
         if self.arrived and self.flight.parks:
             # More agents past the finishing line than the exit area has slots (the area
@@ -643,8 +643,8 @@ def neighbour_masks(cores: list[AgentCore], own_positions: np.ndarray, position:
     near = d <= np.array([c.track_range for c in cores])[:, None]
     first = cores[0]
     flat = position.reshape(-1, 2)
-    if first.flight.parks:  # arrived agents stay everyone's neighbours
-        near |= first.flight.parking.past_finish(flat).reshape(rows, n)
+    if first.flight.parks:  # agents that park stay everyone's neighbours
+        near |= first.flight.parking.parkers(flat).reshape(rows, n)
     else:
         eps_0 = getattr(first.law.settings, "eps_0", 0.0)
         near &= (first.law.tube.locate(flat, eps_0) <= first.law.tube.n_quads).reshape(rows, n)

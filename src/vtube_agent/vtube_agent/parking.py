@@ -2,11 +2,12 @@
 no ROS).
 
 Room: layer 1, beside ``vtube_agent.laws``. Assumption 2 of the paper made real: an agent
-past the finishing line flies to a slot of the exit area (``vtube_msgs_py.exit_area``) and
-stops there, and stays a neighbour of everyone.
+at the finishing line (from ``r_a + r_s`` before it, :meth:`Parking.parkers`) flies to a
+slot of the exit area (``vtube_msgs_py.exit_area``) and stops there, and stays a neighbour
+of everyone.
 
 **Whose slot.** No IDs and no communication: every agent evaluates the same rule on the
-same poses. With ``n`` agents past the finishing line, the slots in use are the first
+same poses. With ``n`` agents parking, the slots in use are the first
 ``n`` in fill order (deepest first), and they are shared out by the assignment of least
 total distance (``scipy.optimize.linear_sum_assignment``). That assignment keeps a parked
 agent on its slot when another arrives (by the triangle inequality, moving it can only
@@ -47,8 +48,8 @@ def assign_slots(positions: np.ndarray, parking: np.ndarray, slots: np.ndarray,
 
     Args:
         positions: ``(M, 2)`` [m].
-        parking: ``(M,)`` bool, the agents past the finishing line (and the caller itself
-            once it has arrived).
+        parking: ``(M,)`` bool, the agents that park (:meth:`Parking.parkers`, and the
+            caller itself once it has arrived).
         slots: ``(S, 2)`` in fill order [m], ``S >= parking.sum()``.
         t: ``t_c,N`` (depth direction).
         pin_radius: An agent within this of a slot in use, and the only one, keeps it
@@ -173,6 +174,8 @@ class Parking:
                               dtype=float)
         self.t = exit_area.t
         self.slots = np.ascontiguousarray(exit_area.slots)
+        #: How far before the finishing line agents start to park [m] (:meth:`parkers`).
+        self.approach = self.avoidance_radius + self.safety_radius
 
     @classmethod
     def for_law(cls, law, exit_area: ExitArea) -> Parking:
@@ -185,6 +188,27 @@ class Parking:
     def past_finish(self, positions) -> np.ndarray:
         """Whether each position ``(M, 2)`` is past the finishing line."""
         return self.exit_area.depth(positions) >= 0.0
+
+    def parkers(self, positions) -> np.ndarray:
+        """Whether each position ``(M, 2)`` parks: past the finishing line, or in the last
+        quadrangle within ``r_a + r_s`` of the line (:attr:`approach`).
+
+        Why the approach: the parking law is the only one that steers sideways towards a
+        free slot. An agent that flew the tube's law up to the line met a parked (or
+        parking) agent in its lane head-on, the two held ``r_a + r_s`` apart by the
+        barrier, each pushing straight at the other: lab_park with four agents hosted in
+        one process, at 50 Hz, stood still there for good, the last agent 3 cm before the
+        line. Any agent a parker can hold up is within ``r_a + r_s`` of one, so within
+        ``r_a + r_s`` of the line; from there on it flies to its own slot round the one in
+        its way, by the same assignment as everyone (every agent evaluates this on the
+        same poses)."""
+        pos = np.atleast_2d(np.asarray(positions, dtype=float))
+        depth = self.exit_area.depth(pos)
+        out = depth >= 0.0
+        band = np.flatnonzero((depth >= -self.approach) & ~out)
+        if band.size:
+            out[band] = self.tube.locate(pos[band]) == self.tube.n_quads
+        return out
 
     def targets(self, positions, parking, pinned: bool = False) -> np.ndarray:
         """Slot index of each agent (-1: not parking), see :func:`assign_slots`: by least
