@@ -6,12 +6,14 @@ decode to)."""
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 
 from vtube_msgs_py import cdr
 from vtube_msgs_py.conversions import (
+    diagnostics,
     polygon_to_tube,
     pose_array_to_positions,
     position_to_pose_stamped,
@@ -98,3 +100,24 @@ def test_garbage_twists_and_strings_are_rejected():
         cdr.decode_twist(b"\x00\x01\x00\x00" + b"\x00" * 10)
     with pytest.raises(ValueError, match="bad length"):
         cdr.decode_string(b"\x00\x01\x00\x00\xff\x00\x00\x00go\x00")
+
+
+@pytest.mark.parametrize("statuses", [
+    [],
+    [(0, "vtube_agent: a", "flying", "a", {})],
+    [(1, "vtube_agent: agent_0", "hovering: no tube received yet", "agent_0",
+      {"state": "waiting", "slot": "", "control_period_p99_ms": "21.500", "neighbours": 3,
+       "safety_radius": 0.25}),
+     (2, "vtube_agent: b", "m\u00e9ssage", "b", {"k": "v", "kk": "vvv"})],
+], ids=["none", "one", "several"])
+def test_diagnostic_array_bytes_match_rclpy(statuses):
+    stamp = Time(sec=7, nanosec=123456789)
+    ours = cdr.encode_diagnostic_array(7, 123456789, "", statuses)
+    back = deserialize_message(ours, DiagnosticArray)
+    assert back.header.stamp == stamp and len(back.status) == len(statuses)
+    for got, (level, name, message, hardware_id, values) in zip(back.status, statuses,
+                                                                 strict=True):
+        want = diagnostics(stamp, name, hardware_id, level, message, values).status[0]
+        assert got == want
+    msg = DiagnosticArray(header=back.header, status=back.status)
+    assert len(ours) == len(serialize_message(msg))

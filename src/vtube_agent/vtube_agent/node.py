@@ -2,7 +2,8 @@
 
 Room: node. Callbacks decode messages into :class:`~vtube_agent.agent_core.AgentCore` with
 their receive time and measured age; the control job computes and publishes; a 1 Hz job
-publishes ``/diagnostics``. No maths here.
+publishes ``/diagnostics`` (one array a second per process, a status per agent). No maths
+here.
 
 Subscribes: the tube (latched), the own pose (``pose_topic``), the neighbours through the
 chosen neighbour source (``vtube_agent.neighbours``: ``poses`` or ``topics``), the swarm
@@ -37,8 +38,13 @@ from vtube_agent.laws import law_class
 from vtube_agent.neighbours import source_class, stamp_age
 from vtube_agent.stats import percentiles
 from vtube_msgs_py import qos
-from vtube_msgs_py.cdr import decode_pose_stamped, decode_string, encode_twist
-from vtube_msgs_py.conversions import diagnostics, messages_to_exit, polygon_to_tube
+from vtube_msgs_py.cdr import (
+    decode_pose_stamped,
+    decode_string,
+    encode_diagnostic_array,
+    encode_twist,
+)
+from vtube_msgs_py.conversions import messages_to_exit, polygon_to_tube
 from vtube_msgs_py.node_support import TickingNode, declare_settings, freeze_heap, spin_node
 from vtube_msgs_py.settings import AgentSettings, Settings, setting
 from vtube_msgs_py.topics import (
@@ -115,8 +121,6 @@ class AgentNode(TickingNode):
                                              qos.CMD_QOS)
         self.land_pub = self.create_publisher(Empty, p.land_topic or land_topic(name),
                                               qos.CMD_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
-                                              qos.DIAGNOSTICS_QOS)
         self.periods = deque(maxlen=STATS_WINDOW)
         self.latencies = deque(maxlen=STATS_WINDOW)
         self.compute = deque(maxlen=STATS_WINDOW)
@@ -127,7 +131,6 @@ class AgentNode(TickingNode):
         self.exit_error = None
         self.tube = None
         self.exit_msgs = [None, None]  # the last /vtube/exit and /vtube/exit_slots
-        self.every(1.0, self._publish_diagnostics)
         if not hosted:
             host(self, [self])
 
@@ -199,7 +202,10 @@ class AgentNode(TickingNode):
             return
         self.core.on_own_pose(position, yaw, frame, stamp_age(sec, nanosec), received)
 
-    def _publish_diagnostics(self, now: float) -> None:
+    def diagnostic_status(self) -> tuple[int, str, str, str, dict]:
+        """This agent's ``DiagnosticStatus`` as ``(level, name, message, hardware_id,
+        values)`` (see ``cdr.encode_diagnostic_array``); its host publishes it once a
+        second."""
         step = self.last_step
         level, message = (WARN, "starting") if step is None else (step.level, step.message)
         for error in (self.tube_error, self.exit_error):
@@ -227,9 +233,7 @@ class AgentNode(TickingNode):
             "guard_active_percent": f"{100.0 * np.mean(np.array(self.guarded) > 1e-9):.1f}"
             if self.guarded else "nan",
         }
-        self.diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
-                                          f"vtube_agent: {self.agent_name}", self.agent_name,
-                                          level, message, values))
+        return level, f"vtube_agent: {self.agent_name}", message, self.agent_name, values
 
 
 def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
@@ -278,6 +282,16 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
     own = first.pose_topic if len(nodes) == 1 else None  # alone: never its own topic
     node.source = first.source_class(node, group, first.source_settings, own)
     rate = first.params.control_rate
+    # One /diagnostics array a second for the host, a status per agent: one publisher and
+    # one message, not one per agent (each an endpoint to discover and a message built).
+    diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, qos.DIAGNOSTICS_QOS)
+
+    def report(now: float) -> None:
+        sec, nanosec = divmod(node.get_clock().now().nanoseconds, 10**9)
+        diag_pub.publish(encode_diagnostic_array(sec, nanosec, "",
+                                                 [n.diagnostic_status() for n in nodes]))
+
+    node.every(1.0, report)
 
     def control(now: float) -> None:
         for n, step in zip(nodes, group.step(now), strict=True):

@@ -1,4 +1,5 @@
-"""Pose messages straight to and from their CDR wire bytes, with numpy.
+"""Pose messages (and the few others nodes send often) straight to and from their CDR wire
+bytes, with numpy.
 
 Room: layer 2, message conversions. rclpy needs about 200 us to deserialise a
 ``PoseArray`` of 20 poses into Python objects and 20 us for one ``PoseStamped``; at 120 Hz
@@ -129,6 +130,34 @@ def decode_string(data) -> str:
     if length == 0 or 8 + length > len(data):
         raise ValueError(f"String: bad length {length} in {len(data)} bytes")
     return bytes(data[8:8 + length - 1]).decode("utf-8", "replace")
+
+
+def _put_string(out: bytearray, text: str) -> None:
+    raw = text.encode() + b"\x00"
+    _pad(out, 4)
+    out += struct.pack("<I", len(raw))
+    out += raw
+
+
+def encode_diagnostic_array(sec: int, nanosec: int, frame_id: str, statuses) -> bytes:
+    """``diagnostic_msgs/DiagnosticArray`` bytes of ``statuses``, each ``(level, name,
+    message, hardware_id, values)`` (level 0 OK, 1 WARN, 2 ERROR; ``values`` a dict, each
+    value sent as ``str(value)``). rclpy converts a status of some twenty KeyValues from
+    Python objects in about a millisecond on these machines, and a host of 25 agents sent
+    25 of them a second."""
+    out = _encode_header(sec, nanosec, frame_id)
+    _pad(out, 4)
+    out += struct.pack("<I", len(statuses))
+    for level, name, message, hardware_id, values in statuses:
+        out += bytes([level])
+        for text in (name, message, hardware_id):
+            _put_string(out, text)
+        _pad(out, 4)
+        out += struct.pack("<I", len(values))
+        for key, value in values.items():
+            _put_string(out, key)
+            _put_string(out, str(value))
+    return bytes(out)
 
 
 def encode_polygon_stamped(sec: int, nanosec: int, frame_id: str, points) -> bytes:
