@@ -383,22 +383,22 @@ def test_an_arrived_agent_without_a_free_slot_stays_and_says_so():
     assert not np.any(step.velocity)
 
 
-def test_agents_park_from_r_a_plus_r_s_before_the_line_and_only_in_the_last_quadrangle():
-    sc = load_scenario("config/lab_park.yaml")  # finishing line x = 3, r_a + r_s = 0.6 m
+def test_agents_park_from_r_s_before_the_line_and_only_in_the_last_quadrangle():
+    sc = load_scenario("config/lab_park.yaml")  # finishing line x = 3, r_s = 0.2 m
     parking = Parking(sc.tube, sc.exit_area, sc.safety_radius, sc.avoidance_radius)
-    assert parking.approach == pytest.approx(0.6)
-    pos = np.array([[2.39, 0.0], [2.41, 0.0], [2.99, 0.5], [3.0, 0.0], [4.0, 0.4],
+    assert parking.approach == pytest.approx(0.2)
+    pos = np.array([[2.79, 0.0], [2.81, 0.0], [2.99, 0.5], [3.0, 0.0], [4.0, 0.4],
                     [1.0, 0.3]])
     np.testing.assert_array_equal(parking.parkers(pos),
                                   [False, True, True, True, True, False])
-    # Within r_a + r_s of the line's extension but not in the last quadrangle: not a
-    # parker (it could not reach a slot through the legs).
+    # Within r_s of the line's extension but not in the last quadrangle: not a parker (it
+    # could not reach a slot through the legs).
     u_turn = Tube([[0.0, 1.0], [4.0, 1.0], [4.0, 3.0], [0.0, 3.0]],
                   [[0.0, -1.0], [6.0, -1.0], [6.0, 5.0], [0.0, 5.0]])
     area = make_exit_area(u_turn, [[0.0, 3.0], [0.0, 5.0], [-3.0, 5.0], [-3.0, 3.0]],
                           avoidance_radius=R_A)
     here = Parking(u_turn, area, R_S, R_A)
-    both = np.array([[0.3, 4.0], [0.3, 0.0]])  # quadrangle 3 and quadrangle 1, same depth
+    both = np.array([[0.2, 4.0], [0.2, 0.0]])  # quadrangle 3 and quadrangle 1, same depth
     np.testing.assert_array_equal(area.depth(both) > -here.approach, [True, True])
     np.testing.assert_array_equal(here.parkers(both), [True, False])
 
@@ -407,7 +407,7 @@ def test_an_agent_held_before_the_line_by_a_parker_steers_round_it():
     """Where lab_park stood still for good (four agents hosted in one process, 50 Hz): the
     last agent 3 cm before the line, head-on behind the agent bound for the front slot in
     its lane, the two ``r_a + r_s`` apart, each pushing straight at the other. The tube's
-    law only pushes on; from ``r_a + r_s`` before the line the agent parks: it counts in
+    law only pushes on; from ``r_s`` before the line the agent parks: it counts in
     the assignment of slots, which sends the one in its lane deeper, and it flies to its
     own slot by the parking law."""
     sc = load_scenario("config/lab_park.yaml")

@@ -8,8 +8,8 @@ agent node (``AgentCore``, one row) both use, so the two fly the same thing:
   the legs and the start section;
 * after it, per ``on_arrival``: ``fly_on`` (the paper's Assumption 2 on paper: fly on along
   ``t_c,N`` and leave everyone's avoidance), or ``park`` / ``land``: the parking law of
-  ``vtube_agent.parking`` towards a slot of the exit area, from ``r_a + r_s`` before the
-  line on (``Parking.parkers``: the tube's law cannot steer round a parker in its lane);
+  ``vtube_agent.parking`` towards a slot of the exit area, from ``r_s`` before the line
+  on (``Parking.parkers``: the tube's law cannot steer round a parker in its lane);
   every agent that parks stays everyone's neighbour.
 """
 

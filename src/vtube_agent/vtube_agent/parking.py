@@ -2,7 +2,7 @@
 no ROS).
 
 Room: layer 1, beside ``vtube_agent.laws``. Assumption 2 of the paper made real: an agent
-at the finishing line (from ``r_a + r_s`` before it, :meth:`Parking.parkers`) flies to a
+at the finishing line (from ``r_s`` before it, :meth:`Parking.parkers`) flies to a
 slot of the exit area (``vtube_msgs_py.exit_area``) and stops there, and stays a neighbour
 of everyone.
 
@@ -174,8 +174,9 @@ class Parking:
                               dtype=float)
         self.t = exit_area.t
         self.slots = np.ascontiguousarray(exit_area.slots)
-        #: How far before the finishing line agents start to park [m] (:meth:`parkers`).
-        self.approach = self.avoidance_radius + self.safety_radius
+        #: How far before the finishing line agents start to park, ``r_s`` [m]
+        #: (:meth:`parkers`).
+        self.approach = self.safety_radius
 
     @classmethod
     def for_law(cls, law, exit_area: ExitArea) -> Parking:
@@ -191,17 +192,19 @@ class Parking:
 
     def parkers(self, positions) -> np.ndarray:
         """Whether each position ``(M, 2)`` parks: past the finishing line, or in the last
-        quadrangle within ``r_a + r_s`` of the line (:attr:`approach`).
+        quadrangle within ``r_s`` of the line (:attr:`approach`).
 
         Why the approach: the parking law is the only one that steers sideways towards a
-        free slot. An agent that flew the tube's law up to the line met a parked (or
-        parking) agent in its lane head-on, the two held ``r_a + r_s`` apart by the
-        barrier, each pushing straight at the other: lab_park with four agents hosted in
-        one process, at 50 Hz, stood still there for good, the last agent 3 cm before the
-        line. Any agent a parker can hold up is within ``r_a + r_s`` of one, so within
-        ``r_a + r_s`` of the line; from there on it flies to its own slot round the one in
-        its way, by the same assignment as everyone (every agent evaluates this on the
-        same poses)."""
+        free slot. An agent that flew the tube's law up to the line met the agent parked
+        (or parking) at the front slot in its lane head-on, the two held ``r_a + r_s``
+        apart by the barrier, each pushing straight at the other: lab_park with four
+        agents hosted in one process, at 50 Hz, stood still there for good, the last
+        agent 3 cm before the line. Front-row slots are ``r_a`` past the line, so an agent
+        one of them holds up head-on is within ``r_s`` of the line; from there on it counts
+        in the assignment (every agent evaluates this on the same poses) and flies to its
+        own slot, round the one in its way. (From ``r_a + r_s`` on, more slots were in use
+        while the agents bound for them were still far, and in paper_sim_park with a
+        0.3 s command latency three agents stopped short: see docs/whole-flight.md.)"""
         pos = np.atleast_2d(np.asarray(positions, dtype=float))
         depth = self.exit_area.depth(pos)
         out = depth >= 0.0
