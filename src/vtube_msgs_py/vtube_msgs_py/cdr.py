@@ -142,9 +142,9 @@ def _put_string(out: bytearray, text: str) -> None:
 def encode_diagnostic_array(sec: int, nanosec: int, frame_id: str, statuses) -> bytes:
     """``diagnostic_msgs/DiagnosticArray`` bytes of ``statuses``, each ``(level, name,
     message, hardware_id, values)`` (level 0 OK, 1 WARN, 2 ERROR; ``values`` a dict, each
-    value sent as ``str(value)``). rclpy converts a status of some twenty KeyValues from
-    Python objects in about a millisecond on these machines, and a host of 25 agents sent
-    25 of them a second."""
+    value sent as ``str(value)``): an agent's status of 17 KeyValues in about 33 us, where
+    building the message and rclpy's serialiser took about 84 us (on a loaded 2-core VM);
+    a host of 25 agents publishes one array a second instead of 25 messages."""
     out = _encode_header(sec, nanosec, frame_id)
     _pad(out, 4)
     out += struct.pack("<I", len(statuses))
