@@ -5,8 +5,10 @@ import math
 import numpy as np
 import pytest
 
+from vtube_agent import flight_log
 from vtube_agent.agent_core import ERROR, OK, PERIOD_WINDOW, REJECT_MEMORY, WARN, AgentCore
 from vtube_agent.estimation import NeighbourTracker, OwnModel
+from vtube_agent.flight_log import FlightLog
 from vtube_agent.guard import Guard
 from vtube_agent.laws import make_law, velocity_command
 from vtube_msgs_py.scenario import load_scenario
@@ -71,6 +73,7 @@ def test_the_step_guards_the_laws_command_for_the_vehicles_hold():
     c = core(command_timeout=0.2)
     c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.0)
     c.on_pose_frame([[5.0, 0.0], [5.95, 0.0]], "world", 0.0, received=0.0)
+    c.reports_gap = True
     s = c.step(0.0)
     law = velocity_command(LAW, [5.0, 0.0], 1.0, [[5.95, 0.0]])
     guarded = Guard(TUBE.leg_segments, 0.3).apply(law[None], [[5.0, 0.0], [5.95, 0.0]],
@@ -81,6 +84,31 @@ def test_the_step_guards_the_laws_command_for_the_vehicles_hold():
     assert law[0] == pytest.approx(1.0)
     assert s.velocity[0] == pytest.approx(0.35 / (2 * 0.2))
     assert s.guarded == pytest.approx(np.hypot(*(law - guarded)))
+    # What the agent believed, for its flight log: its estimate, the horizon and the gap.
+    np.testing.assert_allclose(s.estimate, [5.0, 0.0])
+    assert s.uncertainty == 0.0 and s.horizon == pytest.approx(0.2)
+    assert s.gap == pytest.approx(0.35)
+
+
+def test_the_smallest_gap_is_to_the_nearest_neighbour_less_both_uncertainties():
+    c = core(command_timeout=0.2, guard=False)
+    c.reports_gap = True
+    # Own poses scattered about 5.0: an uncertainty; two neighbours, the nearer 0.9 m away.
+    for k, x in enumerate((4.99, 5.01, 4.99, 5.01)):
+        c.on_own_pose([x, 0.0], 0.0, "world", 0.0, received=0.001 * k)
+    c.on_pose_frame([[5.0, 0.0], [5.9, 0.0], [5.0, 1.2]], "world", 0.0, received=0.003)
+    s = c.step(0.003)
+    assert s.uncertainty > 0.0 and s.horizon == 0.0  # not guarded: no horizon
+    assert s.neighbours == 2
+    d = np.hypot(5.9 - s.estimate[0], s.estimate[1])
+    assert s.gap == pytest.approx(d - 0.6 - s.uncertainty, abs=1e-9)
+    alone = core()
+    alone.reports_gap = True
+    alone.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    alone.on_pose_frame([[5.0, 0.0]], "world", 0.0, received=0.0)
+    assert alone.step(0.0).gap == math.inf
+    alone.reports_gap = False  # not asked for: not computed
+    assert math.isnan(alone.step(0.02).gap)
 
 
 def test_frames_before_the_own_pose_never_make_it_its_own_neighbour():
@@ -413,3 +441,23 @@ def test_a_host_that_falls_behind_slows_its_agent_down():
     assert c.typical_period == pytest.approx(0.1) and c.horizon == pytest.approx(0.1)
     assert s.state == "flying" and np.hypot(*s.velocity) == pytest.approx(2 * 0.02 / 0.1)
     assert s.level == WARN and "slowed to 0.40 m/s" in s.message
+
+
+def test_a_flight_log_keeps_the_last_steps_in_order_and_round_trips(tmp_path):
+    c = core()
+    c.reports_gap = True
+    c.on_own_pose([5.0, 0.0], 0.0, "world", 0.0, received=0.0)
+    c.on_pose_frame([[5.0, 0.0], [5.95, 0.0]], "world", 0.0, received=0.0)
+    step = c.step(0.0)
+    log = FlightLog(tmp_path / "logs" / "a.npz", "agent_0")
+    for k in range(flight_log.ROWS + 5):  # wraps round
+        log.add(0.02 * k, step)
+    rows = log.rows()
+    assert rows.shape == (flight_log.ROWS, len(flight_log.COLUMNS))
+    np.testing.assert_allclose(rows[:, 0], 0.02 * np.arange(5, flight_log.ROWS + 5))
+    back = flight_log.load(log.save())
+    assert back["name"] == "agent_0" and abs(back["clock_offset"]) > 1.0
+    np.testing.assert_array_equal(back["t"], rows[:, 0])
+    assert back["gap"][-1] == pytest.approx(step.gap) and back["neighbours"][-1] == 1
+    assert back["vx"][-1] == step.velocity[0] and back["period"][-1] == pytest.approx(0.02)
+    assert not (tmp_path / "logs" / "a.npz.partial").exists()

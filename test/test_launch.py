@@ -17,6 +17,7 @@ import pytest
 from judge import judge_bag, judge_flight, recorded_counts
 from procs import children
 
+from vtube_agent import flight_log
 from vtube_analysis.bag import read_trajectories
 from vtube_bringup.environment import pick_domain_id, ros_environment
 from vtube_bringup.launch import AGENT_NICE
@@ -96,11 +97,20 @@ def test_the_lab_lands_each_drone_once_in_its_slot(tmp_path):
     (std_msgs/Empty on /<name>/land, recorded), and reports landed."""
     out = tmp_path / "run"
     res = subprocess.run([*LAUNCH, "config/lab_park.yaml", "--out", str(out), "--quiet",
-                          "--set", "agents.on_arrival=land"], capture_output=True, text=True,
-                         timeout=300)
+                          "--set", "agents.on_arrival=land", "--flight-log"],
+                         capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     topics = _topic_counts(out / "bag")
     assert {n: topics.get(f"/{n}/land") for n in PARK.names} == {n: 1 for n in PARK.names}
+    # --flight-log: each agent wrote what it believed, step by step, when it stopped: gaps
+    # to its neighbours, positive here (the pairs stay 1.25 x 2 r_s apart), and commands
+    # within its speed.
+    for name in PARK.names:
+        log = flight_log.load(out / "logs" / f"{name}.flightlog.npz")
+        assert log["name"] == name and len(log["t"]) > 200
+        seen = np.isfinite(log["gap"])
+        assert seen.any() and np.all(log["gap"][seen] > -1e-9)
+        assert np.all(np.hypot(log["vx"], log["vy"]) <= PARK.max_speeds[0] + 1e-9)
     summary = json.loads((out / "summary.json").read_text())
     assert {v["state"] for v in summary["agent_diagnostics"].values()} == {"landed"}
     area = PARK.exit_area

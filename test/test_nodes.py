@@ -16,6 +16,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from vtube_agent import flight_log
 from vtube_agent.node import AgentNode
 from vtube_bringup.environment import pick_domain_id, ros_environment
 from vtube_msgs_py import cdr, qos
@@ -293,7 +294,9 @@ def test_node_timers_run_and_signals_stop_it_cleanly(tmp_path, executor, sig):
 
 def test_container_hosts_agents_with_their_own_parameters(tmp_path):
     params = tmp_path / "p.yaml"
-    params.write_text("agent_7:\n  ros__parameters: {name: agent_7, max_speed: 0.5}\n"
+    log = tmp_path / "logs" / "agent_7.flightlog.npz"
+    params.write_text("agent_7:\n  ros__parameters: {name: agent_7, max_speed: 0.5, "
+                      f"flight_log: '{log}'}}\n"
                       "agent_8:\n  ros__parameters: {name: agent_8, max_speed: 1.5}\n")
     harness = Harness("agent_7")
     other = []
@@ -316,6 +319,17 @@ def test_container_hosts_agents_with_their_own_parameters(tmp_path):
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
+        # agent_7 asked for a flight log: written when it stopped, step by step what it
+        # believed (its own estimate, at its pose x = 1) and what it commanded; agent_8
+        # asked for none.
+        flight = flight_log.load(log)
+        assert flight["name"] == "agent_7" and len(flight["t"]) > 10
+        assert np.all(np.diff(flight["t"]) > 0)
+        flying = flight["vx"] > 0.49
+        assert flying.any() and np.all(flight["vx"] <= 0.5 + 1e-9)
+        np.testing.assert_allclose(flight["x"][flying], 1.0, atol=0.1)
+        assert np.all(flight["quadrangle"][flying] == 1)
+        assert sorted(p.name for p in log.parent.iterdir()) == [log.name]
     finally:
         if proc.poll() is None:
             proc.kill()

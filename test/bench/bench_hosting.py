@@ -96,7 +96,7 @@ def batch_speed(n: int, per_process: int, duration: float | None = None) -> dict
 
 
 def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
-         agent_poses: bool = True) -> None:
+         agent_poses: bool = True, flight_log: bool = False) -> None:
     """One live run of ``n`` agents; its scenario, bags, logs and summaries go in
     ``keep / f"live{n}"`` if given (a run that comes inside can be examined), else in a
     temporary folder."""
@@ -111,7 +111,8 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
         ideal = simulate(load_scenario(path), folder / "ideal", progress=False)
         code, summary = run(path, folder / "live",
                             Options(progress=False, agents_per_process=per,
-                                    agent_nice=agent_nice, agent_poses=agent_poses))
+                                    agent_nice=agent_nice, agent_poses=agent_poses,
+                                    flight_log=flight_log))
         (folder / "summary.json").write_text(json.dumps(summary, default=str))
     usage = summary["process_usage"]
     cpu = sum(v["cpu_percent"] for v in usage.values())
@@ -149,6 +150,9 @@ def main() -> None:
                         help="live runs: vtube-launch --agent-nice N (default: its default)")
     parser.add_argument("--no-agent-poses", action="store_true",
                         help="live runs: vtube-launch --no-agent-poses")
+    parser.add_argument("--flight-log", action="store_true",
+                        help="live runs: vtube-launch --flight-log (with --keep, the agents' "
+                             "flight logs stay in DIR/liveN/live/logs)")
     args = parser.parse_args()
     if args.keep is not None and any((args.keep / f"live{n}").exists() for n in args.sizes):
         parser.error(f"--keep: {args.keep} already holds a live run; give a new folder")
@@ -156,7 +160,7 @@ def main() -> None:
     if args.live_only:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n, args.keep, args.agent_nice, not args.no_agent_poses)
+            live(n, args.keep, args.agent_nice, not args.no_agent_poses, args.flight_log)
         return
     print("a hosted agent, per control step (own pose, its share of one frame, one step):")
     for k in (1, 5, 25, 100):
@@ -170,7 +174,7 @@ def main() -> None:
     if args.live:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n, args.keep, args.agent_nice, not args.no_agent_poses)
+            live(n, args.keep, args.agent_nice, not args.no_agent_poses, args.flight_log)
 
 
 if __name__ == "__main__":

@@ -104,6 +104,12 @@ class Step:
         guarded: How much the guard took off the law's command [m/s].
         land: Ask the vehicle to land now (once, when a ``land`` agent has parked).
         slot: The parking slot ``(2,)`` [m] while parking or parked, else None.
+        estimate: The agent's own position estimate the law planned with ``(2,)`` [m],
+            None when it did not fly the law.
+        uncertainty: Of that estimate [m].
+        horizon: The guard's horizon for this command [s] (0: not guarded).
+        gap: The smallest gap to a neighbour the guard saw, ``|p_i - p_j| - 2 r_s - e_i -
+            e_j`` [m] (inf: none; NaN: not asked for, ``AgentCore.reports_gap``).
     """
 
     velocity: np.ndarray
@@ -117,6 +123,10 @@ class Step:
     guarded: float = 0.0
     land: bool = False
     slot: np.ndarray | None = None
+    estimate: np.ndarray | None = None
+    uncertainty: float = 0.0
+    horizon: float = 0.0
+    gap: float = math.inf
 
 
 @dataclass
@@ -187,6 +197,9 @@ class AgentCore:
         #: The fastest a late neighbour may fly [m/s] (``neighbour_speed``, else ``v_m``).
         self.neighbour_speed = self.max_speed if s.neighbour_speed is None else \
             float(s.neighbour_speed)
+        #: Whether its steps report the smallest gap the guard saw (``Step.gap``; a few
+        #: numpy calls per step, for a flight log: ``vtube_agent.flight_log``).
+        self.reports_gap = False
         if tracker is not None and tracker_key(tracker) != self.tracker_settings():
             raise ValueError(f"{name}: a shared neighbour tracker needs the same gate, "
                              f"neighbour_timeout, response_time and latency_bound: "
@@ -735,18 +748,41 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
             nominal[a], slots[a] = one.velocity[0], one.slot[0]
     velocity = nominal
     guarded = np.array([p.core.settings.guard for p in plans])
+    horizon = np.zeros(rows)
     if guarded.any():
         horizon = np.array([p.core.guard_horizon for p in plans])
         safe = guard.apply(nominal, lead, current, horizon,
                            inside=np.array([p.inside for p in plans]),
                            uncertainty=uncertainty, candidates=(pair_i, pair_j))
         velocity = np.where(guarded[:, None], safe, nominal)
+        horizon = np.where(guarded, horizon, 0.0)
+    gaps = _smallest_gaps(rows, first.safety_radius, lead, current, uncertainty, pair_i,
+                          pair_j).tolist() if any(p.core.reports_gap for p in plans) \
+        else [math.nan] * rows
+    horizon = horizon.tolist()
     steps = []
     counts = masks.sum(axis=1).tolist()
     for a, plan in enumerate(plans):
-        plan.info["neighbours"] = counts[a]
+        plan.info.update(neighbours=counts[a], estimate=plan.own.position,
+                         uncertainty=plan.own.uncertainty, horizon=horizon[a], gap=gaps[a])
         steps.append(plan.core._finish(plan, velocity[a], nominal[a], int(slots[a])))
     return steps
+
+
+def _smallest_gaps(rows: int, safety_radius: float, lead, current, uncertainty, pair_i,
+                   pair_j) -> np.ndarray:
+    """Each row's smallest gap to a neighbour as the guard sees it (``guard._guard``: the
+    smaller of the lead and the current distance, less ``2 r_s`` and both uncertainties)
+    [m], inf for a row without neighbours: what the agent believed, for its flight log.
+    ``pair_i`` is sorted (each row's pairs contiguous)."""
+    gaps = np.full(rows, np.inf)
+    if pair_i.size:
+        d = np.minimum(np.hypot(*(lead[pair_j] - lead[pair_i]).T),
+                       np.hypot(*(current[pair_j] - current[pair_i]).T))
+        d -= 2.0 * safety_radius + uncertainty[pair_i] + uncertainty[pair_j]
+        starts = np.flatnonzero(np.diff(pair_i, prepend=-1))
+        gaps[pair_i[starts]] = np.minimum.reduceat(d, starts)
+    return gaps
 
 
 def warm_up(law: str = "modified", law_settings: dict | None = None) -> None:

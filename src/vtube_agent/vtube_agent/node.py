@@ -33,6 +33,7 @@ from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
 from std_msgs.msg import Empty, String
 
 from vtube_agent.agent_core import WARN, AgentCore, Step, warm_up
+from vtube_agent.flight_log import FlightLog
 from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import law_class
 from vtube_agent.neighbours import source_class, stamp_age
@@ -86,6 +87,9 @@ class AgentNodeParams(Settings):
     tube_topic: str = setting(TUBE_TOPIC, "tube topic (PolygonStamped, latched)")
     neighbours: str = setting("poses", "where neighbours come from: poses (one PoseArray) | "
                               "topics (one PoseStamped topic per body)")
+    flight_log: str = setting("", "write the agent's last steps (what it believed: own "
+                              "estimate, guard horizon, smallest gap; its command) to this "
+                              ".npz file when the node stops; empty: none")
 
     def check(self):
         if self.avoidance_radius <= self.safety_radius:
@@ -131,6 +135,8 @@ class AgentNode(TickingNode):
         self.exit_error = None
         self.tube = None
         self.exit_msgs = [None, None]  # the last /vtube/exit and /vtube/exit_slots
+        self.flight_log = FlightLog(p.flight_log, name) if p.flight_log else None
+        self.core.reports_gap = self.flight_log is not None
         if not hosted:
             host(self, [self])
 
@@ -149,6 +155,19 @@ class AgentNode(TickingNode):
             self.latencies.append(step.pose_age)
         self.guarded.append(step.guarded)
         self.last_step = step
+        if self.flight_log is not None:
+            self.flight_log.add(now, step)
+
+    def destroy_node(self) -> None:
+        """Write the flight log, if one was asked for, then destroy the node."""
+        if self.flight_log is not None:
+            try:
+                self.flight_log.save()
+            except OSError as exc:
+                self.get_logger().error(f"flight_log: could not write "
+                                        f"{self.flight_log.path}: {exc}")
+            self.flight_log = None
+        super().destroy_node()
 
     # ------------------------------------------------------------------ callbacks
     def _on_tube(self, msg: PolygonStamped) -> None:

@@ -106,6 +106,7 @@ class Options:
     discovery_server: int | None = None  # UDP port of a discovery server to start and use
     agent_nice: int = AGENT_NICE  # agent processes run this many nice steps below the others
     agent_poses: bool = True  # record every /<name>/pose (the sim's ground truth is recorded)
+    flight_log: bool = False  # every agent writes DIR/logs/<name>.flightlog.npz when it stops
 
 
 def apply_overrides(scenario: Scenario, overrides) -> Scenario:
@@ -179,8 +180,12 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path, opts: Options,
     for group in [list(range(i, min(i + size, m))) for i in range(0, m, size)]:
         names = [scenario.names[i] for i in group]
         params_file = out / "params" / f"{names[0]}.yaml"
-        write_params_file(params_file, {scenario.names[i]: agent_parameters(
-            scenario, i, rate, float(delays[i])) for i in group})
+        params = {scenario.names[i]: agent_parameters(scenario, i, rate, float(delays[i]))
+                  for i in group}
+        if opts.flight_log:
+            for name, p in params.items():
+                p["flight_log"] = str(out / "logs" / f"{name}.flightlog.npz")
+        write_params_file(params_file, params)
         tail = ["--ros-args", "--params-file", str(params_file)]
         if len(names) == 1:
             cmd = [sys.executable, "-m", "vtube_agent.node", *ex, *tail, "-r",
@@ -371,6 +376,10 @@ def main(argv=None) -> int:
                         help="leave each agent's /<name>/pose out of the bag (the sim's "
                              "ground truth and /vtube/poses hold the flight; at 100 agents "
                              "they are most of the recorder's messages)")
+    parser.add_argument("--flight-log", action="store_true",
+                        help="every agent writes what it believed at each step (own "
+                             "estimate, guard horizon, smallest gap, command) to "
+                             "DIR/logs/<name>.flightlog.npz when it stops")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     # This process joins the run's domain for its monitor: localhost discovery only.
@@ -381,7 +390,8 @@ def main(argv=None) -> int:
             agents_per_process=args.agents_per_process, progress=not args.quiet,
             overrides=tuple(args.set), autostart=not args.no_autostart,
             foxglove=args.foxglove, discovery_server=args.discovery_server,
-            agent_nice=args.agent_nice, agent_poses=not args.no_agent_poses))
+            agent_nice=args.agent_nice, agent_poses=not args.no_agent_poses,
+            flight_log=args.flight_log))
     except (ScenarioError, TubeError, ValueError, RuntimeError) as exc:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2
