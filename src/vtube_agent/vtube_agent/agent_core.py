@@ -748,23 +748,22 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
             nominal[a], slots[a] = one.velocity[0], one.slot[0]
     velocity = nominal
     guarded = np.array([p.core.settings.guard for p in plans])
-    horizon = np.zeros(rows)
+    horizons = [0.0] * rows
     if guarded.any():
         horizon = np.array([p.core.guard_horizon for p in plans])
         safe = guard.apply(nominal, lead, current, horizon,
                            inside=np.array([p.inside for p in plans]),
                            uncertainty=uncertainty, candidates=(pair_i, pair_j))
         velocity = np.where(guarded[:, None], safe, nominal)
-        horizon = np.where(guarded, horizon, 0.0)
+        horizons = np.where(guarded, horizon, 0.0).tolist()
     gaps = _smallest_gaps(rows, first.safety_radius, lead, current, uncertainty, pair_i,
                           pair_j).tolist() if any(p.core.reports_gap for p in plans) \
         else [math.nan] * rows
-    horizon = horizon.tolist()
     steps = []
     counts = masks.sum(axis=1).tolist()
     for a, plan in enumerate(plans):
         plan.info.update(neighbours=counts[a], estimate=plan.own.position,
-                         uncertainty=plan.own.uncertainty, horizon=horizon[a], gap=gaps[a])
+                         uncertainty=plan.own.uncertainty, horizon=horizons[a], gap=gaps[a])
         steps.append(plan.core._finish(plan, velocity[a], nominal[a], int(slots[a])))
     return steps
 

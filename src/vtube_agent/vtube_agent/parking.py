@@ -207,8 +207,11 @@ class Parking:
         0.3 s command latency three agents stopped short: see docs/whole-flight.md.)"""
         pos = np.atleast_2d(np.asarray(positions, dtype=float))
         depth = self.exit_area.depth(pos)
+        near = depth >= -self.approach
+        if not near.any():  # most steps of a flight: nobody near the line
+            return near
         out = depth >= 0.0
-        band = np.flatnonzero((depth >= -self.approach) & ~out)
+        band = np.flatnonzero(near & ~out)
         if band.size:
             out[band] = self.tube.locate(pos[band]) == self.tube.n_quads
         return out
