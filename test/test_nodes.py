@@ -323,7 +323,8 @@ def test_container_hosts_agents_with_their_own_parameters(tmp_path):
         # believed (its own estimate, at its pose x = 1) and what it commanded; agent_8
         # asked for none.
         flight = flight_log.load(log)
-        assert flight["name"] == "agent_7" and len(flight["t"]) > 10
+        # Every step it published is in it (the harness got some of them).
+        assert flight["name"] == "agent_7" and len(flight["t"]) >= max(len(harness.cmds), 2)
         assert np.all(np.diff(flight["t"]) > 0)
         flying = flight["vx"] > 0.49
         assert flying.any() and np.all(flight["vx"] <= 0.5 + 1e-9)
