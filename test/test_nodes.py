@@ -445,6 +445,43 @@ def test_the_sim_acts_on_a_command_after_its_command_latency(harness, tmp_path):
     assert early and all(x == 1.0 for x in early), "it acted before its command latency"
 
 
+def test_a_stalled_sim_still_follows_every_command_in_its_turn(harness, tmp_path):
+    """The sim's loop held up (a saturated computer) while an agent sends 1 m/s, then,
+    0.2 s later, stop: once the loop runs again the vehicle has flown the 0.2 s at 1 m/s,
+    each command acting from when it arrived. Keeping only the newest command, the vehicle
+    flew the old one (at rest) until the stop arrived, and never moved: in a saturated
+    100-agent flight it was 11 cm from what the agent's own model predicted."""
+    from vtube_sim.sim_node import SimNode
+
+    scenario = _one_agent_scenario(tmp_path)
+    sim = SimNode(parameter_overrides=[Parameter("scenario_file", value=str(scenario))])
+    sim_executor = make_executor("events")
+    sim_executor.add_node(sim)
+    cmd = harness.node.create_publisher(Twist, cmd_topic("agent_0"), qos.CMD_QOS)
+    try:
+        def turn():
+            harness.step()
+            step_nodes(sim_executor, [sim], max_wait=0.005)
+
+        deadline = time.monotonic() + 10.0
+        while cmd.get_subscription_count() < 1 and time.monotonic() < deadline:
+            turn()
+        assert cmd.get_subscription_count() >= 1, "the sim never subscribed"
+        turn()
+        start = float(sim.state.position[0, 0])
+        # From here the sim's loop does not run; the middleware still receives.
+        cmd.publish(cdr.encode_twist(1.0, 0.0))
+        time.sleep(0.2)
+        cmd.publish(cdr.encode_twist(0.0, 0.0))
+        time.sleep(0.2)
+        turn()
+        assert float(sim.state.position[0, 0]) - start == pytest.approx(0.2, abs=0.03)
+    finally:
+        sim_executor.remove_node(sim)
+        sim.destroy_node()
+        sim_executor.shutdown()
+
+
 def test_a_command_stamped_after_now_acts_now(harness, tmp_path):
     """A wall clock stepped forward between the middleware's receipt stamp and the sim's
     clock must not date a command in the future and hold the vehicle back."""

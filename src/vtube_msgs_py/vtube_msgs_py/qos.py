@@ -48,6 +48,19 @@ CMD_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
+#: Velocity commands as the sim's stand-in vehicles take them: reliable, to match
+#: :data:`CMD_QOS`'s publishers, and keeping every command that arrives while the sim's
+#: loop is held up (up to 2 s at 50 Hz). The sim applies each command from when it
+#: arrived, in its turn, as a vehicle would have followed it; keeping only the newest, a
+#: stalled loop saw only the last of them, and its vehicle flew the old command until that
+#: one's arrival (a saturated 100-agent flight: 11 cm from what the agent's own model had,
+#: whose uncertainty was a few millimetres).
+SIM_CMD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
 #: /diagnostics, the ROS default (reliable, keep last 10), as diagnostic_aggregator expects.
 DIAGNOSTICS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,

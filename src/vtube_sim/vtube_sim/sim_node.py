@@ -2,8 +2,9 @@
 
 Room: node. Subscribes every ``/<name>/cmd_vel``. A job at ``mocap_rate`` first advances
 the vehicles (``vtube_sim.vehicle``, the same model as the batch simulator's) to now, in
-steps of at most ``1 / physics_rate``, with the latest commands (an agent whose command is
-older than ``cmd_timeout`` gets zero, like a drone's offboard failsafe); then it captures a
+steps of at most ``1 / physics_rate``, each command acting from when it arrived (every one
+kept while the loop is held up, ``qos.SIM_CMD_QOS``; an agent whose command is older than
+``cmd_timeout`` gets zero, like a drone's offboard failsafe); then it captures a
 frame through the motion capture model (``vtube_sim.mocap``: noise, dropout, latency) and
 publishes every frame that has arrived: each visible ``/<name>/pose`` (``PoseStamped``,
 sensor-data QoS, stamped with the capture time) and the aggregated ``/vtube/poses``
@@ -109,7 +110,7 @@ class SimNode(TickingNode):
         for i, name in enumerate(self.names):
             self.subscribe(Twist, cmd_topic(name),
                            lambda data, arrival, i=i: self._on_cmd(i, data, arrival),
-                           qos.CMD_QOS, raw=True, with_info=True)
+                           qos.SIM_CMD_QOS, raw=True, with_info=True)
         self.last_physics = time.monotonic()
         self.every(1.0 / mocap_rate, self._on_mocap)
         self.every(1.0, self._publish_diagnostics)
