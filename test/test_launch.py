@@ -73,6 +73,9 @@ def test_lab_scenario_through_dds_is_complete_and_safe(lab_run):
     usage = summary["process_usage"]
     assert {usage[n]["nice"] - usage["sim"]["nice"] for n in PARK.names} == {AGENT_NICE}
     assert usage["recorder"]["nice"] == usage["sim"]["nice"] == usage["tube_server"]["nice"]
+    if usage["sim"]["autogroup_nice"] is not None:  # and so do their sessions' groups
+        assert {usage[n]["autogroup_nice"] for n in PARK.names} == {AGENT_NICE}
+        assert {usage[n]["autogroup_nice"] for n in ("recorder", "sim", "tube_server")} == {0}
     # It stopped once all were parked, long before the scenario's duration after go (the
     # bag also holds the start-up before go, long on a loaded machine).
     assert summary["duration"] - summary["go_time"] < PARK.duration
@@ -380,6 +383,29 @@ def test_a_discovery_server_port_in_use_is_refused(tmp_path):
     assert res.returncode == 2
     assert res.stderr.strip() == f"vtube-launch: error: --discovery-server: port {port} is " \
                                  f"not a free UDP port"
+
+
+def test_a_lowered_child_is_lowered_in_its_sessions_group_too(tmp_path):
+    """Each child has a session of its own; where the kernel shares the CPU between
+    sessions' autogroups first, a process's nice acts only within its group, so the group
+    is lowered too (agents at nice 5 had the sim's weight, and the sim stood still)."""
+    from vtube_bringup.supervisor import Supervisor, autogroup_nice
+
+    if autogroup_nice(os.getpid()) is None:
+        pytest.skip("this kernel has no autogroups: a process's nice is all there is")
+    sup = Supervisor(dict(os.environ), tmp_path / "logs")
+    sleep = [sys.executable, "-c", "import time; time.sleep(30)"]
+    try:
+        lowered = sup.start("lowered", sleep, nice=7)
+        plain = sup.start("plain", sleep)
+        usage = sup.usage({}, 1.0)
+        assert usage["lowered"]["nice"] - usage["plain"]["nice"] == 7
+        assert usage["lowered"]["autogroup_nice"] == 7
+        assert usage["plain"]["autogroup_nice"] == 0
+        assert autogroup_nice(lowered.process.pid) == 7 and autogroup_nice(plain.process.pid) == 0
+    finally:
+        sup.stop(sup.children)
+    assert "could not lower" not in (tmp_path / "logs" / "lowered.log").read_text()
 
 
 @pytest.mark.parametrize("nice", ["-1", "20"])

@@ -16,6 +16,9 @@ from pathlib import Path
 
 #: How long a child may take to exit after SIGINT, and after SIGTERM [s].
 GRACE = 5.0
+#: Tries, and the wait between them [s], to lower a child's autogroup while the kernel's
+#: once-per-100-ms limit refuses it (see :func:`_lower_priority`).
+AUTOGROUP_TRIES, AUTOGROUP_RETRY = 30, 0.11
 
 
 def _set_pdeathsig() -> None:
@@ -24,6 +27,47 @@ def _set_pdeathsig() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
+
+
+def _lower_priority(steps: int) -> None:
+    """In the child (its own session, ``start_new_session``): ``steps`` nice steps lower,
+    for its own threads and for its session's autogroup.
+
+    Why both: where the kernel groups processes by session (``sched_autogroup``, on by
+    default in most distributions, and on these machines), the scheduler shares the CPU
+    between sessions' groups first, and a thread's nice acts only within its group. Every
+    child has a session of its own, so agents at nice 5 still had the weight of the sim:
+    in a 100-agent run the sim's main thread waited for a core 55 % of the time and ran
+    34 %, and stood still for up to 0.8 s. The group's nice is ``/proc/self/autogroup``;
+    anyone may raise their own (lower their priority), without CAP_SYS_ADMIN at most once
+    per 100 ms on the whole machine, so a refusal (EAGAIN) is tried again. If it cannot be
+    done, the child says so in its log."""
+    os.nice(steps)
+    group = Path("/proc/self/autogroup")
+    if not group.exists():  # a kernel without autogroups: the nice above is all there is
+        return
+    for _ in range(AUTOGROUP_TRIES):
+        try:
+            group.write_text(str(steps))
+            return
+        except BlockingIOError:  # another process changed one less than 100 ms ago
+            time.sleep(AUTOGROUP_RETRY)
+        except OSError as exc:
+            os.write(2, f"vtube: could not lower this process's autogroup by {steps} nice "
+                        f"steps ({exc}): its nice acts only within its session\n".encode())
+            return
+    os.write(2, f"vtube: could not lower this process's autogroup by {steps} nice steps "
+                f"(busy {AUTOGROUP_TRIES} times): its nice acts only within its "
+                f"session\n".encode())
+
+
+def autogroup_nice(pid: int) -> int | None:
+    """The nice value of a process's autogroup (None without autogroups)."""
+    try:
+        text = Path(f"/proc/{pid}/autogroup").read_text()
+    except OSError:
+        return None
+    return int(text.split()[-1])
 
 
 @dataclass
@@ -56,7 +100,7 @@ class Supervisor:
         def in_child():
             _set_pdeathsig()
             if nice:
-                os.nice(nice)
+                _lower_priority(nice)
         process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
                                    stdin=subprocess.DEVNULL, start_new_session=True,
                                    preexec_fn=in_child)
@@ -103,7 +147,8 @@ class Supervisor:
 
     def usage(self, since: dict, wall: float) -> dict:
         """Per live child: CPU since the ``since`` snapshot as a share of one core over
-        ``wall`` seconds [%], peak resident memory [MiB] and niceness."""
+        ``wall`` seconds [%], peak resident memory [MiB], niceness and its autogroup's
+        (None without autogroups)."""
         out = {}
         for child, fields in self._stat():
             try:
@@ -115,5 +160,6 @@ class Supervisor:
             cpu = self._cpu(fields) - since.get(child.name, 0.0)
             out[child.name] = {"cpu_percent": round(100.0 * cpu / max(wall, 1e-9), 2),
                                "peak_rss_mib": round(hwm / 1024.0, 1),
-                               "nice": int(fields[16])}
+                               "nice": int(fields[16]),
+                               "autogroup_nice": autogroup_nice(child.process.pid)}
         return out
