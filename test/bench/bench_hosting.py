@@ -8,17 +8,30 @@
   and 60 per process, and 1000 agents in one process over a short flight.
 * ``--live``: ``vtube-launch`` on this machine, 20, 60 and 100 agents, N per process: CPU
   of all vtube processes, control period p99, stamp-to-command p99, whole-flight min pair
-  and walls on ground truth, completion against the batch's ideal run. These are the
-  figures of docs/speed.md's hosting table.
+  and walls on ground truth, completion against the batch's ideal run, and how evenly the
+  sim ran (the gaps between its ground-truth frames). These are the figures of
+  docs/speed.md's hosting table.
+* ``--idle``: the floor under those figures. The same graph with every agent up and
+  waiting for go: each still takes its own pose and every ``/vtube/poses`` frame, publishes
+  a hover command every period and its diagnostics, and the sim and the recorder do all
+  they do in flight, but no agent estimates, plans or guards. CPU of each vtube process
+  over ``IDLE_WINDOW`` seconds.
 
     .venv/bin/python test/bench/bench_hosting.py [--live] [--sizes 20 60 100] [--keep DIR]
+    .venv/bin/python test/bench/bench_hosting.py --idle [--sizes 100] [--no-agent-poses]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
+import signal
+import subprocess
+import sys
 import tempfile
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -28,6 +41,7 @@ import yaml
 
 from vtube_agent.agent_core import AgentCore, warm_up
 from vtube_agent.hosting import AgentGroup
+from vtube_analysis.bag import read_trajectories
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.settings import AgentSettings
 from vtube_sim.batch import simulate
@@ -35,6 +49,10 @@ from vtube_sim.campaign import HARSHEST, LOOPS, _told
 
 #: Agents per process for each live size (two processes' worth of agents per core).
 LIVE_HOSTING = {20: 5, 60: 15, 100: 25}
+#: How long the idle graph is measured, once every agent waits for go [s].
+IDLE_WINDOW = 20.0
+#: How long the idle graph may take to come up [s].
+IDLE_STARTUP = 120.0
 
 
 def wide(n: int, path: Path) -> Path:
@@ -96,7 +114,7 @@ def batch_speed(n: int, per_process: int, duration: float | None = None) -> dict
 
 
 def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
-         agent_poses: bool = True, flight_log: bool = False) -> None:
+         agent_poses: bool = True, flight_log: bool = False, overrides=()) -> None:
     """One live run of ``n`` agents; its scenario, bags, logs and summaries go in
     ``keep / f"live{n}"`` if given (a run that comes inside can be examined), else in a
     temporary folder."""
@@ -112,8 +130,11 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
         code, summary = run(path, folder / "live",
                             Options(progress=False, agents_per_process=per,
                                     agent_nice=agent_nice, agent_poses=agent_poses,
-                                    flight_log=flight_log))
+                                    flight_log=flight_log, overrides=tuple(overrides)))
         (folder / "summary.json").write_text(json.dumps(summary, default=str))
+        # How evenly the world ran: the gaps between the sim's ground-truth frames.
+        truth = read_trajectories(folder / "live" / "bag")
+        frames = np.diff(truth.times[truth.names[0]])
     usage = summary["process_usage"]
     cpu = sum(v["cpu_percent"] for v in usage.values())
     diags = summary["agent_diagnostics"].values()
@@ -135,7 +156,89 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
     for name, v in usage.items():
         kind = "agent containers" if name.startswith("agent") else name
         by_kind[kind] = by_kind.get(kind, 0.0) + v["cpu_percent"]
+    print(f"        the sim's ground-truth frames: median {np.median(frames) * 1e3:.1f} ms "
+          f"apart, {int((frames > 0.05).sum())} gaps over 50 ms, {int((frames > 0.1).sum())} "
+          f"over 100 ms, the longest {frames.max() * 1e3:.0f} ms", flush=True)
     print("        CPU by process: " + ", ".join(f"{k} {v:.0f} %" for k, v in by_kind.items()),
+          flush=True)
+
+
+def _children_cpu(pid: int) -> dict[int, tuple[str, float]]:
+    """Each child process of ``pid``: its kind (the module it runs) and CPU time so far [s],
+    from /proc."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            try:
+                argv = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
+                fields = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            module = argv[argv.index(b"-m") + 1].decode() if b"-m" in argv else argv[0].decode()
+            kind = {"vtube_bringup.recorder": "recorder", "vtube_sim.sim_node": "sim",
+                    "vtube_tube_server.node": "tube_server"}.get(module, "agent containers")
+            out[int(child)] = (kind, (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
+def idle(n: int, agent_poses: bool = True, overrides=()) -> None:
+    """The graph of a live run of ``n`` agents (hosted as in :func:`live`), every agent up
+    and waiting for go: CPU of each vtube process over :data:`IDLE_WINDOW`."""
+    import rclpy
+
+    from vtube_bringup.monitor import Monitor
+    from vtube_msgs_py.node_support import make_executor, step_nodes
+
+    per = LIVE_HOSTING.get(n, 25)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = wide(n, Path(tmp) / f"wide{n}.yaml")
+        cmd = [sys.executable, "-m", "vtube_bringup.launch", str(path), "--out",
+               str(Path(tmp) / "run"), "--no-autostart", "--quiet", "--agents-per-process",
+               str(per), *([] if agent_poses else ["--no-agent-poses"]),
+               *[f"--set={o}" for o in overrides]]
+        launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                    text=True)
+        domain = None
+        for line in launcher.stderr:
+            if (found := re.search(r"ROS_DOMAIN_ID=(\d+)", line)) is not None:
+                domain = int(found.group(1))
+                break
+        threading.Thread(target=launcher.stderr.read, daemon=True).start()
+        if domain is None:
+            raise RuntimeError(f"vtube-launch ended with {launcher.wait()} before it started")
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        rclpy.init(args=[], domain_id=domain)
+        monitor = Monitor(load_scenario(path))
+        spinner = make_executor("events")
+        spinner.add_node(monitor)
+        begin = time.monotonic()
+        try:
+            while not monitor.ready():
+                if time.monotonic() - begin > IDLE_STARTUP or launcher.poll() is not None:
+                    raise RuntimeError(f"{n} agents not waiting for go after "
+                                       f"{time.monotonic() - begin:.0f} s")
+                step_nodes(spinner, [monitor], max_wait=0.1)
+            up = time.monotonic() - begin
+            before, at = _children_cpu(launcher.pid), time.monotonic()
+            time.sleep(IDLE_WINDOW)
+            after, wall = _children_cpu(launcher.pid), time.monotonic() - at
+        finally:
+            monitor.destroy_node()
+            rclpy.try_shutdown()
+            launcher.send_signal(signal.SIGINT)
+            try:
+                launcher.wait(60.0)
+            except subprocess.TimeoutExpired:
+                launcher.kill()
+    by_kind: dict = {}
+    for pid, (kind, cpu) in after.items():
+        if pid in before:
+            by_kind[kind] = by_kind.get(kind, 0.0) + 100.0 * (cpu - before[pid][1]) / wall
+    print(f"  {n:4d} agents, {n // per} processes x {per}, waiting for go (up after "
+          f"{up:.1f} s): all vtube processes {sum(by_kind.values()):.0f} % CPU (of "
+          f"{100 * os.cpu_count()} %); " + ", ".join(f"{k} {v:.0f} %"
+                                                     for k, v in sorted(by_kind.items())),
           flush=True)
 
 
@@ -144,23 +247,33 @@ def main() -> None:
     parser.add_argument("--live", action="store_true", help="also fly live (minutes)")
     parser.add_argument("--sizes", nargs="+", type=int, default=[20, 60, 100])
     parser.add_argument("--live-only", action="store_true", help="only the live runs")
+    parser.add_argument("--idle", action="store_true",
+                        help="only the idle graphs: every agent up and waiting for go")
     parser.add_argument("--keep", type=Path, metavar="DIR",
                         help="keep each live run in DIR/liveN (a new folder)")
     parser.add_argument("--agent-nice", type=int, metavar="N",
                         help="live runs: vtube-launch --agent-nice N (default: its default)")
     parser.add_argument("--no-agent-poses", action="store_true",
-                        help="live runs: vtube-launch --no-agent-poses")
+                        help="live and idle runs: vtube-launch --no-agent-poses")
     parser.add_argument("--flight-log", action="store_true",
                         help="live runs: vtube-launch --flight-log (with --keep, the agents' "
                              "flight logs stay in DIR/liveN/live/logs)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="live and idle runs: vtube-launch --set SECTION.KEY=VALUE")
     args = parser.parse_args()
     if args.keep is not None and any((args.keep / f"live{n}").exists() for n in args.sizes):
         parser.error(f"--keep: {args.keep} already holds a live run; give a new folder")
     warm_up()
+    if args.idle:
+        print(f"idle on this machine (vtube-launch --no-autostart, {IDLE_WINDOW:g} s):")
+        for n in args.sizes:
+            idle(n, not args.no_agent_poses, args.set)
+        return
     if args.live_only:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n, args.keep, args.agent_nice, not args.no_agent_poses, args.flight_log)
+            live(n, args.keep, args.agent_nice, not args.no_agent_poses, args.flight_log,
+                 args.set)
         return
     print("a hosted agent, per control step (own pose, its share of one frame, one step):")
     for k in (1, 5, 25, 100):
@@ -174,7 +287,8 @@ def main() -> None:
     if args.live:
         print("live on this machine (vtube-launch, N per process):")
         for n in args.sizes:
-            live(n, args.keep, args.agent_nice, not args.no_agent_poses, args.flight_log)
+            live(n, args.keep, args.agent_nice, not args.no_agent_poses, args.flight_log,
+                 args.set)
 
 
 if __name__ == "__main__":
