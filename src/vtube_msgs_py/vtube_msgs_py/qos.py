@@ -48,16 +48,23 @@ CMD_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-#: Velocity commands as the sim's stand-in vehicles take them: reliable, to match
-#: :data:`CMD_QOS`'s publishers, and keeping every command that arrives while the sim's
-#: loop is held up (up to 2 s at 50 Hz). The sim applies each command from when it
-#: arrived, in its turn, as a vehicle would have followed it; keeping only the newest, a
-#: stalled loop saw only the last of them, and its vehicle flew the old command until that
-#: one's arrival (a saturated 100-agent flight: 11 cm from what the agent's own model had,
-#: whose uncertainty was a few millimetres).
+#: Velocity commands as the sim's stand-in vehicles take them: best effort (it matches
+#: :data:`CMD_QOS`'s reliable publishers), keeping every command that arrives while the
+#: sim's loop is held up (up to 2 s at 50 Hz).
+#:
+#: * Every command kept: the sim applies each from when it arrived, in its turn, as a
+#:   vehicle would have followed it. Keeping only the newest, a stalled loop saw only the
+#:   last of them, and its vehicle flew the old command until that one's arrival (a
+#:   saturated 100-agent flight: 11 cm from what the agent's own model had, whose
+#:   uncertainty was a few millimetres).
+#: * Best effort: a reliable reader delivers in order, so a sample lost on the way holds
+#:   back every later one until the writer's heartbeat has it repaired (Fast DDS: up to
+#:   3 s). At go of a saturated 100-agent flight the sim flew vehicles of one container
+#:   0.4 to 1 s after their agents' first commands, which the recorder had on time. A
+#:   vehicle misses a lost command instead, and flies the previous one one period longer.
 SIM_CMD_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
     durability=DurabilityPolicy.VOLATILE,
 )
 
