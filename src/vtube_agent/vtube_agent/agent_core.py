@@ -41,7 +41,7 @@ import numpy as np
 from vtube_agent.arrays import per_row
 from vtube_agent.estimation import NeighbourTracker, OwnEstimate, OwnModel
 from vtube_agent.flight import LAND, Flight
-from vtube_agent.guard import Guard
+from vtube_agent.guard import Guard, smallest_gaps
 from vtube_agent.laws import Law, law_class
 from vtube_agent.stats import percentiles
 from vtube_msgs_py.exit_area import (
@@ -756,9 +756,9 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
                            uncertainty=uncertainty, candidates=(pair_i, pair_j))
         velocity = np.where(guarded[:, None], safe, nominal)
         horizons = np.where(guarded, horizon, 0.0).tolist()
-    gaps = _smallest_gaps(rows, first.safety_radius, lead, current, uncertainty, pair_i,
-                          pair_j).tolist() if any(p.core.reports_gap for p in plans) \
-        else [math.nan] * rows
+    gaps = smallest_gaps(rows, first.safety_radius, lead, current, uncertainty, pair_i,
+                         pair_j).tolist() \
+        if any(p.core.reports_gap for p in plans) else [math.nan] * rows
     steps = []
     counts = masks.sum(axis=1).tolist()
     for a, plan in enumerate(plans):
@@ -766,22 +766,6 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
                          uncertainty=plan.own.uncertainty, horizon=horizons[a], gap=gaps[a])
         steps.append(plan.core._finish(plan, velocity[a], nominal[a], int(slots[a])))
     return steps
-
-
-def _smallest_gaps(rows: int, safety_radius: float, lead, current, uncertainty, pair_i,
-                   pair_j) -> np.ndarray:
-    """Each row's smallest gap to a neighbour as the guard sees it (``guard._guard``: the
-    smaller of the lead and the current distance, less ``2 r_s`` and both uncertainties)
-    [m], inf for a row without neighbours: what the agent believed, for its flight log.
-    ``pair_i`` is sorted (each row's pairs contiguous)."""
-    gaps = np.full(rows, np.inf)
-    if pair_i.size:
-        d = np.minimum(np.hypot(*(lead[pair_j] - lead[pair_i]).T),
-                       np.hypot(*(current[pair_j] - current[pair_i]).T))
-        d -= 2.0 * safety_radius + uncertainty[pair_i] + uncertainty[pair_j]
-        starts = np.flatnonzero(np.diff(pair_i, prepend=-1))
-        gaps[pair_i[starts]] = np.minimum.reduceat(d, starts)
-    return gaps
 
 
 def warm_up(law: str = "modified", law_settings: dict | None = None) -> None:

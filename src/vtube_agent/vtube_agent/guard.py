@@ -38,6 +38,28 @@ GAIN = 1.0
 PROJECTION_ROUNDS = 20
 
 
+@njit(cache=True, inline="always")
+def _pair_gap(lead, now, uncert, r_s, a, j):
+    """The gap of the pair ``(a, j)`` as the guard sees it, ``h_aj``: the smaller of the
+    lead and the current distance, less ``2 r_s`` and both uncertainties [m]; also the
+    lead offset ``(dx, dy)`` from ``a`` to ``j`` and its length."""
+    dx, dy = lead[j, 0] - lead[a, 0], lead[j, 1] - lead[a, 1]
+    dist = np.sqrt(dx * dx + dy * dy)
+    cur = np.hypot(now[j, 0] - now[a, 0], now[j, 1] - now[a, 1])
+    return min(dist, cur) - 2.0 * r_s - uncert[a] - uncert[j], dx, dy, dist
+
+
+@njit(cache=True)
+def smallest_gaps(rows, r_s, lead, now, uncert, pair_i, pair_j):
+    """Each row's smallest gap to a neighbour as the guard sees it (:func:`_pair_gap`) [m],
+    inf for a row without neighbours: what an agent believed, for its flight log."""
+    gaps = np.full(rows, np.inf)
+    for p in range(pair_i.shape[0]):
+        a = pair_i[p]
+        gaps[a] = min(gaps[a], _pair_gap(lead, now, uncert, r_s, a, pair_j[p])[0])
+    return gaps
+
+
 @njit(cache=True)
 def _guard(u, lead, now, pair_i, pair_j, share, rows, legs, inside, uncert, r_s, horizon,
            gain):
@@ -62,11 +84,7 @@ def _guard(u, lead, now, pair_i, pair_j, share, rows, legs, inside, uncert, r_s,
         c = 0
         speed = np.hypot(u[a, 0], u[a, 1])
         for p in range(start, end):
-            j = pair_j[p]
-            dx, dy = lead[j, 0] - lead[a, 0], lead[j, 1] - lead[a, 1]
-            dist = np.sqrt(dx * dx + dy * dy)
-            cur = np.hypot(now[j, 0] - now[a, 0], now[j, 1] - now[a, 1])
-            gap = min(dist, cur) - 2.0 * r_s - uncert[a] - uncert[j]
+            gap, dx, dy, dist = _pair_gap(lead, now, uncert, r_s, a, pair_j[p])
             # horizon / share: 2 H exactly where share is 1/2.
             lim = gain * max(gap, 0.0) / (horizon[a] / share[p])
             if lim >= speed:
