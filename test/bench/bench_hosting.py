@@ -113,6 +113,33 @@ def batch_speed(n: int, per_process: int, duration: float | None = None) -> dict
     return {"wall": wall, "simulated": summary["duration"], "summary": summary}
 
 
+def first_motion_delays(bag: Path) -> np.ndarray:
+    """Per agent, from the recorder's first non-zero command to its vehicle's first motion
+    on ground truth [s] (a vehicle that starts late did not get its commands)."""
+    from rosbags.highlevel import AnyReader
+
+    from vtube_analysis.bag import typestore
+
+    truth = read_trajectories(bag)
+    first: dict[str, float] = {}
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("/cmd_vel")]
+        for conn, t, raw in reader.messages(connections=conns):
+            name = conn.topic.split("/")[1]
+            if name not in first:
+                m = reader.deserialize(raw, conn.msgtype)
+                if m.linear.x != 0.0 or m.linear.y != 0.0:
+                    first[name] = t * 1e-9 - reader.start_time * 1e-9
+        start = reader.start_time * 1e-9
+    delays = []
+    for name in truth.names:
+        p = truth.positions[name]
+        moved = np.flatnonzero(np.hypot(*(p - p[0]).T) > 1e-4)
+        if name in first and moved.size:
+            delays.append(truth.times[name][moved[0]] + truth.t0 - start - first[name])
+    return np.array(delays)
+
+
 def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
          agent_poses: bool = True, flight_log: bool = False, overrides=()) -> None:
     """One live run of ``n`` agents; its scenario, bags, logs and summaries go in
@@ -135,6 +162,7 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
         # How evenly the world ran: the gaps between the sim's ground-truth frames.
         truth = read_trajectories(folder / "live" / "bag")
         frames = np.diff(truth.times[truth.names[0]])
+        starts = first_motion_delays(folder / "live" / "bag")
     usage = summary["process_usage"]
     cpu = sum(v["cpu_percent"] for v in usage.values())
     diags = summary["agent_diagnostics"].values()
@@ -158,7 +186,9 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
         by_kind[kind] = by_kind.get(kind, 0.0) + v["cpu_percent"]
     print(f"        the sim's ground-truth frames: median {np.median(frames) * 1e3:.1f} ms "
           f"apart, {int((frames > 0.05).sum())} gaps over 50 ms, {int((frames > 0.1).sum())} "
-          f"over 100 ms, the longest {frames.max() * 1e3:.0f} ms", flush=True)
+          f"over 100 ms, the longest {frames.max() * 1e3:.0f} ms; from an agent's first "
+          f"command to its vehicle's first motion at most {starts.max() * 1e3:.0f} ms",
+          flush=True)
     print("        CPU by process: " + ", ".join(f"{k} {v:.0f} %" for k, v in by_kind.items()),
           flush=True)
 
