@@ -42,10 +42,14 @@ import yaml
 from vtube_agent.agent_core import AgentCore, warm_up
 from vtube_agent.hosting import AgentGroup
 from vtube_analysis.bag import read_trajectories
+from vtube_bringup.supervisor import cpu_time, stat_fields
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.settings import AgentSettings
 from vtube_sim.batch import simulate
 from vtube_sim.campaign import HARSHEST, LOOPS, _told
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # test/: procs
+from procs import children  # noqa: E402
 
 #: Agents per process for each live size (two processes' worth of agents per core).
 LIVE_HOSTING = {20: 5, 60: 15, 100: 25}
@@ -113,14 +117,14 @@ def batch_speed(n: int, per_process: int, duration: float | None = None) -> dict
     return {"wall": wall, "simulated": summary["duration"], "summary": summary}
 
 
-def first_motion_delays(bag: Path) -> np.ndarray:
+def first_motion_delays(bag: Path, truth) -> np.ndarray:
     """Per agent, from the recorder's first non-zero command to its vehicle's first motion
-    on ground truth [s] (a vehicle that starts late did not get its commands)."""
+    on ground truth (``truth``: the bag's ``read_trajectories``) [s] (a vehicle that starts
+    late did not get its commands)."""
     from rosbags.highlevel import AnyReader
 
     from vtube_analysis.bag import typestore
 
-    truth = read_trajectories(bag)
     first: dict[str, float] = {}
     with AnyReader([bag], default_typestore=typestore()) as reader:
         conns = [c for c in reader.connections if c.topic.endswith("/cmd_vel")]
@@ -162,7 +166,7 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
         # How evenly the world ran: the gaps between the sim's ground-truth frames.
         truth = read_trajectories(folder / "live" / "bag")
         frames = np.diff(truth.times[truth.names[0]])
-        starts = first_motion_delays(folder / "live" / "bag")
+        starts = first_motion_delays(folder / "live" / "bag", truth)
     usage = summary["process_usage"]
     cpu = sum(v["cpu_percent"] for v in usage.values())
     diags = summary["agent_diagnostics"].values()
@@ -196,19 +200,13 @@ def live(n: int, keep: Path | None = None, agent_nice: int | None = None,
 def _children_cpu(pid: int) -> dict[int, tuple[str, float]]:
     """Each child process of ``pid``: its kind (the module it runs) and CPU time so far [s],
     from /proc."""
-    tick = os.sysconf("SC_CLK_TCK")
+    kinds = {"-m vtube_bringup.recorder ": "recorder", "-m vtube_sim.sim_node ": "sim",
+             "-m vtube_tube_server.node ": "tube_server"}
     out = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        for child in (task / "children").read_text().split():
-            try:
-                argv = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
-                fields = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            module = argv[argv.index(b"-m") + 1].decode() if b"-m" in argv else argv[0].decode()
-            kind = {"vtube_bringup.recorder": "recorder", "vtube_sim.sim_node": "sim",
-                    "vtube_tube_server.node": "tube_server"}.get(module, "agent containers")
-            out[int(child)] = (kind, (int(fields[11]) + int(fields[12])) / tick)
+    for child, cmd in children(pid):
+        if (fields := stat_fields(child)) is not None:
+            kind = next((k for m, k in kinds.items() if m in cmd), "agent containers")
+            out[child] = (kind, cpu_time(fields))
     return out
 
 

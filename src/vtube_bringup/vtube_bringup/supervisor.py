@@ -46,6 +46,7 @@ def _lower_priority(steps: int) -> None:
     group = Path("/proc/self/autogroup")
     if not group.exists():  # a kernel without autogroups: the nice above is all there is
         return
+    reason = f"busy {AUTOGROUP_TRIES} times"
     for _ in range(AUTOGROUP_TRIES):
         try:
             group.write_text(str(steps))
@@ -53,12 +54,24 @@ def _lower_priority(steps: int) -> None:
         except BlockingIOError:  # another process changed one less than 100 ms ago
             time.sleep(AUTOGROUP_RETRY)
         except OSError as exc:
-            os.write(2, f"vtube: could not lower this process's autogroup by {steps} nice "
-                        f"steps ({exc}): its nice acts only within its session\n".encode())
-            return
+            reason = str(exc)
+            break
     os.write(2, f"vtube: could not lower this process's autogroup by {steps} nice steps "
-                f"(busy {AUTOGROUP_TRIES} times): its nice acts only within its "
-                f"session\n".encode())
+                f"({reason}): its nice acts only within its session\n".encode())
+
+
+def stat_fields(pid: int) -> list[str] | None:
+    """A process's /proc stat fields from its state (field 3) on; None once it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[1].split()
+
+
+def cpu_time(fields: list[str]) -> float:
+    """CPU time used (user + system) [s] from a process's stat fields."""
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def autogroup_nice(pid: int) -> int | None:
@@ -126,24 +139,13 @@ class Supervisor:
         return [c for c in self.children if c.crashed()]
 
     def _stat(self) -> list[tuple[Child, list[str]]]:
-        """Each live child with its /proc stat fields, from its state (field 3) on."""
-        out = []
-        for c in self.children:
-            try:
-                stat = Path(f"/proc/{c.process.pid}/stat").read_text()
-            except OSError:
-                continue
-            out.append((c, stat.rsplit(")", 1)[1].split()))
-        return out
-
-    @staticmethod
-    def _cpu(fields: list[str]) -> float:
-        """CPU time used (user + system) [s] from a child's stat fields."""
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        """Each live child with its /proc stat fields (see :func:`stat_fields`)."""
+        return [(c, f) for c in self.children
+                if (f := stat_fields(c.process.pid)) is not None]
 
     def cpu_seconds(self) -> dict:
         """CPU time used so far by each live child [s], from /proc."""
-        return {c.name: self._cpu(f) for c, f in self._stat()}
+        return {c.name: cpu_time(f) for c, f in self._stat()}
 
     def usage(self, since: dict, wall: float) -> dict:
         """Per live child: CPU since the ``since`` snapshot as a share of one core over
@@ -157,7 +159,7 @@ class Supervisor:
                 continue
             hwm = next((int(line.split()[1]) for line in status.splitlines()
                         if line.startswith("VmHWM:")), 0)
-            cpu = self._cpu(fields) - since.get(child.name, 0.0)
+            cpu = cpu_time(fields) - since.get(child.name, 0.0)
             out[child.name] = {"cpu_percent": round(100.0 * cpu / max(wall, 1e-9), 2),
                                "peak_rss_mib": round(hwm / 1024.0, 1),
                                "nice": int(fields[16]),
