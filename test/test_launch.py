@@ -385,20 +385,30 @@ def test_a_discovery_server_port_in_use_is_refused(tmp_path):
                                  f"not a free UDP port"
 
 
+@pytest.mark.parametrize("text, nice", [("/autogroup-730 nice 0\n", 0),
+                                        ("/autogroup-12 nice 7\n", 7), ("", None)])
+def test_an_autogroup_is_read_and_a_process_in_none_has_none(text, nice):
+    """The file is empty for a process in the root group (as the CI runner's processes
+    are): that is "no autogroup of its own", not an error."""
+    from vtube_bringup.supervisor import parse_autogroup
+
+    assert parse_autogroup(text) == nice
+
+
 def test_a_lowered_child_is_lowered_in_its_sessions_group_too(tmp_path):
     """Each child has a session of its own; where the kernel shares the CPU between
     sessions' autogroups first, a process's nice acts only within its group, so the group
     is lowered too (agents at nice 5 had the sim's weight, and the sim stood still)."""
     from vtube_bringup.supervisor import Supervisor, autogroup_nice
 
-    if autogroup_nice(os.getpid()) is None:
-        pytest.skip("this kernel has no autogroups: a process's nice is all there is")
     sup = Supervisor(dict(os.environ), tmp_path / "logs")
     sleep = [sys.executable, "-c", "import time; time.sleep(30)"]
     try:
         lowered = sup.start("lowered", sleep, nice=7)
         plain = sup.start("plain", sleep)
         usage = sup.usage({}, 1.0)
+        if usage["plain"]["autogroup_nice"] is None:
+            pytest.skip("this kernel gives a new session no autogroup: its nice is all there is")
         assert usage["lowered"]["nice"] - usage["plain"]["nice"] == 7
         assert usage["lowered"]["autogroup_nice"] == 7
         assert usage["plain"]["autogroup_nice"] == 0

@@ -43,9 +43,9 @@ def _lower_priority(steps: int) -> None:
     per 100 ms on the whole machine, so a refusal (EAGAIN) is tried again. If it cannot be
     done, the child says so in its log."""
     os.nice(steps)
-    group = Path("/proc/self/autogroup")
-    if not group.exists():  # a kernel without autogroups: the nice above is all there is
+    if autogroup_nice(os.getpid()) is None:  # in no autogroup: the nice above is all there is
         return
+    group = Path("/proc/self/autogroup")
     reason = f"busy {AUTOGROUP_TRIES} times"
     for _ in range(AUTOGROUP_TRIES):
         try:
@@ -75,12 +75,20 @@ def cpu_time(fields: list[str]) -> float:
 
 
 def autogroup_nice(pid: int) -> int | None:
-    """The nice value of a process's autogroup (None without autogroups)."""
+    """The nice value of a process's autogroup; None where it is in none: a kernel without
+    autogroups has no file, and the file is empty for a process in the root group (one
+    whose session has not been started since boot, as on a CI runner; a child that starts
+    a session of its own gets a group of its own). The file reads ``/autogroup-730 nice 0``."""
     try:
-        text = Path(f"/proc/{pid}/autogroup").read_text()
+        return parse_autogroup(Path(f"/proc/{pid}/autogroup").read_text())
     except OSError:
         return None
-    return int(text.split()[-1])
+
+
+def parse_autogroup(text: str) -> int | None:
+    """The nice value in a ``/proc/<pid>/autogroup`` text (None if it names no group)."""
+    words = text.split()
+    return int(words[2]) if len(words) == 3 and words[1] == "nice" else None
 
 
 @dataclass
