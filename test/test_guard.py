@@ -62,3 +62,30 @@ def test_uncertainty_widens_the_margin_and_bad_horizons_are_refused():
     np.testing.assert_allclose(u, [[0.5, 0.0]])  # gap 0.2 - 0.1
     with pytest.raises(ValueError, match="guard horizon: must be > 0"):
         GUARD.apply([[1.0, 0.0]], [[5.0, 0.0]], horizon=0.0)
+
+
+@pytest.mark.parametrize("response_time", [0.0, 0.1, 0.25])
+def test_a_lagging_vehicle_rounds_a_convex_corner_no_nearer_than_r_s(response_time):
+    """A corner of the tube that points into it (two legs meeting, as where crowd narrows
+    into its neck), flown into at 1 m/s from 7 headings with a first-order lag ``T``,
+    each command held 20 ms and the vehicle integrated exactly 20 times a period: it never
+    comes within r_s of a leg. The lead point's constraint alone let the vehicle cut the
+    corner (by 5 mm at T = 0.1 s, 25 mm at 0.25 s; the crowd, with vtube's law, 0.5 mm)."""
+    from vtube_agent.estimation import lag_xy
+    from vtube_msgs_py.tube import segment_distance
+
+    legs = np.array([[[-5.0, 2.3], [0.0, 0.0]], [[0.0, 0.0], [5.0, 0.0]]])
+    guard, r_s, period, steps = Guard(legs, 0.4), 0.4, 0.02, 20
+    nearest = np.inf
+    for heading in np.linspace(0.2, 0.8, 7):
+        p, v = np.array([-2.0, 0.0]), np.zeros(2)
+        wish = np.array([[np.cos(heading), np.sin(heading)]])
+        for _ in range(400):
+            u = guard.apply(wish, (p + response_time * v)[None], p[None], period)[0]
+            for _ in range(steps):
+                state = lag_xy(*p, *v, *u, period / steps, response_time)
+                p, v = np.array(state[:2]), np.array(state[2:])
+                nearest = min(nearest, segment_distance(p[None], legs)[0])
+        assert p[0] > 1.0  # it got round the corner (at x = 0)
+    assert nearest >= r_s - 1e-9
+    assert nearest < r_s + 1e-3  # and it was held at the edge, not kept off it

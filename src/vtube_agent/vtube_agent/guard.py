@@ -20,6 +20,13 @@ through a period twice as long as ``H``) costs throughput in every dense cell.
 Zero is always feasible, so a command is first projected onto the constraints (cyclically,
 which keeps as much of it as it can) and then, if need be, scaled towards zero.
 
+Legs are constrained along the direction from the lead point, which holds a lagging
+vehicle off a straight leg. Round the end of a leg (a corner of the tube pointing into it,
+where the safe set is not convex) the vehicle cuts inside the lead point's path, so there a
+second constraint, along the direction from the vehicle itself, holds it
+(:func:`_corner_limit`; fourteenth session: the crowd's neck, with vtube's law, came
+0.5 mm inside ``r_s``).
+
 Away from contact (``h > 2 H v_m / gamma``) the guard changes nothing, so the ideal loop
 (``H`` = the integration step) flies exactly the paper's law.
 """
@@ -49,6 +56,21 @@ def _pair_gap(lead, now, uncert, r_s, a, j):
     return min(dist, cur) - 2.0 * r_s - uncert[a] - uncert[j], dx, dy, dist
 
 
+@njit(cache=True, inline="always")
+def _corner_limit(nx, ny, gap, lx, ly, horizon, gain):
+    """The most a command may have along ``(nx, ny)``, the unit vector from the vehicle's
+    position ``p`` to the nearest point ``C`` of a leg (an end of it), so that ``p`` stays
+    in the half-plane ``{x : n.(x - p) <= gap}`` over ``horizon`` [m/s]; ``gap`` is
+    ``|C - p| - r_s - e`` [m] and ``(lx, ly)`` the lead offset ``z - p = T v`` [m].
+
+    Why it holds: the lead point ``z`` moves with the command, so ``n.z`` grows by at most
+    the limit times the horizon and stays at most ``n.p + gap``; ``n.p`` has an extremum
+    only where ``n.v = 0``, where it equals ``n.z`` (vtube_agent.estimation), so ``p`` stays
+    in the half-plane too. Every point of the leg lies beyond the line through ``C`` normal
+    to ``n`` (``C`` is its nearest to ``p``), so the leg stays ``r_s + e`` away."""
+    return gain * max(gap - (nx * lx + ny * ly), 0.0) / horizon
+
+
 @njit(cache=True)
 def smallest_gaps(rows, r_s, lead, now, uncert, pair_i, pair_j):
     """Each row's smallest gap to a neighbour as the guard sees it (:func:`_pair_gap`) [m],
@@ -75,7 +97,7 @@ def _guard(u, lead, now, pair_i, pair_j, share, rows, legs, inside, uncert, r_s,
         end = start
         while end < pair_i.shape[0] and pair_i[end] == a:
             end += 1
-        count = (end - start) + (n_legs if inside[a] else 0)
+        count = (end - start) + (2 * n_legs if inside[a] else 0)
         if count == 0:
             start = end
             continue
@@ -98,20 +120,36 @@ def _guard(u, lead, now, pair_i, pair_j, share, rows, legs, inside, uncert, r_s,
                 ax, ay = legs[leg, 0, 0], legs[leg, 0, 1]
                 ex, ey = legs[leg, 1, 0] - ax, legs[leg, 1, 1] - ay
                 gaps = np.empty(2)
+                ends = False  # either point's nearest point of the leg is an end
+                nx = ny = 0.0
                 for which in range(2):
                     px = lead[a, 0] if which == 0 else now[a, 0]
                     py = lead[a, 1] if which == 0 else now[a, 1]
                     lam = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
+                    ends = ends or lam <= 0.0 or lam >= 1.0
                     lam = min(max(lam, 0.0), 1.0)
                     cx, cy = ax + lam * ex - px, ay + lam * ey - py
                     gaps[which] = np.sqrt(cx * cx + cy * cy)
+                    norm = max(gaps[which], 1e-9)
                     if which == 0:
-                        norm = max(gaps[0], 1e-9)
                         dirs[c, 0], dirs[c, 1] = cx / norm, cy / norm
+                    else:
+                        nx, ny = cx / norm, cy / norm
                 gap = min(gaps[0], gaps[1]) - r_s - uncert[a]
                 lims[c] = gain * max(gap, 0.0) / horizon[a]
                 if lims[c] < speed:
                     c += 1
+                if ends:
+                    # Round a leg's end (a convex corner of the tube) the lead point's
+                    # constraint does not hold the lagging vehicle: it cuts the corner
+                    # (5 mm at T = 0.1 s, 25 mm at 0.25 s). The half-plane of the end as
+                    # seen from the vehicle does (:func:`_corner_limit`).
+                    lim = _corner_limit(nx, ny, gaps[1] - r_s - uncert[a],
+                                        lead[a, 0] - now[a, 0], lead[a, 1] - now[a, 1],
+                                        horizon[a], gain)
+                    if lim < speed:
+                        dirs[c, 0], dirs[c, 1], lims[c] = nx, ny, lim
+                        c += 1
         count = c
         x, y = out[a, 0], out[a, 1]
         for _ in range(PROJECTION_ROUNDS):
