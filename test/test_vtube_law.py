@@ -74,6 +74,42 @@ def test_held_for_a_period_a_push_moves_an_agent_at_most_back_to_the_range_edge(
     np.testing.assert_array_equal(_avoidance(vtube, edge, 0.001), _avoidance(paper, edge))
 
 
+@pytest.mark.parametrize("k_hold", [1.0, 2.0])
+def test_held_for_a_period_a_wall_pushes_an_agent_at_most_back_to_its_range_edge(k_hold):
+    """k_hold caps the keeping barriers too: a leg's push (and the entry's, in the first
+    quadrangle), held for k_hold control periods, brings the agent at most back to r_a
+    from it; where the paper's barrier pushes less it is the paper's. (In lab_park's bend
+    the back row chattered between a neighbour and the leg: the leg's push was the
+    paper's, stiffer than the hold.)"""
+    from vtube_agent.laws.paper import _commands
+
+    paper = make_law("modified", WIDE, R_S, R_A)
+    vtube = make_law("vtube", WIDE, R_S, R_A, {"k_pass": 0.0, "k_hold": k_hold})
+    dt, vm = 0.02, 1e4
+
+    def push(law, pos, held):
+        """The keeping push alone: the line term cancelled, no saturation at vm."""
+        pos = np.array([pos])
+        cancel = -vm * law.geometry.t[law.locate(pos)[1]]
+        return _commands(pos, np.array([vm]), law.locate(pos)[1], np.zeros(1, bool), cancel,
+                         1, law.geometry, law.gains, False, law.keeping_hold(held))[0]
+    for d in np.linspace(R_S + 0.01, R_A - 1e-4, 40):
+        cap = (R_A - d) / (k_hold * dt)
+        for pos, axis, sign in (([10.0, 3.5 - d], 1, -1.0),  # d from the left leg (y = 3.5)
+                                ([d, 0.0], 0, 1.0)):  # d past the entry (x = 0)
+            theirs, ours = push(paper, pos, None), push(vtube, pos, dt)
+            assert ours[1 - axis] == pytest.approx(0.0, abs=1e-9)  # straight away from it
+            assert sign * ours[axis] > 0.0
+            np.testing.assert_allclose(sign * ours[axis], min(sign * theirs[axis], cap),
+                                       rtol=1e-9)
+    # Held 1 ms (the ideal loop's step), near the edge the cap does not bind: the paper's
+    # push to the bit. The paper's laws never cap.
+    edge = [10.0, 3.5 - (R_A - 1e-4)]
+    np.testing.assert_array_equal(push(vtube, edge, 0.001), push(paper, edge, None))
+    assert -push(vtube, edge, dt)[1] < -push(paper, edge, None)[1]
+    assert paper.keeping_hold(dt) == 0.0
+
+
 def test_a_push_no_stiffer_than_the_hold_chatters_less_and_passes_sooner(tmp_path):
     """lab_park at 50 Hz: with the paper's barrier (k_hold 0) the back row chatters at the
     edge of the avoidance range, its command changing by up to 2 v_m from one period to

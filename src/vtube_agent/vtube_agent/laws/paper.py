@@ -134,11 +134,14 @@ def trapezoid_index(pos, q, sections, inscribed):
 
 
 @njit(cache=True)
-def _commands(pos, vm, k, arrived, avoidance, rows, geo, gains, panel_law):
+def _commands(pos, vm, k, arrived, avoidance, rows, geo, gains, panel_law, hold=0.0):
     """Commands of agents 0..rows-1 from their avoidance terms ``avoidance`` ``(rows, 2)``
     (the paper's: :func:`~vtube_agent.barrier.avoidance_sums`), added to in place.
 
-    ``gains`` is ``(r_s, r_a, k1, k2, k3, eps_m, eps_s, eps_t)``.
+    ``gains`` is ``(r_s, r_a, k1, k2, k3, eps_m, eps_s, eps_t)``. ``hold`` [s] > 0 caps the
+    keeping barriers' pushes (a leg's, the entry's) so that, held that long, each moves the
+    agent at most back to the edge of its range (the vtube law's ``k_hold``); 0, as the
+    paper's laws call it: the paper's barriers, bit for bit.
     """
     r_s, r_a, k1, k3, eps_s, eps_t = gains[0], gains[1], gains[2], gains[4], gains[6], gains[7]
     t, u, lat, margin, outer, panels = geo.t, geo.u, geo.lat, geo.margin, geo.outer, geo.panels
@@ -161,6 +164,8 @@ def _commands(pos, vm, k, arrived, avoidance, rows, geo, gains, panel_law):
             w = px * ux + py * uy - 0.5 * (lat_l + lat_r)
             d_t = 0.5 * (lat_r - lat_l) - abs(w)
             _, dv = barrier(d_t, margin[c], outer[c], k3, eps_t, eps_s)
+            if hold > 0.0 and dv < 0.0:
+                dv = max(dv, (d_t - outer[c]) / hold)
             # -(I - P_t) c_i = dV_t/dd_t sign(w) u (item 3); dV_t/dd_t <= 0.
             side = 1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0)
             out[a, 0] += v_max * tx + dv * side * ux
@@ -184,8 +189,10 @@ def _commands(pos, vm, k, arrived, avoidance, rows, geo, gains, panel_law):
             # with the keeping barrier on the distance past the start line, pushing along
             # t_c,0 (zero, bit for bit, farther than r_a).
             t0x, t0y = geo.sections[0, 0], geo.sections[0, 1]
-            _, dv = barrier(px * t0x + py * t0y - geo.sections[0, 2], r_s, r_a, k3, eps_t,
-                            eps_s)
+            past = px * t0x + py * t0y - geo.sections[0, 2]
+            _, dv = barrier(past, r_s, r_a, k3, eps_t, eps_s)
+            if hold > 0.0 and dv < 0.0:
+                dv = max(dv, (past - r_a) / hold)
             out[a, 0] -= dv * t0x
             out[a, 1] -= dv * t0y
         out[a, 0], out[a, 1] = saturate(out[a, 0], out[a, 1], v_max)
@@ -240,8 +247,13 @@ class _PaperLaw(Law):
         active = np.ones(len(pos), bool) if keep_arrived else ~done
         pair_i, pair_j = pairs_within(pos, self.reach, active, rows, candidates)
         out = _commands(pos, vm, k, done, self.avoidance(pos, k, pair_i, pair_j, rows, dt),
-                        rows, self.geometry, self.gains, self.panel)
+                        rows, self.geometry, self.gains, self.panel, self.keeping_hold(dt))
         return Commands(out, np.where(done, self.tube.n_quads + 1, q)[:rows], done[:rows])
+
+    def keeping_hold(self, dt=None) -> float:
+        """How long a keeping barrier's push is taken to be held, for its cap [s] (see
+        :func:`_commands`); the paper's laws: 0, no cap."""
+        return 0.0
 
     def avoidance(self, pos, k, pair_i, pair_j, rows: int, dt=None) -> np.ndarray:
         """``sum_j b_ij (p_i - p_j)`` of rows ``0..rows-1`` over the pairs, ``(rows, 2)``

@@ -3,9 +3,9 @@ ROS).
 
 Room: layer 1, pure maths, beside ``vtube_agent.laws.paper`` (which stays the paper's,
 bit for bit). Everything of ``modified`` is kept: the line term, the keeping barrier, the
-entry wall, the switching logic, saturation and arrival. Only the agent avoidance term
-changes, and with ``k_pass = 0`` and ``k_hold = 0`` (or no control period given) the law
-is ``modified`` bit for bit.
+entry wall, the switching logic, saturation and arrival. The agent avoidance term changes,
+and the barriers' pushes are capped for held commands; with ``k_pass = 0`` and
+``k_hold = 0`` (or no control period given) the law is ``modified`` bit for bit.
 
 **A push no stiffer than the hold** (``k_hold``). The paper's avoidance is a
 continuous-time barrier: just inside the avoidance range (``r_a + r_s``) its push grows
@@ -15,8 +15,12 @@ the next (lab_park at 50 Hz: 0.15 to 0.21 m/s a step, across its line; 1.6 s of 
 lost in the harshest loop). vtube caps each pair's push so that, held for ``k_hold h``, it
 moves the agent at most back to the edge: ``|b_ij (p_i - p_j)| <= (r_a + r_s - |p_i -
 p_j|) / (k_hold h)``. With ``k_hold = 1`` the pair's distance settles within one period
-(a deadbeat step) where the paper's overshoots. Near contact the cap still exceeds any
-speed the line term asks for, and safety under held commands stays the guard's.
+(a deadbeat step) where the paper's overshoots. The keeping barriers are capped alike
+(fourteenth session): a leg's push at distance ``d`` (and the entry's, in the first
+quadrangle) is at most ``(r_a - d) / (k_hold h)``: in lab_park's bend the back row
+chattered between a neighbour and the leg, whose push was still the paper's. Near contact
+the caps still exceed any speed the line term asks for, and safety under held commands
+stays the guard's.
 
 **Passing** (``k_pass``). With the paper's law an agent right behind a slower one is held
 by the avoidance term ``b_ij (p_i - p_j)``, which points straight back, and trails it: the
@@ -77,10 +81,10 @@ class VtubeSettings(PaperSettings):
     k_pass: float = setting(0.25, "vtube law: passing gain, the quarter-turned avoidance "
                             "towards a neighbour ahead over the paper's (0: modified)", "",
                             0.0, BIG)
-    k_hold: float = setting(1.0, "vtube law: a pair's push apart, held for a control "
-                            "period, moves an agent at most back to the edge of the avoidance "
-                            "range in this many periods (0: the paper's barrier)", "",
-                            0.0, BIG)
+    k_hold: float = setting(1.0, "vtube law: a pair's push apart or a wall's (a leg, the "
+                            "entry), held for a control period, moves an agent at most back "
+                            "to the edge of its range in this many periods (0: the paper's "
+                            "barriers)", "", 0.0, BIG)
     ahead_share: float = setting(0.1, "vtube law: the real loop's guard leaves an agent "
                                  "clearly ahead this share of a pair's gap, the one behind "
                                  "the rest (0.5: the reciprocal halves)", "", 0.0, 0.5,
@@ -172,6 +176,10 @@ class VtubeLaw(_PaperLaw):
         full from one safety radius of progress apart."""
         return Split(self.tube, self.settings.ahead_share, self.safety_radius,
                      self.safety_radius)
+
+    def keeping_hold(self, dt=None) -> float:
+        """The legs' and the entry's pushes are capped as a pair's (``k_hold``)."""
+        return self.settings.k_hold * dt if dt else 0.0
 
     def avoidance(self, pos, k, pair_i, pair_j, rows: int, dt=None) -> np.ndarray:
         geo = self.geometry
