@@ -90,9 +90,10 @@ def test_held_for_a_period_a_wall_pushes_an_agent_at_most_back_to_its_range_edge
     def push(law, pos, held):
         """The keeping push alone: the line term cancelled, no saturation at vm."""
         pos = np.array([pos])
-        cancel = -vm * law.geometry.t[law.locate(pos)[1]]
-        return _commands(pos, np.array([vm]), law.locate(pos)[1], np.zeros(1, bool), cancel,
-                         1, law.geometry, law.gains, False, law.keeping_hold(held))[0]
+        k = law.locate(pos)[1]
+        cancel = -vm * law.geometry.t[k]
+        return _commands(pos, np.array([vm]), k, np.zeros(1, bool), cancel, 1, law.geometry,
+                         law.gains, False, law.keeping_hold(held))[0]
     for d in np.linspace(R_S + 0.01, R_A - 1e-4, 40):
         cap = (R_A - d) / (k_hold * dt)
         for pos, axis, sign in (([10.0, 3.5 - d], 1, -1.0),  # d from the left leg (y = 3.5)

@@ -127,14 +127,14 @@ def first_motion_delays(bag: Path, truth) -> np.ndarray:
 
     first: dict[str, float] = {}
     with AnyReader([bag], default_typestore=typestore()) as reader:
+        start = reader.start_time * 1e-9
         conns = [c for c in reader.connections if c.topic.endswith("/cmd_vel")]
         for conn, t, raw in reader.messages(connections=conns):
             name = conn.topic.split("/")[1]
             if name not in first:
                 m = reader.deserialize(raw, conn.msgtype)
                 if m.linear.x != 0.0 or m.linear.y != 0.0:
-                    first[name] = t * 1e-9 - reader.start_time * 1e-9
-        start = reader.start_time * 1e-9
+                    first[name] = t * 1e-9 - start
     delays = []
     for name in truth.names:
         p = truth.positions[name]

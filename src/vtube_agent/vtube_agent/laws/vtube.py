@@ -178,11 +178,11 @@ class VtubeLaw(_PaperLaw):
                      self.safety_radius)
 
     def keeping_hold(self, dt=None) -> float:
-        """The legs' and the entry's pushes are capped as a pair's (``k_hold``)."""
+        """``k_hold`` periods [s] (0 with no period given): the legs' and the entry's
+        pushes are capped as a pair's, over the same hold."""
         return self.settings.k_hold * dt if dt else 0.0
 
     def avoidance(self, pos, k, pair_i, pair_j, rows: int, dt=None) -> np.ndarray:
         geo = self.geometry
-        hold = self.settings.k_hold * dt if dt else 0.0
         return passing_avoidance(pos, k, pair_i, pair_j, rows, geo.t, geo.u, geo.lat,
-                                 self.gains, self.settings.k_pass, hold)
+                                 self.gains, self.settings.k_pass, self.keeping_hold(dt))
