@@ -102,3 +102,17 @@ def test_passing_efficiency_by_hand():
 def test_growth_exponent_of_a_power_law():
     rows = [{"agents": m, "time_per_step": 3e-6 * m ** 1.2} for m in (20, 100, 500, 2000)]
     assert growth_exponent(rows) == pytest.approx(1.2)
+
+
+def test_a_jittered_start_is_the_same_on_every_call_and_moves_no_agent_further():
+    from vtube_sim.bench import jittered_start
+
+    scenario = load_scenario("config/crowd.yaml")
+    assert jittered_start(scenario, 0, 0.01) is scenario
+    one, again, two = (jittered_start(scenario, k, 0.01) for k in (1, 1, 2))
+    assert np.array_equal(one.positions, again.positions)
+    assert not np.array_equal(one.positions, two.positions)
+    for moved in (one, two):
+        step = np.abs(moved.positions - scenario.positions)
+        assert step.max() <= 0.01 and step.min() > 0.0
+        assert moved.tube is scenario.tube and moved.names == scenario.names

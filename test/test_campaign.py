@@ -61,3 +61,36 @@ def test_bench_flies_the_laws_in_the_ideal_and_the_harshest_loop(tmp_path, capsy
     for r in runs:
         assert r["pair_violation_samples"] == 0 and r["never_passed"] == 0
         assert r["compute_per_agent_step_median"] > 0
+
+
+def test_the_bench_flies_each_scenario_from_several_starts_and_averages_them(tmp_path,
+                                                                             capsys):
+    from vtube_sim.bench import main as bench
+
+    assert bench(["--scenarios", "lab_park", "--controllers", "vtube", "orca", "--starts", "2",
+                  "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "bench.json").read_text())
+    runs, starts = data["runs"], data["over_starts"]
+    assert [(r["controller"], r["start"]) for r in runs] == [
+        ("vtube", 0), ("vtube", 1), ("orca", 0), ("orca", 1)]
+    for row, mine in zip(starts, (runs[:2], runs[2:]), strict=True):
+        done = [r["completion_time"] for r in mine]
+        assert row["starts"] == 2 and row["completion_mean"] == sum(done) / 2
+        assert row["completion_min"] == min(done) and row["completion_max"] == max(done)
+        assert row["min_pair_distance"] == min(r["min_pair_distance"] for r in mine)
+    orca = starts[1]
+    assert orca["violation_samples"] == 0  # lab_park: ORCA's agents keep clear there
+    assert starts[0]["vs_best_baseline"] == starts[0]["completion_mean"] - \
+        orca["completion_mean"]
+    assert "vs best safe baseline" in capsys.readouterr().out
+
+
+def test_a_start_moved_out_of_assumption_1_is_one_line(capsys):
+    from vtube_sim.bench import main as bench
+
+    # paper_lab's back row starts r_s from the entry: any move may take it closer.
+    code = bench(["--scenarios", "paper_lab", "--starts", "3", "--jitter", "0.05"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith("vtube-bench: error: config/paper_lab.yaml: start ")
+    assert "(--jitter 0.05 m)" in err[0] and "(Assumption 1)" in err[0]
