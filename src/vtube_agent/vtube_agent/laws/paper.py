@@ -133,6 +133,16 @@ def trapezoid_index(pos, q, sections, inscribed):
     return k
 
 
+@njit(cache=True, inline="always")
+def _held(dv, x, outer, hold):
+    """A keeping barrier's slope ``dv`` at distance ``x`` (zero from ``outer`` on) capped so
+    that its push, held ``hold`` [s], moves the agent at most back to ``outer`` [m]; as it
+    is for ``hold`` 0 (the paper's laws)."""
+    if hold > 0.0 and dv < 0.0:
+        return max(dv, (x - outer) / hold)
+    return dv
+
+
 @njit(cache=True)
 def _commands(pos, vm, k, arrived, avoidance, rows, geo, gains, panel_law, hold=0.0):
     """Commands of agents 0..rows-1 from their avoidance terms ``avoidance`` ``(rows, 2)``
@@ -164,8 +174,7 @@ def _commands(pos, vm, k, arrived, avoidance, rows, geo, gains, panel_law, hold=
             w = px * ux + py * uy - 0.5 * (lat_l + lat_r)
             d_t = 0.5 * (lat_r - lat_l) - abs(w)
             _, dv = barrier(d_t, margin[c], outer[c], k3, eps_t, eps_s)
-            if hold > 0.0 and dv < 0.0:
-                dv = max(dv, (d_t - outer[c]) / hold)
+            dv = _held(dv, d_t, outer[c], hold)
             # -(I - P_t) c_i = dV_t/dd_t sign(w) u (item 3); dV_t/dd_t <= 0.
             side = 1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0)
             out[a, 0] += v_max * tx + dv * side * ux
@@ -191,8 +200,7 @@ def _commands(pos, vm, k, arrived, avoidance, rows, geo, gains, panel_law, hold=
             t0x, t0y = geo.sections[0, 0], geo.sections[0, 1]
             past = px * t0x + py * t0y - geo.sections[0, 2]
             _, dv = barrier(past, r_s, r_a, k3, eps_t, eps_s)
-            if hold > 0.0 and dv < 0.0:
-                dv = max(dv, (past - r_a) / hold)
+            dv = _held(dv, past, r_a, hold)
             out[a, 0] -= dv * t0x
             out[a, 1] -= dv * t0y
         out[a, 0], out[a, 1] = saturate(out[a, 0], out[a, 1], v_max)
