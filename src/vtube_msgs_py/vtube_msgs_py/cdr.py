@@ -115,6 +115,39 @@ def decode_twist(data) -> np.ndarray:
     return np.array(struct.unpack_from(endian + "2d", data, 4))
 
 
+def encode_twist_stamped(sec: int, nanosec: int, frame_id: str, vx: float,
+                         vy: float) -> bytes:
+    """``geometry_msgs/TwistStamped`` bytes of a planar velocity [m/s] stamped
+    ``sec.nanosec`` (z and angular zero)."""
+    out = _encode_header(sec, nanosec, frame_id)
+    _pad(out, 8)
+    out += struct.pack("<6d", vx, vy, 0.0, 0.0, 0.0, 0.0)
+    return bytes(out)
+
+
+def decode_twist_stamped(data) -> tuple[int, int, str, np.ndarray]:
+    """``(sec, nanosec, frame_id, (vx, vy) [m/s])`` of TwistStamped bytes."""
+    endian, sec, nanosec, frame, offset = _decode_header(data)
+    offset = _align(offset, 8)
+    if offset + 48 > len(data):
+        raise ValueError(f"TwistStamped: {len(data)} bytes, need {offset + 48}")
+    return sec, nanosec, frame, np.array(struct.unpack_from(endian + "2d", data, offset))
+
+
+def encode_clock(nanoseconds: int) -> bytes:
+    """``rosgraph_msgs/Clock`` bytes of a time [ns]."""
+    sec, nanosec = divmod(int(nanoseconds), 1_000_000_000)
+    return _LE_HEADER + struct.pack("<iI", sec, nanosec)
+
+
+def decode_clock(data) -> int:
+    """The time of ``rosgraph_msgs/Clock`` bytes [ns]."""
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError(f"Clock: not a CDR Clock of {len(data)} bytes")
+    sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
 def encode_string(text: str) -> bytes:
     """``std_msgs/String`` bytes."""
     raw = text.encode() + b"\x00"

@@ -1,10 +1,19 @@
 """What vtube's nodes share: parameters declared from settings dataclasses, a node base
-whose periodic work runs from the spin loop, the executor, and the Jazzy ``main()`` shape.
+whose periodic work runs from the spin loop on the node's clock, the executor, and the Jazzy
+``main()`` shape.
 
 Room: ROS node glue (no maths, no message conversions). A node's parameters are the fields
 of :mod:`vtube_msgs_py.settings` dataclasses (declared once, with unit and range);
 :func:`declare_settings` declares each with a ``ParameterDescriptor`` (description, range,
 read-only), reads it back with ``.value`` and builds the dataclass, which checks it.
+
+**The clock seam.** A :class:`TickingNode` takes "now" from :meth:`TickingNode.now` alone:
+the monotonic wall clock in a lab, simulated time (``/clock``, the sim's) when the node runs
+with ``use_sim_time`` (the ROS convention). Its jobs, its messages' receive times and its
+stamps all follow it. On simulated time every message a process takes is attributed to the
+first ``/clock`` message that reached the process after it (by the middleware's receive
+stamps): the sim publishes what happens at an instant, then the instant, so a node that sees
+the instant has what the instant brought, and takes it as arriving then (:class:`SimClock`).
 """
 
 from __future__ import annotations
@@ -27,22 +36,108 @@ from rclpy.exceptions import (
 )
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.expand_topic_name import expand_topic_name
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.validate_topic_name import validate_topic_name
+from rosgraph_msgs.msg import Clock
 
-from vtube_msgs_py import settings
+from vtube_msgs_py import qos, settings
+from vtube_msgs_py.cdr import decode_clock
+from vtube_msgs_py.schedule import Grid
+from vtube_msgs_py.topics import CLOCK_TOPIC
 
 
 class Arrival(NamedTuple):
     """When the middleware received a message, and when its publisher published it
-    (wall clock [s]; on one host one clock, across hosts as synchronised as the clocks)."""
+    (wall clock [s]; on one host one clock, across hosts as synchronised as the clocks).
+    On simulated time both are the simulated instant the message is attributed to."""
 
     received: float
     sent: float
+
+
+class SimClock:
+    """Simulated time of one process, from ``/clock`` (one per process: every
+    :class:`TickingNode` with ``use_sim_time`` of the process shares it).
+
+    Messages taken before the clock message that follows them are held, then handed to
+    their callbacks at that clock's time (:meth:`dispatch`)."""
+
+    def __init__(self):
+        self.now_ns: int | None = None  # None: no clock yet (no job runs)
+        self.subscription = None
+        self.held: list[tuple[int, int, object, object, object]] = []  # rx, seq, sub, msg, info
+        self.seq = 0
+        #: Called with each clock time taken [ns], before what it brought is handed out.
+        self.listeners: list = []
+
+    def attach(self, node) -> None:
+        if self.subscription is None:
+            self.subscription = node.create_subscription(Clock, CLOCK_TOPIC, lambda _: None,
+                                                         qos.CLOCK_QOS, raw=True)
+            node._clock_subscription = self.subscription
+
+    def hold(self, received_ns: int, sub, msg, info) -> None:
+        self.held.append((received_ns, self.seq, sub, msg, info))
+        self.seq += 1
+
+    def dispatch(self) -> None:
+        """Take every clock message; hand each held message to its callback at the time of
+        the first clock message received after it; tell the listeners each time."""
+        sub = self.subscription
+        if sub is None:
+            return
+        clocks = []
+        try:
+            with sub.handle:
+                while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    clocks.append((taken[1]["received_timestamp"], decode_clock(taken[0])))
+        except InvalidHandle:
+            return
+        if not clocks:
+            return
+        self.held.sort(key=lambda h: (h[0], h[1]))
+        for received, t_ns in clocks:
+            k = 0
+            while k < len(self.held) and self.held[k][0] <= received:
+                k += 1
+            ready, self.held = self.held[:k], self.held[k:]
+            if self.now_ns is None or t_ns > self.now_ns:
+                self.now_ns = t_ns
+            for listener in self.listeners:
+                listener(t_ns)
+            _hand_out(ready, self.now_ns * 1e-9)
+
+
+    def flush(self) -> None:
+        """Hand out every held message now (a node that stops: nothing taken is lost)."""
+        self.dispatch()
+        held, self.held = sorted(self.held, key=lambda h: (h[0], h[1])), []
+        _hand_out(held, (self.now_ns or 0) * 1e-9)
+
+
+def _hand_out(held: list, now: float) -> None:
+    """Run the callbacks of held messages, received at ``now`` [s, simulated]."""
+    for _, _, sub, msg, _ in held:
+        if sub.vtube_with_info:
+            sub.callback(msg, Arrival(now, now))
+        else:
+            sub.callback(msg)
+
+
+_SIM_CLOCK: SimClock | None = None
+
+
+def process_clock() -> SimClock:
+    """This process's :class:`SimClock`."""
+    global _SIM_CLOCK
+    if _SIM_CLOCK is None:
+        _SIM_CLOCK = SimClock()
+    return _SIM_CLOCK
 
 
 def declare_settings(node, cls, defaults: dict | None = None, skip: tuple = ()):
@@ -151,18 +246,66 @@ class TickingNode(Node):
     in vtube's processes (``spin_node``) at most every ``EXECUTOR_PERIOD``.
     """
 
+    #: On simulated time, a node that need not answer each instant (the recorder, the
+    #: tube server, a view) takes what came this often [s, wall] instead of waking at each
+    #: message: every instant of the sim wakes every process that waits for it.
+    sim_turn_period = 0.0
+
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._jobs = []
         self._direct = []  # subscriptions whose messages take_all takes
+        #: On simulated time (``use_sim_time``): this process's clock; else None (wall).
+        self.sim_clock: SimClock | None = None
+        if self.get_parameter("use_sim_time").value:
+            self.sim_clock = process_clock()
+            self.sim_clock.attach(self)
 
-    def every(self, period: float, job) -> None:
-        """Run ``job(now)`` every ``period`` seconds [s], monotonic clock."""
-        self._jobs.append([period, job, time.monotonic() + period])
+    # ------------------------------------------------------------------ the clock seam
+    def now(self) -> float:
+        """Now [s]: the monotonic wall clock, or simulated time (0 before the first
+        ``/clock``)."""
+        if self.sim_clock is None:
+            return time.monotonic()
+        return (self.sim_clock.now_ns or 0) * 1e-9
+
+    def stamp_ns(self) -> int:
+        """A header stamp for now [ns]: system time, or simulated time."""
+        if self.sim_clock is None:
+            return time.time_ns()
+        return self.sim_clock.now_ns or 0
+
+    def stamp(self) -> tuple[int, int]:
+        """``(sec, nanosec)`` of :meth:`stamp_ns`."""
+        return divmod(self.stamp_ns(), 1_000_000_000)
+
+    def age(self, sec: int, nanosec: int) -> float:
+        """How old a header stamp is now [s] (against the system clock, or simulated
+        time)."""
+        if self.sim_clock is None:
+            return time.time() - (sec + 1e-9 * nanosec)
+        return ((self.sim_clock.now_ns or 0) - (sec * 1_000_000_000 + nanosec)) * 1e-9
+
+    def every(self, period: float, job, grid: Grid | None = None) -> list:
+        """Run ``job(now)`` every ``period`` seconds [s] on the node's clock; with ``grid``
+        exactly at its instants from now on (every one, none skipped). Returns the job's
+        entry (for :meth:`regrid`)."""
+        if grid is not None:
+            t = self.sim_clock.now_ns if self.sim_clock and self.sim_clock.now_ns else 0
+            entry = [period, job, grid.first_from(t) * 1e-9, grid]
+        else:
+            entry = [period, job, self.now() + period, None]
+        self._jobs.append(entry)
+        return entry
+
+    def regrid(self, entry: list, grid: Grid) -> None:
+        """A grid job runs on ``grid`` from now on."""
+        entry[3] = grid
+        entry[2] = grid.first_from(self.sim_clock.now_ns or 0) * 1e-9
 
     def once(self, delay: float, job) -> None:
         """Run ``job(now)`` once, ``delay`` seconds from now [s]."""
-        entry = [None, None, time.monotonic() + delay]
+        entry = [None, None, self.now() + delay, None]
 
         def run(now):
             self._jobs.remove(entry)
@@ -174,7 +317,7 @@ class TickingNode(Node):
     def subscriptions(self):
         """The subscriptions an executor handles: not those :meth:`take_all` takes (they
         would queue an event per message in the ``EventsExecutor`` for nothing)."""
-        direct = {id(sub) for sub in self._direct}
+        direct = {id(sub) for sub in self.subscription_handles}
         yield from (sub for sub in super().subscriptions if id(sub) not in direct)
 
     def subscribe(self, msg_type, topic: str, callback, qos_profile, with_info: bool = False,
@@ -189,14 +332,18 @@ class TickingNode(Node):
         return sub
 
     def take_all(self) -> int:
-        """Run the callback of every pending message of :meth:`subscribe`'s subscriptions;
-        returns how many there were."""
+        """Run the callback of every pending message of :meth:`subscribe`'s subscriptions
+        (on simulated time: hold it for :meth:`SimClock.dispatch`); returns how many there
+        were."""
         count = 0
+        clock = self.sim_clock
         for sub in list(self._direct):
             try:
                 with sub.handle:
                     while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                        if sub.vtube_with_info:
+                        if clock is not None:
+                            clock.hold(taken[1]["received_timestamp"], sub, taken[0], taken[1])
+                        elif sub.vtube_with_info:
                             info = taken[1]
                             sub.callback(taken[0], Arrival(1e-9 * info["received_timestamp"],
                                                            1e-9 * info["source_timestamp"]))
@@ -214,8 +361,21 @@ class TickingNode(Node):
         for job in list(self._jobs):
             if now >= job[2]:
                 job[1](now)
+                if job[3] is not None:  # a grid: its next instant, none skipped
+                    job[2] = job[3].first_from(int(round(job[2] * 1e9)) + 1) * 1e-9
                 # Fell more than a period behind: skip ahead rather than burst.
-                job[2] = job[2] + job[0] if now - job[2] < job[0] else now + job[0]
+                elif now - job[2] < job[0]:
+                    job[2] = job[2] + job[0]
+                else:
+                    job[2] = now + job[0]
+
+    @property
+    def subscription_handles(self) -> list:
+        """The handles of :meth:`subscribe`'s subscriptions (and of ``/clock``)."""
+        subs = list(self._direct)
+        if getattr(self, "_clock_subscription", None) is not None:
+            subs.append(self._clock_subscription)
+        return subs
 
 
 def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT,
@@ -224,6 +384,9 @@ def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT,
     run every pending callback (the executor's at most every ``executor_period`` [s]), then
     every due job."""
     ticking = [n for n in nodes if isinstance(n, TickingNode)]
+    if ticking and ticking[0].sim_clock is not None:
+        _step_sim(executor, ticking, max_wait, executor_period)
+        return
     now = time.monotonic()
     due = min((n.next_due() for n in ticking), default=math.inf)
     wait = min(max(due - now, 0.0), max_wait)
@@ -239,6 +402,57 @@ def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT,
         now = time.monotonic()
     for n in ticking:
         n.run_due(now)
+
+
+_WAIT_SETS: dict = {}  # id(executor) -> (subscriptions, WaitSet)
+
+
+def turn_executor(executor, period: float = EXECUTOR_PERIOD) -> None:
+    """Turn the executor (services, parameters) if ``period`` [s, wall] has passed since
+    its last turn."""
+    wall = time.monotonic()
+    if wall >= _NEXT_TURN.get(id(executor), 0.0):
+        executor.spin_once(timeout_sec=0.0)
+        _NEXT_TURN[id(executor)] = wall + period
+
+
+def wait_for_messages(executor, nodes, timeout: float) -> None:
+    """Block until a message arrives on any of the nodes' direct subscriptions (or
+    ``/clock``), at most ``timeout`` [s]."""
+    subs = [sub for n in nodes for sub in n.subscription_handles]
+    cached = _WAIT_SETS.get(id(executor))
+    if cached is None or cached[0] != subs:
+        context = nodes[0].context
+        cached = (subs, _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, context.handle))
+        _WAIT_SETS[id(executor)] = cached
+    wait_set = cached[1]
+    wait_set.clear_entities()
+    try:
+        for sub in subs:
+            wait_set.add_subscription(sub.handle)
+    except InvalidHandle:
+        _WAIT_SETS.pop(id(executor), None)
+        return
+    wait_set.wait(int(timeout * 1e9))
+
+
+def _step_sim(executor, ticking, max_wait: float, executor_period: float) -> None:
+    """One turn on simulated time: wait for a message, take everything, hand it out by the
+    clock (``SimClock.dispatch``), then run the jobs due at the newest clock."""
+    clock = ticking[0].sim_clock
+    period = max(n.sim_turn_period for n in ticking)
+    if period > 0:
+        time.sleep(min(period, max_wait))
+    else:
+        wait_for_messages(executor, ticking, max_wait)
+    for n in ticking:
+        n.take_all()
+    clock.dispatch()
+    turn_executor(executor, executor_period)
+    if clock.now_ns is not None:
+        now = clock.now_ns * 1e-9
+        for n in ticking:
+            n.run_due(now)
 
 
 def freeze_heap() -> None:
@@ -299,8 +513,12 @@ def spin_node(factory, prog: str, args=None, description: str = "",
         freeze_heap()
         # Not executor.spin(): EventsExecutor.spin() of these Jazzy wheels (rclpy 7.1.6)
         # never runs timers and ignores signals (test_nodes.py checks our loop instead).
+        turn = getattr(nodes[0], "turn", None)  # a node that drives its own loop (the sim)
         while not stop and rclpy.ok():
-            step_nodes(executor, nodes, executor_period=EXECUTOR_PERIOD)
+            if turn is not None:
+                turn(executor)
+            else:
+                step_nodes(executor, nodes, executor_period=EXECUTOR_PERIOD)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

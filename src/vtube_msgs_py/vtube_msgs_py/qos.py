@@ -102,3 +102,13 @@ HEARTBEAT_QOS = QoSProfile(
 #: An occupancy grid to plan on: latched, as nav2's map_server publishes ``/map``
 #: (reliable, transient local, depth 1), so a late planner still gets it.
 MAP_QOS = LATCHED_QOS
+
+#: ``/clock`` of a simulated run: reliable, keep the last 1000. The sim publishes a time at
+#: every instant of its world; a node attributes each message it takes to the first clock
+#: message that followed it (``node_support.SimClock``), so it must not lose one between
+#: two of its turns.
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)

@@ -34,6 +34,12 @@ HEARTBEAT_TOPIC = "/vtube/heartbeat"
 GO, HOLD = "go", "hold"
 #: ``diagnostic_msgs/DiagnosticArray``.
 DIAGNOSTICS_TOPIC = "/diagnostics"
+#: Simulated time, ``rosgraph_msgs/Clock``: the sim publishes it, nodes run with
+#: ``use_sim_time`` (the ROS convention).
+CLOCK_TOPIC = "/clock"
+#: When go takes effect on simulated time, ``rosgraph_msgs/Clock``, latched: the sim
+#: announces it before its clock gets there, so that every agent starts at that instant.
+GO_TIME_TOPIC = "/vtube/go_time"
 
 
 def pose_topic(name: str) -> str:
