@@ -52,6 +52,7 @@ from vtube_analysis.metrics import FINISH_MARGIN, passed
 from vtube_analysis.report import summary_line, write_report
 from vtube_msgs_py import cdr
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from vtube_msgs_py.schedule import draw_schedule
 from vtube_msgs_py.settings import LoopSettings
 from vtube_msgs_py.topics import EXIT_SLOTS_TOPIC, EXIT_TOPIC, TUBE_TOPIC, cmd_topic, pose_topic
 from vtube_msgs_py.tube import TubeError
@@ -311,16 +312,12 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     in one call (``batched``; else each as it comes, the same run). Returns the number of
     agent steps."""
     m = scenario.n_agents
-    rng = np.random.default_rng(loop.seed)
-    start_rng, phase_rng, mocap_rng, stall_rng, burst_rng = rng.spawn(5)
+    # One control phase per process: agents a // agents_per_process share one.
+    drawn = draw_schedule(loop, m)
+    start, host, phase = drawn.start, drawn.host, drawn.phase
     period = 1.0 / loop.control_rate if loop.control_rate else loop.dt
     frame_period = 1.0 / loop.mocap_rate if loop.mocap_rate else loop.dt
-    start = start_rng.uniform(0.0, loop.start_spread, m) if loop.start_spread else np.zeros(m)
-    # One control phase per process: agents a // agents_per_process share one.
-    host = np.arange(m) // loop.agents_per_process
-    phase = (phase_rng.uniform(0.0, period, host[-1] + 1)[host] if loop.control_rate
-             else np.zeros(m))
-    mocap = make_mocap(loop, mocap_rng)
+    mocap = make_mocap(loop, drawn.mocap)
     cores = [AgentCore(name, float(vm), scenario.safety_radius, scenario.avoidance_radius,
                        scenario.agent, scenario.law, scenario.controller, period)
              for name, vm in zip(scenario.names, scenario.max_speeds, strict=True)]
@@ -334,7 +331,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     # A process ticks at phase + k period; each agent from its first tick after its start.
     ticks = np.maximum(np.ceil((start - phase) / period - EPSILON), 0).astype(np.int64)
     stalls = _Stalls(loop.stall_every, loop.stall_length, host[-1] + 1, run.duration,
-                     stall_rng) if loop.stall_every else None
+                     drawn.stalls) if loop.stall_every else None
     # The vehicles' failsafe (if any): when each one's command stops acting (inf: never).
     failsafe = loop.cmd_timeout is not None
     timeout = loop.cmd_timeout if failsafe else math.inf
@@ -386,8 +383,8 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
             step = world.step(t, due, apply=not delayed)
             if delayed:
                 at = t + loop.command_latency
-                if loop.link_burst_share and burst_rng.random() < loop.link_burst_share:
-                    at += burst_rng.uniform(0.0, loop.link_burst)
+                if loop.link_burst_share and drawn.bursts.random() < loop.link_burst_share:
+                    at += drawn.bursts.uniform(0.0, loop.link_burst)
                 # One link, in order: what follows a late command arrives after it.
                 link_free = max(at, link_free)
                 acting.append((link_free, step))

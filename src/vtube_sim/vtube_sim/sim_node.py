@@ -15,33 +15,70 @@ that a run is judged on where the agents really were. The physics step never pub
 The loop (``mocap_rate``, ``latency``, ``stamp_delay``, ``noise_std``, ``dropout``,
 ``response_time``, ``command_latency``, ``seed``) defaults to the scenario file's ``sim``
 section; parameters override it.
+
+Two clocks (``clock``):
+
+* ``wall``: the vehicles follow the wall clock, as in a lab; each command acts from when it
+  arrived.
+* ``sim``: the sim owns simulated time. Its world (``vtube_sim.lockstep``) steps from one
+  instant to the next; at each it publishes the frames that arrive, then ``/clock``; at an
+  agent's control instant it waits until that agent's command stamped with the instant
+  (``TwistStamped``) has arrived, so the flight does not depend on how fast anyone
+  computes. An agent silent for ``lockstep_timeout`` (``startup_timeout`` before its first
+  command) is declared dead in one line and on ``/diagnostics``; its vehicle then acts as
+  its failsafe says (``cmd_timeout``) and the run goes on. ``real_time_factor`` paces
+  simulated time against the wall (0: as fast as the agents answer). When the sim sees go
+  it announces on ``/vtube/go_time`` (latched) the instant it takes effect.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseArray, PoseStamped, Twist
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist, TwistStamped
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from vtube_msgs_py import qos
-from vtube_msgs_py.cdr import decode_twist, encode_pose_array, encode_pose_stamped, encode_string
+from vtube_msgs_py.cdr import (
+    decode_string,
+    decode_twist,
+    decode_twist_stamped,
+    encode_clock,
+    encode_pose_array,
+    encode_pose_stamped,
+    encode_string,
+)
 from vtube_msgs_py.conversions import diagnostics
-from vtube_msgs_py.node_support import Arrival, TickingNode, declare_settings, spin_node
+from vtube_msgs_py.node_support import (
+    Arrival,
+    TickingNode,
+    declare_settings,
+    spin_node,
+    turn_executor,
+    wait_for_messages,
+)
 from vtube_msgs_py.scenario import ScenarioError, load_scenario
 from vtube_msgs_py.settings import LoopSettings, Settings, setting
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
+    CLOCK_TOPIC,
+    COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
+    GO,
+    GO_TIME_TOPIC,
     GROUND_TRUTH_TOPIC,
     POSES_TOPIC,
     cmd_topic,
     pose_topic,
 )
+from vtube_sim.lockstep import LockstepWorld
 from vtube_sim.mocap import make_mocap
 from vtube_sim.vehicle import VehicleState, make_vehicle
 
@@ -54,6 +91,12 @@ BATCH_ONLY = ("dt", "duration", "control_rate", "start_spread", "agents_per_proc
 #: container sends its agents' commands in one burst, and a physics step for each cost the
 #: sim a step per agent and period (0.1 ms at 1 m/s is 0.1 mm).
 COMMAND_MERGE = 1e-4
+#: On the sim clock, while it waits for a command the sim publishes its instant again this
+#: often [s, wall]: a command lost on the way (or sent before the sim had matched) is sent
+#: again by its agent when it sees an instant it has answered.
+CLOCK_REPEAT = 0.1
+#: The longest the sim sleeps at once on the sim clock [s, wall] (it notices a shutdown).
+LOCKSTEP_WAIT = 0.05
 
 
 @dataclass(frozen=True)
@@ -68,6 +111,24 @@ class SimParams(Settings):
                                   1.0, 1e4)
     cmd_timeout: float = setting(0.2, "commands older than this count as zero", "s", 0.0,
                                  60.0, low_open=True)
+    clock: str = setting("wall", "wall: the vehicles follow the wall clock | sim: the sim "
+                         "owns simulated time, publishes /clock and steps in lockstep with "
+                         "the agents", choices=("wall", "sim"))
+    real_time_factor: float = setting(1.0, "clock sim: simulated seconds per wall second "
+                                      "where the machine keeps up; 0: as fast as lockstep "
+                                      "allows", "", 0.0, 1000.0)
+    lockstep_timeout: float = setting(3.0, "clock sim: an agent silent this long [wall] "
+                                      "after its first command is declared dead", "s", 0.0,
+                                      3600.0, low_open=True)
+    startup_timeout: float = setting(60.0, "clock sim: the longest an agent may take to "
+                                     "send its first command [wall]", "s", 0.0, 3600.0,
+                                     low_open=True)
+    control_rate: float = setting(50.0, "clock sim: the agents' control rate", "Hz", 1.0,
+                                  1000.0)
+    control_phases: tuple = setting((0.0,), "clock sim: each agent's control phase, in the "
+                                    "scenario's order, or one for all", "s")
+    cmd_stamped: bool = setting(False, "commands are geometry_msgs/TwistStamped (always on "
+                                "the sim clock, where the stamp names the control instant)")
 
 
 class SimNode(TickingNode):
@@ -107,21 +168,155 @@ class SimNode(TickingNode):
         self.names_pub.publish(encode_string(",".join(self.names)))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
+        self.lockstep = p.clock == "sim"
+        stamped = p.cmd_stamped or self.lockstep
         for i, name in enumerate(self.names):
-            self.subscribe(Twist, cmd_topic(name),
-                           lambda data, arrival, i=i: self._on_cmd(i, data, arrival),
+            self.subscribe(TwistStamped if stamped else Twist, cmd_topic(name),
+                           lambda data, arrival, i=i, s=stamped: self._on_cmd(i, data, arrival,
+                                                                               s),
                            qos.SIM_CMD_QOS, raw=True, with_info=True)
+        self.every(1.0, self._publish_diagnostics)
+        if self.lockstep:
+            self._start_lockstep(p, loop, scenario, mocap_rate)
+            return
         self.last_physics = time.monotonic()
         self.every(1.0 / mocap_rate, self._on_mocap)
-        self.every(1.0, self._publish_diagnostics)
 
-    def _on_cmd(self, i: int, data: bytes, arrival: Arrival) -> None:
+    # ------------------------------------------------------------------ the sim clock
+    def _start_lockstep(self, p: SimParams, loop, scenario, mocap_rate: float) -> None:
+        m = len(self.names)
+        phases = p.control_phases
+        if len(phases) not in (1, m):
+            raise ValueError(f"parameter control_phases: one per agent ({m}) or one for all, "
+                             f"got {len(phases)}")
+        period = 1.0 / p.control_rate
+        for value in phases:
+            if not 0.0 <= value < period:
+                raise ValueError(f"parameter control_phases: each in [0, 1 / control_rate = "
+                                 f"{period:g} s), got {value!r}")
+        self.world = LockstepWorld(loop, self.vehicle, scenario.positions, p.control_rate,
+                                   np.resize(np.array(phases, float), m), p.cmd_timeout,
+                                   mocap_rate)
+        self.params = p
+        self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, qos.CLOCK_QOS)
+        self.go_pub = self.create_publisher(Clock, GO_TIME_TOPIC, qos.LATCHED_QOS)
+        self.subscribe(String, COMMAND_TOPIC, self._on_swarm_command, qos.LATCHED_QOS,
+                       raw=True)
+        self.started_wall = time.monotonic()
+        self.heard = np.full(m, -math.inf)  # [wall] each agent's last awaited command
+        self.waiting_since: float | None = None  # [wall] the instant's wait began
+        self.clock_sent = -math.inf  # [wall]
+        self.pace = None  # (wall, simulated [ns]) that the pace counts from
+        self.go_wall: float | None = None  # [wall] when go took effect
+        self.go_seen = False
+        self.deaths: list[str] = []
+        self.turn = self._turn_lockstep
+        self._publish_clock()
+
+    def _on_swarm_command(self, data: bytes) -> None:
+        if decode_string(data).strip() == GO and not self.go_seen:
+            self.go_seen = True
+            go_ns = self.world.see_go()
+            self.go_pub.publish(encode_clock(go_ns))
+            self.get_logger().info(f"go takes effect at t = {go_ns * 1e-9:.3f} s")
+
+    def _publish_clock(self) -> None:
+        self.clock_pub.publish(encode_clock(self.world.t_ns))
+        self.clock_sent = time.monotonic()
+
+    def _turn_lockstep(self, executor) -> None:
+        """One turn of the sim clock: take the commands; wait while an agent due now has not
+        answered (declaring it dead past its deadline), else pace, then go to the next
+        instant and publish what it brings, then the instant."""
+        self.take_all()
+        wall = time.monotonic()
+        world = self.world
+        waiting = world.waiting()
+        if len(waiting):
+            if self.waiting_since is None:
+                self.waiting_since = wall
+            self._deadlines(waiting, wall)
+            if len(world.waiting()):
+                if wall - self.clock_sent >= CLOCK_REPEAT:
+                    self._publish_clock()
+                wait_for_messages(executor, [self], LOCKSTEP_WAIT)
+                return
+        world.step()  # the commands of the agents due now act
+        self.waiting_since = None
+        self._idle(executor)
+        t_ns = world.next_instant()
+        if not self._paced(t_ns, executor):
+            return
+        frames = world.advance(t_ns)
+        if world.started and self.go_wall is None:
+            self.go_wall = time.monotonic()
+        if world.captured is not None:
+            sec, nanosec = divmod(t_ns, 1_000_000_000)
+            self.truth_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
+                                                     world.captured))
+        origin = world.origin_ns
+        for frame in frames:
+            self._publish_frame(frame, lambda t: divmod(origin + int(round(t * 1e9)),
+                                                        1_000_000_000))
+        self._publish_clock()
+
+    def _deadlines(self, waiting, wall: float) -> None:
+        """Declare dead, in one line each, the agents due now that are silent past their
+        deadline: ``lockstep_timeout`` after their last command, ``startup_timeout`` from
+        the sim's start before their first."""
+        p = self.params
+        for i in waiting:
+            joined = math.isfinite(self.heard[i])
+            since = max(self.heard[i], self.waiting_since) if joined else self.started_wall
+            limit = p.lockstep_timeout if joined else p.startup_timeout
+            if wall - since > limit:
+                self.world.kill(int(i))
+                what = f"silent for {wall - since:.1f} s" if joined else \
+                    f"no command in {limit:g} s since the sim started"
+                line = (f"{self.names[i]} is dead: {what} at t = "
+                        f"{self.world.t_ns * 1e-9:.3f} s; its vehicle stops after "
+                        f"cmd_timeout {p.cmd_timeout:g} s; the run goes on")
+                self.deaths.append(self.names[i])
+                self.get_logger().error(line)
+
+    def _paced(self, t_ns: int, executor) -> bool:
+        """Whether the wall clock allows simulated time to reach ``t_ns``
+        (``real_time_factor``); else wait a little (a turn)."""
+        rate = self.params.real_time_factor
+        if rate <= 0:
+            return True
+        wall = time.monotonic()
+        if self.pace is None:
+            self.pace = (wall, self.world.t_ns)
+        target = self.pace[0] + (t_ns - self.pace[1]) * 1e-9 / rate
+        if target - wall > 1e-4:
+            time.sleep(min(target - wall, LOCKSTEP_WAIT))
+            return False
+        if wall - target > 0.1:  # fell behind: slower from here, no burst to catch up
+            self.pace = (wall, t_ns)
+        return True
+
+    def _idle(self, executor) -> None:
+        """The executor and the periodic jobs (diagnostics), on the wall clock."""
+        turn_executor(executor)
+        self.run_due(time.monotonic())
+
+    def _on_cmd(self, i: int, data: bytes, arrival: Arrival, stamped: bool = False) -> None:
+        stamp_ns = None
         try:
-            v = decode_twist(data)
+            if stamped:
+                sec, nanosec, _, v = decode_twist_stamped(data)
+                stamp_ns = sec * 1_000_000_000 + nanosec
+            else:
+                v = decode_twist(data)
         except ValueError:
             v = np.full(2, np.nan)
         if not np.all(np.isfinite(v)):
             self.rejected += 1
+            return
+        if self.lockstep:
+            if self.world.answer(i, stamp_ns, v):
+                self.heard[i] = time.monotonic()
             return
         # A command acts from when it arrived, not from when this loop got to it: if the
         # loop stalls, the vehicles still followed each command in its turn. It cannot have
@@ -163,17 +358,25 @@ class SimNode(TickingNode):
         sec, nanosec = self._stamp(now)
         self.truth_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
                                                  self.state.position))
-        # Published as CDR bytes built with numpy (vtube_msgs_py.cdr): far cheaper than
-        # building and serialising 21 message objects 120 times a second.
         for frame in self.mocap.deliver(now):
-            sec, nanosec = self._stamp(frame.stamp)
-            for i in np.flatnonzero(frame.visible):
-                self.pose_pubs[i].publish(encode_pose_stamped(
-                    sec, nanosec, self.frame_id, frame.positions[i, 0], frame.positions[i, 1]))
-            self.array_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
-                                                     frame.positions[frame.visible]))
+            self._publish_frame(frame, self._stamp)
+
+    def _publish_frame(self, frame, stamp) -> None:
+        """Each visible ``/<name>/pose`` of a frame, then ``/vtube/poses``, stamped
+        ``stamp(frame.stamp)``. Published as CDR bytes built with numpy
+        (vtube_msgs_py.cdr): far cheaper than building and serialising 21 message objects
+        120 times a second."""
+        sec, nanosec = stamp(frame.stamp)
+        for i in np.flatnonzero(frame.visible):
+            self.pose_pubs[i].publish(encode_pose_stamped(
+                sec, nanosec, self.frame_id, frame.positions[i, 0], frame.positions[i, 1]))
+        self.array_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
+                                                 frame.positions[frame.visible]))
 
     def _publish_diagnostics(self, now: float) -> None:
+        if self.lockstep:
+            self._publish_lockstep_diagnostics()
+            return
         stale = time.monotonic() - self.command_time > self.cmd_timeout
         if stale.any():
             level, message = 1, "holding still (no fresh cmd_vel): " + ", ".join(
@@ -190,6 +393,29 @@ class SimNode(TickingNode):
             values["command_delay_max_ms"] = f"{delays.max():.1f}"
         self.diag_pub.publish(diagnostics(
             self.get_clock().now().to_msg(), "vtube_sim", "sim", level, message, values))
+
+
+    def _publish_lockstep_diagnostics(self) -> None:
+        """The sim clock: simulated time, the achieved real-time factor since go, and the
+        dead agents."""
+        world = self.world
+        values = {"agents": len(self.names), "clock": "sim",
+                  "sim_time": f"{world.t_ns * 1e-9:.3f}",
+                  "rejected_commands": self.rejected,
+                  "dead": ",".join(self.deaths)}
+        if world.started and self.go_wall is not None:
+            wall = time.monotonic() - self.go_wall
+            values["go_time"] = f"{world.origin_ns * 1e-9:.3f}"
+            if wall > 0:
+                values["real_time_factor"] = f"{world.tau(world.t_ns) / wall:.3f}"
+        level, message = (2, "dead: " + ", ".join(self.deaths)) if self.deaths else \
+            (0, "lockstep with every agent")
+        waiting = world.waiting()
+        if len(waiting) and self.waiting_since is not None:
+            values["waiting_for"] = ",".join(self.names[i] for i in waiting)
+        sec, nanosec = divmod(world.t_ns, 1_000_000_000)
+        self.diag_pub.publish(diagnostics(Time(sec=sec, nanosec=nanosec), "vtube_sim", "sim",
+                                          level, message, values))
 
 
 def main(args=None) -> int:

@@ -1,0 +1,119 @@
+"""Live on the sim clock against the batch: the same scenario and loop flown by
+``vtube-batch`` and by ``vtube-launch --clock sim`` (prints figures, asserts nothing).
+
+For each run it prints the largest distance between an agent's true position in the live
+flight and in the batch's at the same instant after go (the instants both record: every
+0.05 s at 100 Hz records and 120 Hz frames), the achieved real-time factor, and the live
+run's safety judged on its ground truth.
+
+    .venv/bin/python test/bench/bench_lockstep.py config/paper_lab.yaml \\
+        --loop "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s" --busy 2 --rate 0
+    .venv/bin/python test/bench/bench_lockstep.py config/paper_sim_park.yaml \\
+        --agents-per-process 5 --rate 0 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+
+from vtube_analysis.bag import read_trajectories, typestore
+from vtube_bringup.launch import Options, apply_overrides, run
+from vtube_msgs_py.cdr import decode_clock
+from vtube_msgs_py.scenario import load_scenario
+from vtube_msgs_py.topics import GO_TIME_TOPIC
+from vtube_sim.batch import simulate
+from vtube_sim.campaign import LOOPS, _told
+
+
+def go_time(bag: Path) -> float:
+    """The go instant the sim announced, from a live bag [s]."""
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == GO_TIME_TOPIC]
+        for _, _, raw in reader.messages(connections=conns):
+            return decode_clock(raw) * 1e-9
+    raise SystemExit(f"{bag}: no {GO_TIME_TOPIC}")
+
+
+def largest_difference(batch_bag: Path, live_bag: Path) -> tuple[float, int]:
+    """The largest distance between live and batch true positions at instants both have
+    after go [m], and how many instants were compared."""
+    batch, live = read_trajectories(batch_bag), read_trajectories(live_bag)
+    go = go_time(live_bag) - live.t0
+    worst, count = 0.0, 0
+    for name in batch.names:
+        tb, pb = batch.times[name], batch.positions[name]
+        tl, pl = live.times[name] - go, live.positions[name]
+        k = np.searchsorted(tb, tl)
+        ok = (k < len(tb)) & (tl >= 0)
+        k, tl, pl = k[ok], tl[ok], pl[ok]
+        same = np.abs(tb[k] - tl) < 1e-6
+        if same.any():
+            worst = max(worst, float(np.linalg.norm(pb[k[same]] - pl[same], axis=1).max()))
+            count += int(same.sum())
+    return worst, count
+
+
+def busy() -> None:
+    while True:
+        pass
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("scenario", type=Path)
+    parser.add_argument("--loop", choices=list(LOOPS), default="50 Hz",
+                        help="a campaign loop (its keys over the scenario's sim section)")
+    parser.add_argument("--agents-per-process", type=int, default=1)
+    parser.add_argument("--rate", type=float, nargs="+", default=[0.0],
+                        help="real-time factors to fly at")
+    parser.add_argument("--busy", type=int, default=0, help="busy processes beside the run")
+    parser.add_argument("--duration", type=float)
+    args = parser.parse_args()
+    loop = {**LOOPS[args.loop], "agents_per_process": args.agents_per_process}
+    told = _told(LOOPS[args.loop])
+    overrides = tuple([f"sim.{k}={v}" for k, v in loop.items()]
+                      + [f"agents.{k}={v}" for k, v in told.items()])
+    scenario = apply_overrides(load_scenario(args.scenario), overrides)
+    hogs = [multiprocessing.Process(target=busy, daemon=True) for _ in range(args.busy)]
+    for h in hogs:
+        h.start()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            duration = args.duration or scenario.duration
+            simulate(replace(scenario, sim=replace(scenario.sim, duration=duration)),
+                     tmp / "batch", progress=False, figures=False)
+            for rate in args.rate:
+                out = tmp / f"live-{rate:g}"
+                code, s = run(args.scenario, out, Options(
+                    progress=False, overrides=overrides, duration=duration,
+                    agents_per_process=args.agents_per_process, real_time_factor=rate))
+                if s is None:
+                    print(f"rate {rate:g}: no summary (exit {code})")
+                    continue
+                worst, count = largest_difference(tmp / "batch" / "bag", out / "bag")
+                r_s = scenario.safety_radius
+                print(f"{args.scenario.stem}, {args.loop}, {scenario.n_agents} agents "
+                      f"({args.agents_per_process} a process), {args.busy} busy, rate "
+                      f"{rate:g}: live - batch at most {worst * 1e3:.4f} mm over {count} "
+                      f"samples; real-time factor {s['real_time_factor']:.2f}; "
+                      f"{s['passed']}/{s['agents']} passed; min pair "
+                      f"{s['flight_min_pair_distance'] / (2 * r_s):.3f} x 2 r_s, inside "
+                      f"{s['flight_pair_violation_samples']} + "
+                      f"{s['flight_boundary_violation_samples']}", flush=True)
+    finally:
+        for h in hogs:
+            h.terminate()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
