@@ -45,7 +45,8 @@ def _topic_counts(bag: Path) -> dict:
 def lab_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("lab") / "run"
     res = subprocess.run([*LAUNCH, str(Path("config/lab_park.yaml")), "--out", str(out),
-                          "--quiet"], capture_output=True, text=True, timeout=300)
+                          "--quiet", "--real-time-factor", "0"], capture_output=True,
+                         text=True, timeout=300)
     return out, res
 
 
@@ -100,7 +101,8 @@ def test_the_lab_lands_each_drone_once_in_its_slot(tmp_path):
     (std_msgs/Empty on /<name>/land, recorded), and reports landed."""
     out = tmp_path / "run"
     res = subprocess.run([*LAUNCH, "config/lab_park.yaml", "--out", str(out), "--quiet",
-                          "--set", "agents.on_arrival=land", "--flight-log"],
+                          "--set", "agents.on_arrival=land", "--flight-log",
+                          "--real-time-factor", "0"],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     topics = _topic_counts(out / "bag")
@@ -149,12 +151,12 @@ def _wait_for_go(lines: list, timeout: float = 120.0) -> None:
 
 
 def test_killed_agent_the_others_go_on_and_the_sim_holds_it(tmp_path):
-    """An agent killed in flight: the others fly on and pass, the sim holds it still. Its
-    kill waits for the launcher's go (on a loaded machine start-up takes long: killed
-    before go, nobody flies)."""
+    """On the wall clock, an agent killed in flight: the others fly on and pass, the sim
+    holds it still. Its kill waits for the launcher's go (on a loaded machine start-up
+    takes long: killed before go, nobody flies)."""
     out = tmp_path / "run"
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
-                             "--duration", "30"], stdout=subprocess.DEVNULL,
+                             "--duration", "30", "--clock", "wall"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     lines, reader = _read_stderr(proc)
     try:
@@ -284,7 +286,8 @@ def test_lab_scenario_in_a_real_loop_through_dds_is_safe(tmp_path):
             "--set", "sim.response_time=0.15", "--set", "agents.latency_bound=0.03",
             "--set", "agents.response_time=0.15"]
     res = subprocess.run([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
-                          "--no-agent-poses", *loop], capture_output=True, text=True,
+                          "--no-agent-poses", "--real-time-factor", "0", *loop],
+                         capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0, res.stderr
     counts = _topic_counts(out / "bag")
@@ -428,16 +431,17 @@ def test_an_agent_niceness_out_of_range_is_refused(tmp_path, nice):
 
 
 def test_a_saturated_computer_flies_slower_not_into_contact(tmp_path):
-    """The lab flown whole while four busy processes take the two cores from it (all four
-    agents in one process, as one laptop hosts them): whatever the periods stretch to,
+    """On the wall clock, the lab flown whole while four busy processes take the two cores
+    from it (all four agents in one process, as one laptop hosts them): whatever the
+    periods stretch to,
     judged on ground truth from the bag, no pair comes within 2 r_s and no agent within r_s
     of a wall, and all park."""
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(4)]
     try:
         out = tmp_path / "run"
         res = subprocess.run([*LAUNCH, "config/lab_park.yaml", "--out", str(out), "--quiet",
-                              "--agents-per-process", "4"], capture_output=True, text=True,
-                             timeout=600)
+                              "--agents-per-process", "4", "--clock", "wall"],
+                             capture_output=True, text=True, timeout=600)
     finally:
         for p in busy:
             p.kill()

@@ -189,10 +189,7 @@ class AgentCore:
         self.law: Law | None = None
         self.flight: Flight | None = None
         self.exit_missing: str | None = None
-        self.landed = False
         s = self.settings
-        self.own = OwnModel(s.response_time, s.jump_threshold, s.jump_confirm,
-                            s.command_timeout, s.pose_timeout)
         self.track_range = TRACK_RANGE * (self.avoidance_radius + self.safety_radius)
         #: The fastest a late neighbour may fly [m/s] (``neighbour_speed``, else ``v_m``).
         self.neighbour_speed = self.max_speed if s.neighbour_speed is None else \
@@ -208,6 +205,22 @@ class AgentCore:
         self.own_key = own_key
         self.guard: Guard | None = None
         self.frame_id: str | None = None
+        self.tube_refusal: str | None = None
+        # Operator gates: the swarm command and when it came, the last heartbeat.
+        self.command = GO if self.settings.autostart else None
+        self.command_at: float | None = None  # autostart: the first step
+        self.heartbeat_at = -math.inf
+        self.reset_flight()
+
+    def reset_flight(self) -> None:
+        """Forget every input and every step (own poses, timing, notes, arrival), keeping
+        the tube, the law and the operator's gates: a flight that starts now, as the batch
+        simulator's agents start at its time 0 (a simulated run's go; the tracker of a host
+        is renewed by ``AgentGroup.reset_flight``)."""
+        s = self.settings
+        self.own = OwnModel(s.response_time, s.jump_threshold, s.jump_confirm,
+                            s.command_timeout, s.pose_timeout)
+        self.landed = False
         self.yaw = 0.0
         self.arrived = False
         self.rejected = 0
@@ -215,11 +228,6 @@ class AgentCore:
         self.last_reject: tuple[str | None, float] = (None, -math.inf)
         self.clock_note: tuple[str | None, float] = (None, -math.inf)
         self.jump_note: tuple[str | None, float] = (None, -math.inf)
-        self.tube_refusal: str | None = None
-        # Operator gates: the swarm command and when it came, the last heartbeat.
-        self.command = GO if self.settings.autostart else None
-        self.command_at: float | None = None  # autostart: the first step
-        self.heartbeat_at = -math.inf
         self.last_age = math.nan  # measured age of the newest own pose at arrival [s]
         self._last_step: float | None = None  # when the last step was taken [s]
         self._periods: deque[float] = deque(maxlen=PERIOD_WINDOW)  # between the steps [s]

@@ -40,12 +40,23 @@ class AgentGroup:
             twice = sorted({n for n in names if names.count(n) > 1})
             raise ValueError(f"agent names: each once, got {', '.join(twice)} twice")
         self.cores = list(cores)
+        self._share()
+
+    def _share(self) -> None:
+        """One tracker for the agents with the same tracker settings."""
         shared: dict = {}
         for core in self.cores:
             tracker = shared.setdefault(core.tracker_settings(), core.tracker)
             core.tracker = tracker
         #: The cores of each shared tracker.
         self.sharing = [[c for c in self.cores if c.tracker is t] for t in shared.values()]
+
+    def reset_flight(self) -> None:
+        """Every agent's flight starts now (``AgentCore.reset_flight``), with new trackers."""
+        for core in self.cores:
+            core.reset_flight()
+            core.tracker = core.make_tracker()
+        self._share()
 
     def __len__(self) -> int:
         return len(self.cores)

@@ -15,6 +15,13 @@ after the finishing line (``on_arrival``). Publishes ``cmd_topic`` (``geometry_m
 ``land_topic`` (``/<name>/land``: remap it to the driver's, e.g. tello_ros's ``land``
 service bridge or crazyswarm2's).
 
+On simulated time (``use_sim_time:=true``, the sim's ``/clock``) the process's control
+instants are ``control_phase`` plus whole periods, each command is stamped with its instant
+(``TwistStamped``; the sim waits for it, ``vtube_sim.lockstep``), a command is sent again when
+the sim repeats an instant already answered, and the flight starts at the instant the sim
+announces on ``/vtube/go_time``: the agents forget what they saw before (``reset_flight``)
+and their instants count from there, as the batch simulator's agents do from its time 0.
+
 Parameters, in this order: the node's own (:class:`AgentNodeParams`), what the agent is
 told (:class:`~vtube_msgs_py.settings.AgentSettings`), the law's settings (the law named by
 ``law``), the neighbour source's settings (the source named by ``neighbours``).
@@ -22,37 +29,43 @@ told (:class:`~vtube_msgs_py.settings.AgentSettings`), the law's settings (the l
 
 from __future__ import annotations
 
+import math
 import sys
-import time
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
+from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist, TwistStamped
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Empty, String
 
 from vtube_agent.agent_core import WARN, AgentCore, Step, warm_up
 from vtube_agent.flight_log import FlightLog
 from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import law_class
-from vtube_agent.neighbours import source_class, stamp_age
+from vtube_agent.neighbours import source_class
 from vtube_agent.stats import percentiles
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import (
+    decode_clock,
     decode_pose_stamped,
     decode_string,
     encode_diagnostic_array,
     encode_twist,
+    encode_twist_stamped,
 )
 from vtube_msgs_py.conversions import messages_to_exit, polygon_to_tube
 from vtube_msgs_py.node_support import TickingNode, declare_settings, freeze_heap, spin_node
+from vtube_msgs_py.schedule import Grid
 from vtube_msgs_py.settings import AgentSettings, Settings, setting
 from vtube_msgs_py.topics import (
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
     EXIT_SLOTS_TOPIC,
     EXIT_TOPIC,
+    GO,
+    GO_TIME_TOPIC,
     HEARTBEAT_TOPIC,
     TUBE_TOPIC,
     cmd_topic,
@@ -79,6 +92,11 @@ class AgentNodeParams(Settings):
     law: str = setting("modified", "control law (modified, panel; cbf, orca with "
                        "vtube_baselines)")
     control_rate: float = setting(50.0, "control rate", "Hz", 1.0, 1000.0)
+    control_phase: float = setting(0.0, "on simulated time: the process's control instants "
+                                   "are go + control_phase + k / control_rate", "s", 0.0,
+                                   1.0)
+    cmd_stamped: bool = setting(False, "publish geometry_msgs/TwistStamped stamped with the "
+                                "step's instant (always on simulated time) instead of Twist")
     pose_topic: str = setting("", "own pose topic; default /<name>/pose (e.g. "
                               "/vrpn_mocap/<body>/pose)")
     cmd_topic: str = setting("", "command topic; default /<name>/cmd_vel")
@@ -92,6 +110,9 @@ class AgentNodeParams(Settings):
                               ".npz file when the node stops; empty: none")
 
     def check(self):
+        if self.control_phase >= 1.0 / self.control_rate:
+            raise ValueError(f"parameter control_phase: must be below 1 / control_rate = "
+                             f"{1.0 / self.control_rate:g} s, got {self.control_phase:g}")
         if self.avoidance_radius <= self.safety_radius:
             raise ValueError(f"parameter avoidance_radius: {self.avoidance_radius:g} m must be "
                              f"greater than safety_radius {self.safety_radius:g} m")
@@ -121,8 +142,12 @@ class AgentNode(TickingNode):
                               own_key=self.pose_topic)
         self.agent_name = name
         self.params, self.source_class, self.source_settings = p, source, source_settings
-        self.cmd_pub = self.create_publisher(Twist, p.cmd_topic or cmd_topic(name),
-                                             qos.CMD_QOS)
+        #: Commands stamped with their instant: on simulated time the sim waits for them.
+        self.stamped = p.cmd_stamped or self.sim_clock is not None
+        self.cmd_pub = self.create_publisher(TwistStamped if self.stamped else Twist,
+                                             p.cmd_topic or cmd_topic(name), qos.CMD_QOS)
+        self.last_command: tuple[int, bytes] | None = None  # (instant [ns], bytes) sent last
+        self.go_announced = False  # simulated time: the sim said when go takes effect
         self.land_pub = self.create_publisher(Empty, p.land_topic or land_topic(name),
                                               qos.CMD_QOS)
         self.periods = deque(maxlen=STATS_WINDOW)
@@ -145,9 +170,18 @@ class AgentNode(TickingNode):
         if self.last_tick is not None:
             self.periods.append(now - self.last_tick)
         self.last_tick = now
-        self.cmd_pub.publish(encode_twist(step.output[0], step.output[1]))
-        sent = time.monotonic()
-        self.core.sent(sent)  # the vehicle acts on it from now, not from the tick
+        if self.stamped:
+            t_ns = int(round(now * 1e9))
+            data = encode_twist_stamped(*divmod(t_ns, 1_000_000_000), self.core.frame_id or "",
+                                        step.output[0], step.output[1])
+            self.last_command = (t_ns, data)
+        else:
+            data = encode_twist(step.output[0], step.output[1])
+        self.cmd_pub.publish(data)
+        sent = self.now()
+        if self.sim_clock is None:
+            self.core.sent(sent)  # the vehicle acts on it from now, not from the tick
+        # (on simulated time a command acts from its instant: the sim waits for it)
         if step.land:
             self.land_pub.publish(Empty())
         self.compute.append(sent - now)
@@ -205,21 +239,27 @@ class AgentNode(TickingNode):
         self.core.set_tube(self.tube, exit_area)  # refuses a tube too narrow, and says why
 
     def _on_command(self, data: bytes) -> None:
-        now = time.monotonic()
+        now = self.now()
         try:
-            self.core.on_command(decode_string(data).strip(), now)
+            command = decode_string(data).strip()
+            self.core.on_command(command, now)
         except ValueError as exc:
             self.core.reject(f"swarm command: {exc}", now)
+            return
+        if self.sim_clock is not None and command == GO and not self.go_announced \
+                and self.core.command_at == now:
+            # On simulated time the flight starts when the sim says (/vtube/go_time).
+            self.core.command_at = math.inf
 
     # Poses arrive raw (CDR bytes) and are decoded with numpy: see vtube_msgs_py.cdr.
     def _on_own_pose(self, data: bytes) -> None:
-        received = time.monotonic()
+        received = self.now()
         try:
             sec, nanosec, frame, position, yaw = decode_pose_stamped(data)
         except ValueError as exc:
             self.core.reject(f"own pose: {exc}", received)
             return
-        self.core.on_own_pose(position, yaw, frame, stamp_age(sec, nanosec), received)
+        self.core.on_own_pose(position, yaw, frame, self.age(sec, nanosec), received)
 
     def diagnostic_status(self) -> tuple[int, str, str, str, dict]:
         """This agent's ``DiagnosticStatus`` as ``(level, name, message, hardware_id,
@@ -293,11 +333,13 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
     node.subscribe(String, COMMAND_TOPIC, each(AgentNode._on_command), qos.LATCHED_QOS,
                    raw=True)
     node.subscribe(String, HEARTBEAT_TOPIC,
-                   lambda data: [n.core.on_heartbeat(time.monotonic()) for n in nodes],
+                   lambda data: [n.core.on_heartbeat(node.now()) for n in nodes],
                    qos.HEARTBEAT_QOS, raw=True)
     # Own poses after the tube: a pose taken before the tube's frame is known is believed.
     for n in nodes:
-        n.subscribe(PoseStamped, n.pose_topic, n._on_own_pose, qos.OWN_POSE_QOS, raw=True)
+        # On simulated time every pose counts (the batch's agents get each one).
+        n.subscribe(PoseStamped, n.pose_topic, n._on_own_pose,
+                    qos.POSE_QOS if n.sim_clock is not None else qos.OWN_POSE_QOS, raw=True)
     own = first.pose_topic if len(nodes) == 1 else None  # alone: never its own topic
     node.source = first.source_class(node, group, first.source_settings, own)
     rate = first.params.control_rate
@@ -319,10 +361,41 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
     def warm(now: float) -> None:
         warm_up(first.params.law, first.core.law_settings.as_dict())
         freeze_heap()  # the compiled kernels too
-        node.every(1.0 / rate, control)
+        if node.sim_clock is None:
+            node.every(1.0 / rate, control)
+        else:
+            _lockstep(node, nodes, group, control, rate, first.params.control_phase)
 
     node.once(0.0, warm)
     return group
+
+
+def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, control,
+              rate: float, phase: float) -> None:
+    """On simulated time: the control job at ``phase`` plus whole periods; each instant's
+    commands sent again when the sim repeats an instant they answer; at the go instant the
+    sim announces, every agent's flight starts (``reset_flight``) and the instants count
+    from it."""
+    job = node.every(1.0 / rate, control, grid=Grid.of(rate, phase))
+    go = []  # the announced go instant [ns], until it is reached
+
+    def on_go_time(data: bytes) -> None:
+        go_ns = decode_clock(data)
+        go[:] = [go_ns]
+        for n in nodes:
+            n.core.command, n.core.command_at, n.go_announced = GO, go_ns * 1e-9, True
+
+    def on_instant(t_ns: int) -> None:
+        if go and t_ns >= go[0]:
+            group.reset_flight()
+            node.regrid(job, Grid.of(rate, phase, go[0]))
+            go.clear()
+        for n in nodes:
+            if n.last_command is not None and n.last_command[0] == t_ns:
+                n.cmd_pub.publish(n.last_command[1])
+
+    node.subscribe(Clock, GO_TIME_TOPIC, on_go_time, qos.LATCHED_QOS, raw=True)
+    node.sim_clock.listeners.append(on_instant)
 
 
 def _ms(values, qs) -> list[str]:

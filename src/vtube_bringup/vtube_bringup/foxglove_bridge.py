@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
 from dataclasses import dataclass
 
 import foxglove
@@ -152,6 +151,8 @@ class _Latch(foxglove.ServerListener):
 class FoxgloveBridge(TickingNode):
     """The swarm, live, on a Foxglove WebSocket server."""
 
+    sim_turn_period = 0.02  # [s, wall] on simulated time: see TickingNode
+
     def __init__(self, **kwargs):
         super().__init__("vtube_foxglove", **kwargs)
         p = declare_settings(self, FoxgloveParams)
@@ -240,7 +241,7 @@ class FoxgloveBridge(TickingNode):
                 self.subscribe(PoseStamped, topic,
                                lambda data, n=name: self._on_pose(n, data), qos.POSE_QOS,
                                raw=True)
-            self.status_channel.log(self.statuses[name], log_time=time.time_ns())
+            self.status_channel.log(self.statuses[name], log_time=self.stamp_ns())
 
     def _on_pose(self, name: str, data: bytes) -> None:
         try:
@@ -251,7 +252,7 @@ class FoxgloveBridge(TickingNode):
     # ------------------------------------------------------------------ outputs
     def resend(self, topic: str) -> None:
         """Log the latched value of a channel again (a new subscriber gets it)."""
-        ns = time.time_ns()
+        ns = self.stamp_ns()
         with self.lock:
             if topic == TUBE_TOPIC and self.tube_raw is not None:
                 self.tube_channel.log(self.tube_raw, log_time=ns)
@@ -269,7 +270,7 @@ class FoxgloveBridge(TickingNode):
             radius = float(values.get("safety_radius", 0.2))
             agents[name] = (position, radius, self.statuses.get(name, {}).get("state", ""))
         if agents:
-            ns = time.time_ns()
+            ns = self.stamp_ns()
             self.agents_channel.log(agents_scene(agents, frame, ns), log_time=ns)
 
     def destroy_node(self):

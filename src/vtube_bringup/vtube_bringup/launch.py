@@ -12,6 +12,12 @@ also die with the launcher through ``PR_SET_PDEATHSIG``), and writes the report 
 recorded bag, judged on the simulator's ground truth.
 With ``--discovery-server PORT`` it first starts ``vtube-discovery-server`` and has every
 process discover through it (``ROS_DISCOVERY_SERVER``), as a lab on Wi-Fi does.
+
+Two clocks (``--clock``): ``sim`` (the default) has the sim own simulated time, every node
+run with ``use_sim_time``, and the sim step in lockstep with the agents
+(``vtube_sim.lockstep``): the run's duration, progress and bag are simulated time, paced at
+``--real-time-factor`` where the machine keeps up (0: as fast as lockstep allows).
+``wall`` is the lab's mode: every node on the wall clock, as with real mocap and drones.
 Exit code: 0, or 1 if a child crashed, 2 for bad input, 130 after Ctrl-C.
 """
 
@@ -28,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 import yaml
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from vtube_agent.agent_core import AgentCore, warm_up
@@ -42,6 +49,7 @@ from vtube_bringup.supervisor import Supervisor
 from vtube_msgs_py.exit_area import resolve_on_arrival
 from vtube_msgs_py.node_support import make_executor, step_nodes
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from vtube_msgs_py.schedule import draw_schedule
 from vtube_msgs_py.settings import AgentSettings, LoopSettings
 from vtube_msgs_py.topics import GO
 from vtube_msgs_py.tube import TubeError
@@ -61,6 +69,9 @@ DEFAULT_CONTROL_RATE = 50.0
 #: world, which a real one never is, nor the flight record.
 AGENT_NICE = 5
 MAX_NICE = 19
+#: On the sim clock, simulated time that stands still this long past the lockstep timeout
+#: [s, wall] stops the run (the sim declares silent agents dead long before).
+STALL_LIMIT = 10.0
 #: Keys of the sim section that the sim node takes as parameters.
 SIM_NODE_KEYS = ("mocap_rate", "latency", "stamp_delay", "noise_std", "dropout",
                  "response_time", "vehicle", "damping", "seed")
@@ -107,6 +118,13 @@ class Options:
     agent_nice: int = AGENT_NICE  # agent processes run this many nice steps below the others
     agent_poses: bool = True  # record every /<name>/pose (the sim's ground truth is recorded)
     flight_log: bool = False  # every agent writes DIR/logs/<name>.flightlog.npz when it stops
+    clock: str = "sim"  # sim: the sim owns simulated time, in lockstep | wall: the lab's
+    real_time_factor: float = 1.0  # clock sim: simulated s per wall s (0: as fast as it can)
+    lockstep_timeout: float = 3.0  # clock sim: a silent agent is dead after this [s, wall]
+
+    @property
+    def sim_clock(self) -> bool:
+        return self.clock == "sim"
 
 
 def apply_overrides(scenario: Scenario, overrides) -> Scenario:
@@ -154,34 +172,46 @@ class Process:
     nice: int = 0
 
 
-def plan(scenario_path: Path, scenario: Scenario, out: Path, opts: Options,
-         rng: np.random.Generator) -> tuple[Process, list[Process]]:
+def plan(scenario_path: Path, scenario: Scenario, out: Path,
+         opts: Options) -> tuple[Process, list[Process]]:
     """The recorder and the processes that follow it, in start order."""
     ex = ["--executor", opts.executor]
     rate = opts.control_rate or scenario.sim.control_rate or DEFAULT_CONTROL_RATE
+    m, size = scenario.n_agents, opts.agents_per_process
+    # The batch's draws for this loop: start_spread (each agent flies at a random time
+    # after go, as nodes come up unevenly) and each process's control phase (sim clock).
+    drawn = draw_schedule(scenario.sim, m, rate, size)
+    clock = {"use_sim_time": True} if opts.sim_clock else {}
     recorder = Process("recorder", ros_command(
         "vtube_bringup.recorder", "vtube_recorder",
         {"out": str(out / "bag"), "agents": list(scenario.names),
-         "agent_poses": opts.agent_poses}, ex), critical=True)
+         "agent_poses": opts.agent_poses, "cmd_stamped": opts.sim_clock, **clock}, ex),
+        critical=True)
     sim_params = {"scenario_file": str(scenario_path),
                   **{k: v for k, v in scenario.sim.as_dict().items()
                      if k in SIM_NODE_KEYS and v is not None}}
+    if opts.sim_clock:
+        sim_params.update(clock="sim", real_time_factor=float(opts.real_time_factor),
+                          lockstep_timeout=float(opts.lockstep_timeout),
+                          startup_timeout=STARTUP_TIMEOUT, control_rate=float(rate),
+                          control_phases=[float(x) for x in drawn.phase])
     rest = [Process("tube_server", ros_command("vtube_tube_server.node", "vtube_tube_server",
-                                               {"tube_file": str(scenario_path)}, ex), True),
+                                               {"tube_file": str(scenario_path), **clock},
+                                               ex), True),
             Process("sim", ros_command("vtube_sim.sim_node", "vtube_sim", sim_params, ex), True)]
     if opts.foxglove is not None:
         rest.append(Process("foxglove", ros_command(
-            "vtube_bringup.foxglove_bridge", "vtube_foxglove", {"port": opts.foxglove}, ex),
-            critical=False))
-    m, size = scenario.n_agents, opts.agents_per_process
-    # start_spread: each agent flies at a random time after go, as nodes come up unevenly.
-    delays = rng.uniform(0.0, scenario.sim.start_spread, m) if scenario.sim.start_spread \
-        else np.zeros(m)
+            "vtube_bringup.foxglove_bridge", "vtube_foxglove",
+            {"port": opts.foxglove, **clock}, ex), critical=False))
     for group in [list(range(i, min(i + size, m))) for i in range(0, m, size)]:
         names = [scenario.names[i] for i in group]
         params_file = out / "params" / f"{names[0]}.yaml"
-        params = {scenario.names[i]: agent_parameters(scenario, i, rate, float(delays[i]))
+        params = {scenario.names[i]: agent_parameters(scenario, i, rate, float(drawn.start[i]))
                   for i in group}
+        if opts.sim_clock:
+            for i in group:
+                params[scenario.names[i]].update(use_sim_time=True,
+                                                 control_phase=float(drawn.phase[i]))
         if opts.flight_log:
             for name, p in params.items():
                 p["flight_log"] = str(out / "logs" / f"{name}.flightlog.npz")
@@ -220,6 +250,13 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         raise ValueError(f"--agents-per-process: must be >= 1, got {opts.agents_per_process}")
     if not 0 <= opts.agent_nice <= MAX_NICE:
         raise ValueError(f"--agent-nice: must be 0 to {MAX_NICE}, got {opts.agent_nice}")
+    if opts.clock not in ("sim", "wall"):
+        raise ValueError(f"--clock: must be sim or wall, got {opts.clock!r}")
+    if not (np.isfinite(opts.real_time_factor) and 0 <= opts.real_time_factor <= 1000):
+        raise ValueError(f"--real-time-factor: must be 0 to 1000, got {opts.real_time_factor}")
+    if not (np.isfinite(opts.lockstep_timeout) and opts.lockstep_timeout > 0):
+        raise ValueError(f"--lockstep-timeout: must be finite and > 0, got "
+                         f"{opts.lockstep_timeout}")
     bag = out / "bag"
     if bag.exists():
         raise ValueError(f"{bag}: already exists; choose a new output directory")
@@ -234,13 +271,12 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
     if opts.overrides:
         scenario_path = out / "scenario.yaml"  # the children read the overridden scenario
         _write_scenario(Path(scenario.source), scenario, scenario_path)
-    recorder_plan, rest = plan(scenario_path, scenario, out, opts,
-                               np.random.default_rng(scenario.sim.seed))
+    recorder_plan, rest = plan(scenario_path, scenario, out, opts)
     sup = Supervisor(env, out / "logs")
     interrupted = []
     previous = {s: signal.signal(s, lambda *_: interrupted.append(True))
                 for s in (signal.SIGINT, signal.SIGTERM)}
-    monitor, crashed, usage = None, [], {}
+    monitor, crashed, usage, factor = None, [], {}, None
     try:
         if opts.discovery_server is not None:
             sup.start("discovery_server", [sys.executable, "-m", "vtube_bringup.discovery",
@@ -249,18 +285,24 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
         recorder = sup.start(recorder_plan.name, recorder_plan.cmd)
         time.sleep(RECORDER_HEAD_START)
         rclpy.init(args=[], domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-        monitor = Monitor(scenario)
+        monitor = Monitor(scenario, parameter_overrides=[
+            Parameter("use_sim_time", value=opts.sim_clock)])
         spinner = make_executor(opts.executor)
         spinner.add_node(monitor)
         for p in rest:
             sup.start(p.name, p.cmd, p.critical, p.nice)
-        start, done_at, last_print, go_at = time.monotonic(), None, 0.0, None
+        # The run's own clock (simulated time on the sim clock); the start-up timeout,
+        # the watchdog and the CPU figures are on the wall.
+        clock = monitor.now
+        start = time.monotonic()
+        done_at, last_print, go_at, go_wall = None, 0.0, None, None
         asked = False  # said go, waiting for the tube server's latched echo
         snapshot, snapshot_at = {}, start
+        still = (clock(), start)  # (the run's time, wall) when the run's time last moved
         tty = opts.progress and sys.stderr.isatty()
         print(f"vtube-launch: {arrival_line(scenario)}", file=sys.stderr)
-        print(f"vtube-launch: ROS_DOMAIN_ID={domain}, {scenario.n_agents} agents, logs in "
-              f"{out / 'logs'}", file=sys.stderr)
+        print(f"vtube-launch: ROS_DOMAIN_ID={domain}, {scenario.n_agents} agents, "
+              f"{opts.clock} clock, logs in {out / 'logs'}", file=sys.stderr)
         if not opts.autostart:
             via = f" ROS_DISCOVERY_SERVER={env['ROS_DISCOVERY_SERVER']}" \
                 if "ROS_DISCOVERY_SERVER" in env else ""
@@ -268,25 +310,31 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
                   f"  ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST{via} "
                   f"vtube-ctl go", file=sys.stderr, flush=True)
         while not interrupted:
-            now = time.monotonic()
             step_nodes(spinner, [monitor], max_wait=0.05)
+            now, wall = clock(), time.monotonic()
+            if now != still[0]:
+                still = (now, wall)
             if go_at is None:
                 if opts.autostart and monitor.ready() and monitor.command != GO:
                     monitor.request(GO)
                     if not asked:
                         print(f"vtube-launch: all {scenario.n_agents} agents ready after "
-                              f"{now - start:.1f} s: go", file=sys.stderr)
+                              f"{wall - start:.1f} s: go", file=sys.stderr)
                     asked = True
                 if monitor.command == GO:
-                    go_at = now
-                elif now - start > STARTUP_TIMEOUT and opts.autostart:
+                    go_at, go_wall = now, wall
+                elif wall - start > STARTUP_TIMEOUT and opts.autostart:
                     late = sorted(n for n in scenario.names
                                   if monitor.states.get(n) != "waiting")
                     print(f"vtube-launch: agents not ready after {STARTUP_TIMEOUT:g} s: "
                           f"{late}", file=sys.stderr)
                     break
+            elif opts.sim_clock and wall - still[1] > STALL_LIMIT + opts.lockstep_timeout:
+                print(f"vtube-launch: simulated time stood still at {now:.3f} s for "
+                      f"{wall - still[1]:.1f} s: stopping", file=sys.stderr)
+                break
             elapsed = now - (go_at if go_at is not None else now)
-            if not snapshot and go_at is not None and elapsed >= STEADY_AFTER:
+            if not snapshot and go_at is not None and wall - go_wall >= STEADY_AFTER:
                 snapshot, snapshot_at = sup.cpu_seconds(), time.monotonic()
             if done_at is None and monitor.all_done:
                 done_at = elapsed
@@ -299,10 +347,13 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
             if opts.progress and go_at is not None and \
                     (elapsed - last_print >= (0.5 if tty else 5.0)):
                 last_print = elapsed
-                print(monitor.line(elapsed), end="\r" if tty else "\n", file=sys.stderr,
-                      flush=True)
+                print(monitor.line(elapsed, _factor(elapsed, wall - go_wall)),
+                      end="\r" if tty else "\n", file=sys.stderr, flush=True)
+        end_wall = time.monotonic()
+        flown = clock() - go_at if go_at is not None else 0.0
+        factor = _factor(flown, end_wall - go_wall) if go_at is not None else None
         if opts.progress:
-            print(monitor.line(time.monotonic() - (go_at or start)), file=sys.stderr)
+            print(monitor.line(flown, factor), file=sys.stderr)
         crashed = sup.crashed()
         usage = sup.usage(snapshot, time.monotonic() - snapshot_at)
         sup.stop([c for c in sup.children if c is not recorder])
@@ -326,11 +377,17 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
             "control_rate": opts.control_rate or scenario.sim.control_rate
             or DEFAULT_CONTROL_RATE, "agents_per_process": opts.agents_per_process,
             "loop": scenario.sim.changed(), "agents_told": scenario.agent.changed(),
-            "process_usage": usage, "agent_diagnostics": read_agent_diagnostics(bag)})
+            "process_usage": usage, "agent_diagnostics": read_agent_diagnostics(bag),
+            "clock": opts.clock, "real_time_factor": factor})
     else:
         print(f"vtube-launch: the recorder left no complete bag in {bag}", file=sys.stderr)
     code = 130 if interrupted else (1 if crashed or summary is None else 0)
     return code, summary
+
+
+def _factor(simulated: float, wall: float) -> float | None:
+    """The achieved real-time factor: simulated time over the wall time it took."""
+    return simulated / wall if wall > 0 else None
 
 
 def _write_scenario(source: Path, scenario: Scenario, path: Path) -> None:
@@ -380,6 +437,16 @@ def main(argv=None) -> int:
                         help="every agent writes what it believed at each step (own "
                              "estimate, guard horizon, smallest gap, command) to "
                              "DIR/logs/<name>.flightlog.npz when it stops")
+    parser.add_argument("--clock", choices=("sim", "wall"), default="sim",
+                        help="sim (default): the sim owns simulated time and steps in lockstep "
+                             "with the agents, so load changes how long a run takes, not what "
+                             "it does; wall: every node on the wall clock, as in a lab")
+    parser.add_argument("--real-time-factor", type=float, default=1.0, metavar="R",
+                        help="sim clock: simulated seconds per wall second where the machine "
+                             "keeps up (default 1; 0: as fast as lockstep allows)")
+    parser.add_argument("--lockstep-timeout", type=float, default=3.0, metavar="S",
+                        help="sim clock: an agent silent this long [s, wall] is declared dead "
+                             "and the run goes on (default 3)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     # This process joins the run's domain for its monitor: localhost discovery only.
@@ -391,7 +458,8 @@ def main(argv=None) -> int:
             overrides=tuple(args.set), autostart=not args.no_autostart,
             foxglove=args.foxglove, discovery_server=args.discovery_server,
             agent_nice=args.agent_nice, agent_poses=not args.no_agent_poses,
-            flight_log=args.flight_log))
+            flight_log=args.flight_log, clock=args.clock,
+            real_time_factor=args.real_time_factor, lockstep_timeout=args.lockstep_timeout))
     except (ScenarioError, TubeError, ValueError, RuntimeError) as exc:
         print(f"vtube-launch: error: {exc}", file=sys.stderr)
         return 2

@@ -32,6 +32,8 @@ PARKED_STATES = ("parked", "landed")
 class Monitor(TickingNode):
     """Progress of a run from ``/vtube/ground_truth``."""
 
+    sim_turn_period = 0.02  # [s, wall] on simulated time: see TickingNode
+
     def __init__(self, scenario: Scenario, **kwargs):
         super().__init__("vtube_launch_monitor", **kwargs)
         self.scenario = scenario
@@ -115,10 +117,13 @@ class Monitor(TickingNode):
         return len(now) == len(self.first_positions) and bool(
             np.abs(now - self.first_positions).max() > tolerance)
 
-    def line(self, elapsed: float) -> str:
+    def line(self, elapsed: float, real_time_factor: float | None = None) -> str:
+        """The progress line at ``elapsed`` [s] since go (with the achieved real-time
+        factor, on simulated time)."""
         pair = "n/a" if not np.isfinite(self.min_pair) else f"{self.min_pair:.3f} m"
         bound = "n/a" if not np.isfinite(self.min_boundary) else f"{self.min_boundary:.3f} m"
         parked = "" if self.scenario.on_arrival == "fly_on" else \
             f"  parked {self.parked_count}/{self.scenario.n_agents}"
+        pace = "" if real_time_factor is None else f"  x{real_time_factor:.2f} real time"
         return (f"[{elapsed:6.1f} s] passed {self.passed_count}/{self.scenario.n_agents}"
-                f"{parked}  min pair {pair}  min boundary {bound}")
+                f"{parked}  min pair {pair}  min boundary {bound}{pace}")

@@ -15,7 +15,6 @@ from __future__ import annotations
 import fnmatch
 import importlib
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,6 +58,8 @@ class RecorderParams(Settings):
     agent_poses: bool = setting(True, "record each agent's /<name>/pose (false: in a sim run "
                                 "the ground truth and /vtube/poses hold the flight, and "
                                 "most of the recorder's messages are left out)")
+    cmd_stamped: bool = setting(False, "the agents' cmd_vel are geometry_msgs/TwistStamped "
+                                "(as on simulated time)")
     discovery_period: float = setting(0.5, "how often to look for new topics", "s", 0.05, 60.0)
     flush_period: float = setting(1.0, "how often the bag is written through to disk: a crash "
                                   "loses at most this much", "s", 0.05, 60.0)
@@ -110,6 +111,8 @@ def _profiles(topic: str):
 class Recorder(TickingNode):
     """Records raw messages to an MCAP rosbag2."""
 
+    sim_turn_period = 0.01  # [s, wall] on simulated time: see TickingNode
+
     def __init__(self, **kwargs):
         super().__init__("vtube_recorder", **kwargs)
         p = declare_settings(self, RecorderParams)
@@ -125,7 +128,8 @@ class Recorder(TickingNode):
         for name in filter(None, p.agents):
             if p.agent_poses:
                 topics[pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
-            topics[cmd_topic(name)] = "geometry_msgs/msg/Twist"
+            topics[cmd_topic(name)] = "geometry_msgs/msg/TwistStamped" if p.cmd_stamped \
+                else "geometry_msgs/msg/Twist"
         for topic, msgtype in topics.items():
             self._record(topic, msgtype)
         self.every(p.discovery_period, self._discover)
@@ -177,8 +181,8 @@ class Recorder(TickingNode):
     def _write(self, topic: str, data: bytes) -> None:
         # Once per message (10 000 a second at 60 agents): no closure, no wrapper.
         if self.bag is not None:
-            try:  # stamped by the node's clock (system time): 0.1 us, not 3.6 us
-                self.bag.write_raw(topic, time.time_ns(), data)
+            try:  # stamped by the node's clock (system or simulated time): 0.1 us, not 3.6 us
+                self.bag.write_raw(topic, self.stamp_ns(), data)
             except OSError as exc:
                 self._stop(exc)
         self.counts[topic] += 1
@@ -196,6 +200,8 @@ class Recorder(TickingNode):
         # What the middleware has received is recorded: the last moments of a run may still
         # wait in the queues of a loaded machine when the recorder is told to stop.
         self.take_all()
+        if self.sim_clock is not None:
+            self.sim_clock.flush()
         self._guarded(self.bag.close if self.bag is not None else lambda: None)
         self.bag = None
         return super().destroy_node()

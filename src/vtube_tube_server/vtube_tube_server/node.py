@@ -101,6 +101,8 @@ class TubeServerParams(Settings):
 class TubeServer(TickingNode):
     """Publishes one validated tube, latched."""
 
+    sim_turn_period = 0.05  # [s, wall] on simulated time: see TickingNode
+
     def __init__(self, **kwargs):
         super().__init__("vtube_tube_server", **kwargs)
         self.params = declare_settings(self, TubeServerParams)

@@ -12,15 +12,9 @@ positions through ``on_neighbour_pose``. A new mocap format is one new module he
 
 from __future__ import annotations
 
-import time
 from typing import ClassVar
 
 from vtube_msgs_py.settings import Settings
-
-
-def stamp_age(sec: int, nanosec: int) -> float:
-    """Age of a header stamp against this machine's wall clock now [s]."""
-    return time.time() - (sec + 1e-9 * nanosec)
 
 
 class NeighbourSource:

@@ -7,12 +7,11 @@ Room: node side. Decodes the raw CDR bytes with numpy (``vtube_msgs_py.cdr``).
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 from geometry_msgs.msg import PoseArray
 
-from vtube_agent.neighbours import NeighbourSource, stamp_age
+from vtube_agent.neighbours import NeighbourSource
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_pose_array
 from vtube_msgs_py.settings import Settings, setting
@@ -37,10 +36,10 @@ class PoseArraySource(NeighbourSource):
         node.subscribe(PoseArray, settings.poses_topic, self._on_array, qos.POSE_QOS, raw=True)
 
     def _on_array(self, data: bytes) -> None:
-        received = time.monotonic()
+        received = self.node.now()
         try:
             sec, nanosec, frame, positions = decode_pose_array(data)
         except ValueError as exc:
             self.core.reject(f"pose array: {exc}", received)
             return
-        self.core.on_pose_frame(positions, frame, stamp_age(sec, nanosec), received)
+        self.core.on_pose_frame(positions, frame, self.node.age(sec, nanosec), received)

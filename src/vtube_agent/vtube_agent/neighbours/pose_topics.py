@@ -7,12 +7,11 @@ Room: node side. Decodes the raw CDR bytes with numpy (``vtube_msgs_py.cdr``).
 from __future__ import annotations
 
 import fnmatch
-import time
 from dataclasses import dataclass
 
 from geometry_msgs.msg import PoseStamped
 
-from vtube_agent.neighbours import NeighbourSource, stamp_age
+from vtube_agent.neighbours import NeighbourSource
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_pose_stamped
 from vtube_msgs_py.settings import Settings, setting
@@ -51,10 +50,10 @@ class PoseTopicsSource(NeighbourSource):
                 qos.POSE_QOS, raw=True)
 
     def _on_pose(self, key: str, data: bytes) -> None:
-        received = time.monotonic()
+        received = self.node.now()
         try:
             sec, nanosec, frame, position, _ = decode_pose_stamped(data)
         except ValueError as exc:
             self.core.reject(f"{key}: {exc}", received)
             return
-        self.core.on_neighbour_pose(key, position, frame, stamp_age(sec, nanosec), received)
+        self.core.on_neighbour_pose(key, position, frame, self.node.age(sec, nanosec), received)
