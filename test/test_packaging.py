@@ -27,7 +27,7 @@ THIRD_PARTY = {
     "foxglove": ("foxglove-sdk", None),
 }
 #: ROS packages: in package.xml only (pip cannot install them; requirements.txt does).
-ROS = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "std_srvs",
+ROS = {"rclpy", "rcl_interfaces", "builtin_interfaces", "rosgraph_msgs", "std_msgs", "std_srvs",
        "geometry_msgs", "diagnostic_msgs", "visualization_msgs", "nav_msgs"}
 #: Which packages may import which (the layers: imports only point down).
 MAY_IMPORT = {

@@ -10,6 +10,8 @@
   <exec_depend>vtube_msgs_py</exec_depend>
   <exec_depend>vtube_agent</exec_depend>
   <exec_depend>vtube_analysis</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
