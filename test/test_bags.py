@@ -98,7 +98,8 @@ def test_report_reads_an_unclosed_bag_and_says_so(tmp_path):
 
 def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet"],
+    proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
+                             "--clock", "wall"],  # judged against the wall time of its kill
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = ""

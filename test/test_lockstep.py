@@ -21,7 +21,7 @@ LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
 def _world(**loop) -> LockstepWorld:
     settings = LoopSettings(control_rate=50.0, mocap_rate=100.0, **loop)
     return LockstepWorld(settings, make_vehicle(settings), [[0.0, 0.0], [5.0, 0.0]], 50.0,
-                         [0.0, 0.005], cmd_timeout=0.2, mocap_rate=100.0)
+                         [0.0, 0.005], [0.0, 0.0], cmd_timeout=0.2, mocap_rate=100.0)
 
 
 def _run_until(world: LockstepWorld, t_ns: int, answer=lambda i, t: (1.0, 0.0)) -> None:
@@ -95,41 +95,40 @@ def test_go_takes_effect_at_the_next_whole_second_with_the_batchs_draws():
     assert list(world.next_tick) == [go, go + 5_000_000]
 
 
-#: A real loop: 50 Hz control, 120 Hz mocap 30 ms late and losing 10 % of its samples,
-#: agents started over 1 s. (The harshest campaign loop's noise and vehicle lag are left
-#: out: they amplify the last bits of a time, in which the batch's floats and the sim
-#: clock's integer nanoseconds differ, to millimetres; test/bench/bench_lockstep.py prints
-#: how far.)
-LOOP = {"control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.03, "dropout": 0.1,
-        "start_spread": 1.0}
-TOLD = {"latency_bound": 0.03}
+#: The campaign's harshest loop (50 Hz control, 120 Hz mocap 30 ms late, 5 mm of noise,
+#: 10 % of samples lost, vehicles with a 0.25 s lag, agents started over 1 s), two agents
+#: a process, and what the agents are told.
+HARSH = {"control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.03, "response_time": 0.25,
+         "noise_std": 0.005, "dropout": 0.1, "start_spread": 1.0, "agents_per_process": 2}
+TOLD = {"latency_bound": 0.03, "response_time": 0.25}
 
 
 def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
-    """One agent (no neighbour to amplify the last bits of a time) through the lab's tube
-    in a real loop, live through DDS as fast as lockstep allows: at every instant after go
-    that both record, its true position is the batch's."""
+    """The lab's four agents in the harshest loop, live through DDS as fast as lockstep
+    allows: at every instant after go that both record, every true position is the
+    batch's, to the nanometre (the same instants, draws, inputs and arithmetic)."""
     from bench.bench_lockstep import largest_difference
 
     from vtube_msgs_py.scenario import load_scenario
     from vtube_sim.batch import simulate
 
     data = yaml.safe_load(Path("config/paper_lab.yaml").read_text())
-    data["agents"]["positions"] = data["agents"]["positions"][:1]
     data["agents"].update(TOLD)
-    data["sim"] = {**data["sim"], **LOOP, "duration": 12.0}
-    path = tmp_path / "one.yaml"
+    data["sim"] = {**data["sim"], **HARSH, "duration": 10.0}
+    path = tmp_path / "lab.yaml"
     path.write_text(yaml.safe_dump(data))
-    simulate(load_scenario(path), tmp_path / "batch", progress=False, figures=False)
+    batch = simulate(load_scenario(path), tmp_path / "batch", progress=False, figures=False)
     res = subprocess.run([*LAUNCH, str(path), "--out", str(tmp_path / "live"), "--quiet",
-                          "--real-time-factor", "0"], capture_output=True, text=True,
-                         timeout=300)
+                          "--real-time-factor", "0", "--agents-per-process", "2"],
+                         capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     worst, count = largest_difference(tmp_path / "batch" / "bag", tmp_path / "live" / "bag")
-    assert count > 100
-    assert worst < 1e-6, f"live - batch: {worst * 1e3:.4f} mm"
-    summary = json.loads((tmp_path / "live" / "summary.json").read_text())
-    assert summary["clock"] == "sim" and summary["real_time_factor"] > 0
+    assert count > 4 * 150
+    assert worst <= 1e-9, f"live - batch: {worst * 1e3:.6f} mm"
+    live = json.loads((tmp_path / "live" / "summary.json").read_text())
+    assert live["clock"] == "sim" and live["real_time_factor"] > 0
+    assert batch["go_time"] == 0.0 and live["go_time"] > 0  # after the first pose
+    assert batch["judged_on"] == live["judged_on"] == "ground truth"
 
 
 def test_on_the_sim_clock_a_killed_agent_is_declared_dead_and_the_run_goes_on(tmp_path):

@@ -49,15 +49,13 @@ def largest_difference(batch_bag: Path, live_bag: Path) -> tuple[float, int]:
     go = go_time(live_bag) - live.t0
     worst, count = 0.0, 0
     for name in batch.names:
-        tb, pb = batch.times[name], batch.positions[name]
-        tl, pl = live.times[name] - go, live.positions[name]
-        k = np.searchsorted(tb, tl)
-        ok = (k < len(tb)) & (tl >= 0)
-        k, tl, pl = k[ok], tl[ok], pl[ok]
-        same = np.abs(tb[k] - tl) < 1e-6
-        if same.any():
-            worst = max(worst, float(np.linalg.norm(pb[k[same]] - pl[same], axis=1).max()))
-            count += int(same.sum())
+        # Instants in whole microseconds after go (both are integer nanoseconds).
+        tb = np.round(batch.times[name] * 1e6).astype(np.int64)
+        tl = np.round((live.times[name] - go) * 1e6).astype(np.int64)
+        _, kb, kl = np.intersect1d(tb, tl, assume_unique=True, return_indices=True)
+        if len(kb):
+            d = np.linalg.norm(batch.positions[name][kb] - live.positions[name][kl], axis=1)
+            worst, count = max(worst, float(d.max())), count + len(kb)
     return worst, count
 
 

@@ -32,12 +32,11 @@ from __future__ import annotations
 import math
 import sys
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist, TwistStamped
-from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Empty, String
 
 from vtube_agent.agent_core import WARN, AgentCore, Step, warm_up
@@ -48,7 +47,6 @@ from vtube_agent.neighbours import source_class
 from vtube_agent.stats import percentiles
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import (
-    decode_clock,
     decode_pose_stamped,
     decode_string,
     encode_diagnostic_array,
@@ -57,7 +55,7 @@ from vtube_msgs_py.cdr import (
 )
 from vtube_msgs_py.conversions import messages_to_exit, polygon_to_tube
 from vtube_msgs_py.node_support import TickingNode, declare_settings, freeze_heap, spin_node
-from vtube_msgs_py.schedule import Grid
+from vtube_msgs_py.schedule import Grid, ns
 from vtube_msgs_py.settings import AgentSettings, Settings, setting
 from vtube_msgs_py.topics import (
     COMMAND_TOPIC,
@@ -65,7 +63,6 @@ from vtube_msgs_py.topics import (
     EXIT_SLOTS_TOPIC,
     EXIT_TOPIC,
     GO,
-    GO_TIME_TOPIC,
     HEARTBEAT_TOPIC,
     TUBE_TOPIC,
     cmd_topic,
@@ -120,7 +117,7 @@ class AgentNodeParams(Settings):
 
 class AgentNode(TickingNode):
     """One agent: callbacks cache poses and the tube; a fixed-rate job computes and
-    publishes the command.
+    publishes the command. On simulated time it is in lockstep with the sim.
 
     Alone (``vtube-agent``) it hosts itself: a group of one (``vtube_agent.hosting``) with
     its neighbour source and control job. ``hosted=True``: a container
@@ -128,10 +125,19 @@ class AgentNode(TickingNode):
     and steps them in one job; the node keeps its parameters, own pose, tube, publishers
     and diagnostics."""
 
+    lockstep = True  # on simulated time: the sim's counted instants (LockstepClock)
+
     def __init__(self, node_name: str = "vtube_agent", hosted: bool = False, **kwargs):
         super().__init__(node_name, **kwargs)
         p = declare_settings(self, AgentNodeParams)
         told = declare_settings(self, AgentSettings)
+        #: On simulated time the start after go is the grid's and the poses' gate (as in
+        #: the batch simulator), not the core's: its first instant at or after go +
+        #: start_delay [ns, from go].
+        self.start_ns = ns(told.start_delay)
+        self.flying_from: int | None = None  # [ns, absolute] go + start_delay, once known
+        if self.sim_clock is not None:
+            told = replace(told, start_delay=0.0)
         law_settings = declare_settings(self, law_class(p.law).Settings)
         source = source_class(p.neighbours)
         source_settings = declare_settings(self, source.Settings)
@@ -171,7 +177,7 @@ class AgentNode(TickingNode):
             self.periods.append(now - self.last_tick)
         self.last_tick = now
         if self.stamped:
-            t_ns = int(round(now * 1e9))
+            t_ns = self.stamp_ns()
             data = encode_twist_stamped(*divmod(t_ns, 1_000_000_000), self.core.frame_id or "",
                                         step.output[0], step.output[1])
             self.last_command = (t_ns, data)
@@ -253,6 +259,8 @@ class AgentNode(TickingNode):
 
     # Poses arrive raw (CDR bytes) and are decoded with numpy: see vtube_msgs_py.cdr.
     def _on_own_pose(self, data: bytes) -> None:
+        if self.flying_from is not None and self.sim_clock.now_ns < self.flying_from:
+            return  # on simulated time, before its start after go (as the batch's agents)
         received = self.now()
         try:
             sec, nanosec, frame, position, yaw = decode_pose_stamped(data)
@@ -339,7 +347,8 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
     for n in nodes:
         # On simulated time every pose counts (the batch's agents get each one).
         n.subscribe(PoseStamped, n.pose_topic, n._on_own_pose,
-                    qos.POSE_QOS if n.sim_clock is not None else qos.OWN_POSE_QOS, raw=True)
+                    qos.SIM_POSE_QOS if n.sim_clock is not None else qos.OWN_POSE_QOS,
+                    raw=True)
     own = first.pose_topic if len(nodes) == 1 else None  # alone: never its own topic
     node.source = first.source_class(node, group, first.source_settings, own)
     rate = first.params.control_rate
@@ -373,29 +382,46 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
 def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, control,
               rate: float, phase: float) -> None:
     """On simulated time: the control job at ``phase`` plus whole periods; each instant's
-    commands sent again when the sim repeats an instant they answer; at the go instant the
-    sim announces, every agent's flight starts (``reset_flight``) and the instants count
-    from it."""
-    job = node.every(1.0 / rate, control, grid=Grid.of(rate, phase))
-    go = []  # the announced go instant [ns], until it is reached
-
-    def on_go_time(data: bytes) -> None:
-        go_ns = decode_clock(data)
-        go[:] = [go_ns]
-        for n in nodes:
-            n.core.command, n.core.command_at, n.go_announced = GO, go_ns * 1e-9, True
+    commands sent again when the sim repeats an instant they answer; once the sim's
+    instants say when go takes effect, the agents wait for it, and at it every agent's
+    flight starts (``reset_flight``), "now" counts from it (``SimClock.set_origin``) and the
+    instants too; each agent steps from its first instant at or after its
+    ``start_delay``."""
+    clock = node.sim_clock
+    job = node.every(1.0 / rate, lambda now: None, grid=Grid.of(rate, phase))
+    started = []
 
     def on_instant(t_ns: int) -> None:
-        if go and t_ns >= go[0]:
-            group.reset_flight()
-            node.regrid(job, Grid.of(rate, phase, go[0]))
-            go.clear()
+        go_ns = clock.go_ns
+        if go_ns and not started:
+            for n in nodes:
+                if not n.go_announced:
+                    n.core.command, n.go_announced = GO, True
+                    n.core.command_at = clock.seconds(go_ns)
+            if t_ns >= go_ns:
+                started.append(go_ns)
+                group.reset_flight()
+                clock.set_origin(go_ns)
+                node.regrid(job, Grid.of(rate, phase, go_ns))
+                for n in nodes:
+                    n.core.command_at = 0.0
+                    n.flying_from = go_ns + n.start_ns
         for n in nodes:
             if n.last_command is not None and n.last_command[0] == t_ns:
                 n.cmd_pub.publish(n.last_command[1])
 
-    node.subscribe(Clock, GO_TIME_TOPIC, on_go_time, qos.LATCHED_QOS, raw=True)
-    node.sim_clock.listeners.append(on_instant)
+    def step(now: float) -> None:
+        t_ns = clock.now_ns
+        which = [k for k, n in enumerate(nodes) if n.flying_from is None
+                 or t_ns >= n.flying_from]
+        if len(which) == len(nodes):
+            control(now)
+        elif which:
+            for k, result in zip(which, group.step(now, which), strict=True):
+                nodes[k].publish_step(result, now)
+
+    job[1] = step
+    clock.listeners.append(on_instant)
 
 
 def _ms(values, qs) -> list[str]:

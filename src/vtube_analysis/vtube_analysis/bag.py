@@ -48,6 +48,7 @@ from vtube_msgs_py.topics import (
     EXIT_SLOTS_TOPIC,
     EXIT_TOPIC,
     GO,
+    GO_TIME_TOPIC,
     GROUND_TRUTH_TOPIC,
     TUBE_TOPIC,
 )
@@ -260,7 +261,13 @@ def _read_exit(reader, path: Path, tube: Tube) -> ExitArea | None:
 
 
 def _read_go(reader) -> int | None:
-    """Receive time of the first ``go`` on ``/vtube/command`` [ns], or None."""
+    """When go took effect [ns]: the instant the sim announced on ``/vtube/go_time`` (a
+    simulated run), else the receive time of the first ``go`` on ``/vtube/command``, or
+    None."""
+    for conn in reader.connections:
+        if conn.topic == GO_TIME_TOPIC:
+            for _, _, raw in reader.messages(connections=[conn]):
+                return cdr.decode_clock(raw)
     conns = [c for c in reader.connections if c.topic == COMMAND_TOPIC]
     for conn, bag_ns, raw in _messages(reader, conns):
         if reader.deserialize(raw, conn.msgtype).data.strip() == GO:

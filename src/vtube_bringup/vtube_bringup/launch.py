@@ -194,7 +194,8 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path,
         sim_params.update(clock="sim", real_time_factor=float(opts.real_time_factor),
                           lockstep_timeout=float(opts.lockstep_timeout),
                           startup_timeout=STARTUP_TIMEOUT, control_rate=float(rate),
-                          control_phases=[float(x) for x in drawn.phase])
+                          control_phases=[float(x) for x in drawn.phase],
+                          start_delays=[float(x) for x in drawn.start])
     rest = [Process("tube_server", ros_command("vtube_tube_server.node", "vtube_tube_server",
                                                {"tube_file": str(scenario_path), **clock},
                                                ex), True),

@@ -32,10 +32,13 @@ from vtube_msgs_py.topics import (
     DIAGNOSTICS_TOPIC,
     EXIT_SLOTS_TOPIC,
     EXIT_TOPIC,
+    GO_TIME_TOPIC,
     GROUND_TRUTH_TOPIC,
     HEARTBEAT_TOPIC,
     MARKERS_TOPIC,
     POSES_TOPIC,
+    SIM_INSTANT_TOPIC,
+    SIM_TOPICS_TOPIC,
     TUBE_TOPIC,
     cmd_topic,
     pose_topic,
@@ -82,11 +85,16 @@ KNOWN = {
     COMMAND_TOPIC: "std_msgs/msg/String",
     HEARTBEAT_TOPIC: "std_msgs/msg/String",
     DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
+    GO_TIME_TOPIC: "rosgraph_msgs/msg/Clock",
 }
 #: Latched topics: subscribed transient-local and recorded as such.
 LATCHED = {TUBE_TOPIC: qos.TUBE_QOS, EXIT_TOPIC: qos.TUBE_QOS, EXIT_SLOTS_TOPIC: qos.TUBE_QOS,
            MARKERS_TOPIC: qos.MARKERS_QOS,
-           AGENT_NAMES_TOPIC: qos.LATCHED_QOS, COMMAND_TOPIC: qos.LATCHED_QOS}
+           AGENT_NAMES_TOPIC: qos.LATCHED_QOS, COMMAND_TOPIC: qos.LATCHED_QOS,
+           GO_TIME_TOPIC: qos.LATCHED_QOS, SIM_TOPICS_TOPIC: qos.LATCHED_QOS}
+#: Topics never recorded: the sim's lockstep instants (every instant, a count per agent;
+#: the bag's stamps and /vtube/go_time hold the run's time).
+NOT_RECORDED = (SIM_INSTANT_TOPIC,)
 
 
 def get_message(msgtype: str):
@@ -189,7 +197,7 @@ class Recorder(TickingNode):
 
     def _discover(self, now: float) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self.subs or len(types) != 1:
+            if topic in self.subs or len(types) != 1 or topic in NOT_RECORDED:
                 continue
             if not self.agent_poses and fnmatch.fnmatchcase(topic, AGENT_POSES):
                 continue

@@ -148,6 +148,32 @@ def decode_clock(data) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
+def encode_uint64_array(values) -> bytes:
+    """``std_msgs/UInt64MultiArray`` bytes (no layout dimensions) of integers."""
+    values = np.asarray(values, dtype="<u8")
+    return (_LE_HEADER + struct.pack("<III", 0, 0, len(values)) + b"\x00" * 4
+            + values.tobytes())
+
+
+def decode_uint64_array(data) -> np.ndarray:
+    """The integers of ``std_msgs/UInt64MultiArray`` bytes (its layout is ignored)."""
+    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError(f"UInt64MultiArray: not a CDR message of {len(data)} bytes")
+    endian = "<" if data[1] == 1 else ">"
+    (dims,) = struct.unpack_from(endian + "I", data, 4)
+    offset = 8
+    for _ in range(dims):  # label (string), size, stride
+        (length,) = struct.unpack_from(endian + "I", data, offset)
+        offset = _align(offset + 4 + length, 4) + 8
+    offset += 4  # data_offset
+    (n,) = struct.unpack_from(endian + "I", data, offset)
+    offset = _align(offset + 4, 8)
+    if offset + 8 * n > len(data):
+        raise ValueError(f"UInt64MultiArray: {n} values in {len(data)} bytes")
+    return np.frombuffer(bytes(data[offset:offset + 8 * n]), dtype=endian + "u8").astype(
+        np.int64)
+
+
 def encode_string(text: str) -> bytes:
     """``std_msgs/String`` bytes."""
     raw = text.encode() + b"\x00"

@@ -312,3 +312,23 @@ def _starting_at_finish(poly: np.ndarray, finish: np.ndarray) -> np.ndarray:
     poly = np.roll(poly, -i, axis=0).copy()
     poly[0], poly[1] = finish[0], finish[1]
     return poly
+
+
+def as_received(tube: Tube, exit_area: ExitArea | None, safety_radius: float,
+                avoidance_radius: float) -> tuple[Tube, ExitArea | None]:
+    """The tube and its exit area as an agent receives them on ``/vtube/tube`` and
+    ``/vtube/exit``: their vertices in single precision (``geometry_msgs/Point32``), the
+    slots in double (``Pose``). The batch simulator's agents fly these, as live agents do.
+
+    Raises:
+        TubeError: rounded, they are no longer valid (a vertex a few nanometres off).
+    """
+    def wire(points) -> np.ndarray:
+        return np.asarray(points, dtype=np.float32).astype(float)
+
+    received = Tube.from_outline(wire(tube.outline()), tube.frame_id)
+    if exit_area is None:
+        return received, None
+    return received, make_exit_area(received, wire(exit_area.polygon), exit_area.slots,
+                                    safety_radius=safety_radius,
+                                    avoidance_radius=avoidance_radius)

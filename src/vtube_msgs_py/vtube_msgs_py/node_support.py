@@ -24,8 +24,10 @@ import math
 import signal
 import sys
 import time
+from collections import deque
 from typing import NamedTuple
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import (
@@ -44,11 +46,12 @@ from rclpy.utilities import remove_ros_args
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.validate_topic_name import validate_topic_name
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String, UInt64MultiArray
 
 from vtube_msgs_py import qos, settings
-from vtube_msgs_py.cdr import decode_clock
+from vtube_msgs_py.cdr import decode_clock, decode_string, decode_uint64_array
 from vtube_msgs_py.schedule import Grid
-from vtube_msgs_py.topics import CLOCK_TOPIC
+from vtube_msgs_py.topics import CLOCK_TOPIC, POSES_TOPIC, SIM_INSTANT_TOPIC, SIM_TOPICS_TOPIC
 
 
 class Arrival(NamedTuple):
@@ -69,6 +72,11 @@ class SimClock:
 
     def __init__(self):
         self.now_ns: int | None = None  # None: no clock yet (no job runs)
+        #: Where the nodes' "now" counts from [ns]: 0, or the start of a flight (a
+        #: simulated run's go), so that an agent's times are the batch simulator's to the
+        #: bit (both count integer nanoseconds from go).
+        self.origin_ns = 0
+        self.nodes: list = []
         self.subscription = None
         self.held: list[tuple[int, int, object, object, object]] = []  # rx, seq, sub, msg, info
         self.seq = 0
@@ -76,10 +84,27 @@ class SimClock:
         self.listeners: list = []
 
     def attach(self, node) -> None:
+        self.nodes.append(node)
         if self.subscription is None:
             self.subscription = node.create_subscription(Clock, CLOCK_TOPIC, lambda _: None,
                                                          qos.CLOCK_QOS, raw=True)
             node._clock_subscription = self.subscription
+
+    def set_origin(self, origin_ns: int) -> None:
+        """The nodes' "now" counts from ``origin_ns`` from now on (their jobs keep their
+        instants)."""
+        shift = (origin_ns - self.origin_ns) * 1e-9
+        self.origin_ns = origin_ns
+        for node in self.nodes:
+            for job in node._jobs:
+                if job[3] is not None:
+                    job[2] = (job[4] - origin_ns) * 1e-9
+                else:
+                    job[2] -= shift
+
+    def seconds(self, t_ns: int) -> float:
+        """An instant [ns] as the nodes' "now" [s]."""
+        return (t_ns - self.origin_ns) * 1e-9
 
     def hold(self, received_ns: int, sub, msg, info) -> None:
         self.held.append((received_ns, self.seq, sub, msg, info))
@@ -110,14 +135,14 @@ class SimClock:
                 self.now_ns = t_ns
             for listener in self.listeners:
                 listener(t_ns)
-            _hand_out(ready, self.now_ns * 1e-9)
+            _hand_out(ready, self.seconds(self.now_ns))
 
 
     def flush(self) -> None:
         """Hand out every held message now (a node that stops: nothing taken is lost)."""
         self.dispatch()
         held, self.held = sorted(self.held, key=lambda h: (h[0], h[1])), []
-        _hand_out(held, (self.now_ns or 0) * 1e-9)
+        _hand_out(held, self.seconds(self.now_ns or 0))
 
 
 def _hand_out(held: list, now: float) -> None:
@@ -129,14 +154,135 @@ def _hand_out(held: list, now: float) -> None:
             sub.callback(msg)
 
 
+class LockstepClock(SimClock):
+    """Simulated time of an agent process, from the sim's instants
+    (``/vtube/sim_instant``): each says how many messages the sim has published so far on
+    each counted topic (``/vtube/sim_topics``), so the k-th message of a topic belongs to
+    the first instant whose count reaches k. An instant is handed out once every message
+    it counts has arrived (a message the middleware delivers after a later instant waits
+    for it, the instant too); messages of other topics go out at the latest instant.
+
+    What was published before the process first heard the sim (its subscriptions were not
+    matched yet) never comes: the first instant's counts are the baseline, and a count that
+    is still short :data:`COUNT_SLACK` later is taken as lost (one warning line)."""
+
+    def __init__(self):
+        super().__init__()
+        self.instants: deque = deque()  # (t [ns], go [ns], counts), oldest first
+        self.slots: dict[str, int] | None = None  # counted topic -> index in counts
+        self.queues: dict = {}  # id(sub) -> (sub, deque of messages) of counted topics
+        self.loose: list = []  # (sub, msg) of the other topics
+        self.baseline: np.ndarray | None = None
+        self.given: dict = {}  # id(sub) -> messages handed out since the baseline
+        self.short_since: float | None = None  # [wall] since the first instant is short
+        self.go_ns = 0
+        self.lost = 0
+
+    def attach(self, node) -> None:
+        self.nodes.append(node)
+        if self.subscription is None:
+            self.subscription = node.create_subscription(
+                UInt64MultiArray, SIM_INSTANT_TOPIC, lambda _: None, qos.CLOCK_QOS, raw=True)
+            self.topics_subscription = node.create_subscription(
+                String, SIM_TOPICS_TOPIC, lambda _: None, qos.LATCHED_QOS, raw=True)
+            node._clock_subscription = self.subscription
+            node._topics_subscription = self.topics_subscription
+
+    def hold(self, received_ns: int, sub, msg, info) -> None:
+        entry = self.queues.get(id(sub))
+        if entry is None and (self.slots is None or sub.topic_name in self.slots):
+            entry = self.queues.setdefault(id(sub), (sub, deque()))
+        if entry is None:
+            self.loose.append((sub, msg))
+        else:
+            entry[1].append(msg)
+
+    def dispatch(self) -> None:
+        sub = self.subscription
+        if sub is None:
+            return
+        try:
+            with self.topics_subscription.handle:
+                while (taken := self.topics_subscription.handle.take_message(
+                        String, True)) is not None:
+                    names = decode_string(taken[0]).split(",")
+                    self.slots = {n: k for k, n in enumerate(names)}
+            with sub.handle:
+                while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    values = decode_uint64_array(taken[0])
+                    self.instants.append((int(values[0]), int(values[1]), values[2:]))
+        except InvalidHandle:
+            return
+        if self.slots is None:
+            return
+        for key, (s, queue) in list(self.queues.items()):  # known now: not counted
+            if s.topic_name not in self.slots:
+                self.loose.extend((s, m) for m in queue)
+                del self.queues[key]
+        while self.instants:
+            t_ns, go_ns, counts = self.instants[0]
+            if self.baseline is None:  # what came before was published before it
+                self.baseline = counts.copy()
+                for _, queue in self.queues.values():
+                    queue.clear()
+            due = {}
+            short = False
+            for key, (s, queue) in self.queues.items():
+                slot = self.slots[s.topic_name]
+                need = int(counts[slot] - self.baseline[slot]) - self.given.get(key, 0)
+                if len(queue) < need:
+                    short = True
+                    if self.short_since is not None and \
+                            time.monotonic() - self.short_since > COUNT_SLACK:
+                        self.baseline[slot] += need - len(queue)  # lost on the way
+                        self.lost += need - len(queue)
+                        need = len(queue)
+                due[key] = max(need, 0)
+            if short and any(len(self.queues[k][1]) < n for k, n in due.items()):
+                if self.short_since is None:
+                    self.short_since = time.monotonic()
+                break
+            self.short_since = None
+            self.instants.popleft()
+            if self.now_ns is None or t_ns > self.now_ns:
+                self.now_ns = t_ns
+            self.go_ns = go_ns
+            for listener in self.listeners:
+                listener(t_ns)
+            now = self.seconds(self.now_ns)
+            # Own poses before the swarm's frames, as the batch hands them out.
+            for key in sorted(due, key=lambda k: self.queues[k][0].topic_name == POSES_TOPIC):
+                s, queue = self.queues[key]
+                ready = [queue.popleft() for _ in range(due[key])]
+                self.given[key] = self.given.get(key, 0) + due[key]
+                _hand_out([(0, 0, s, m, None) for m in ready], now)
+            self._hand_out_loose()
+        if self.now_ns is not None:
+            self._hand_out_loose()
+
+    def _hand_out_loose(self) -> None:
+        loose, self.loose = self.loose, []
+        _hand_out([(0, 0, s, m, None) for s, m in loose], self.seconds(self.now_ns))
+
+    def flush(self) -> None:
+        self.dispatch()
+        for s, queue in self.queues.values():
+            _hand_out([(0, 0, s, m, None) for m in queue], self.seconds(self.now_ns or 0))
+            queue.clear()
+        self._hand_out_loose()
+
+
+#: An instant's messages that have not all come this long after it [s, wall] are lost.
+COUNT_SLACK = 0.5
+
 _SIM_CLOCK: SimClock | None = None
 
 
-def process_clock() -> SimClock:
-    """This process's :class:`SimClock`."""
+def process_clock(lockstep: bool = False) -> SimClock:
+    """This process's :class:`SimClock` (a :class:`LockstepClock` for agents)."""
     global _SIM_CLOCK
     if _SIM_CLOCK is None:
-        _SIM_CLOCK = SimClock()
+        _SIM_CLOCK = LockstepClock() if lockstep else SimClock()
     return _SIM_CLOCK
 
 
@@ -250,6 +396,9 @@ class TickingNode(Node):
     #: tube server, a view) takes what came this often [s, wall] instead of waking at each
     #: message: every instant of the sim wakes every process that waits for it.
     sim_turn_period = 0.0
+    #: On simulated time, a node in lockstep with the sim (an agent) takes its time from
+    #: the sim's counted instants (:class:`LockstepClock`), not from ``/clock``.
+    lockstep = False
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -258,7 +407,7 @@ class TickingNode(Node):
         #: On simulated time (``use_sim_time``): this process's clock; else None (wall).
         self.sim_clock: SimClock | None = None
         if self.get_parameter("use_sim_time").value:
-            self.sim_clock = process_clock()
+            self.sim_clock = process_clock(self.lockstep)
             self.sim_clock.attach(self)
 
     # ------------------------------------------------------------------ the clock seam
@@ -267,7 +416,7 @@ class TickingNode(Node):
         ``/clock``)."""
         if self.sim_clock is None:
             return time.monotonic()
-        return (self.sim_clock.now_ns or 0) * 1e-9
+        return self.sim_clock.seconds(self.sim_clock.now_ns or 0)
 
     def stamp_ns(self) -> int:
         """A header stamp for now [ns]: system time, or simulated time."""
@@ -290,22 +439,20 @@ class TickingNode(Node):
         """Run ``job(now)`` every ``period`` seconds [s] on the node's clock; with ``grid``
         exactly at its instants from now on (every one, none skipped). Returns the job's
         entry (for :meth:`regrid`)."""
-        if grid is not None:
-            t = self.sim_clock.now_ns if self.sim_clock and self.sim_clock.now_ns else 0
-            entry = [period, job, grid.first_from(t) * 1e-9, grid]
-        else:
-            entry = [period, job, self.now() + period, None]
+        entry = [period, job, self.now() + period, None, None]
         self._jobs.append(entry)
+        if grid is not None:
+            self.regrid(entry, grid)
         return entry
 
     def regrid(self, entry: list, grid: Grid) -> None:
-        """A grid job runs on ``grid`` from now on."""
-        entry[3] = grid
-        entry[2] = grid.first_from(self.sim_clock.now_ns or 0) * 1e-9
+        """A job runs at the instants of ``grid`` from now on (simulated time)."""
+        entry[3], entry[4] = grid, grid.first_from(self.sim_clock.now_ns or 0)
+        entry[2] = self.sim_clock.seconds(entry[4])
 
     def once(self, delay: float, job) -> None:
         """Run ``job(now)`` once, ``delay`` seconds from now [s]."""
-        entry = [None, None, self.now() + delay, None]
+        entry = [None, None, self.now() + delay, None, None]
 
         def run(now):
             self._jobs.remove(entry)
@@ -362,7 +509,8 @@ class TickingNode(Node):
             if now >= job[2]:
                 job[1](now)
                 if job[3] is not None:  # a grid: its next instant, none skipped
-                    job[2] = job[3].first_from(int(round(job[2] * 1e9)) + 1) * 1e-9
+                    job[4] = job[3].first_from(job[4] + 1)
+                    job[2] = self.sim_clock.seconds(job[4])
                 # Fell more than a period behind: skip ahead rather than burst.
                 elif now - job[2] < job[0]:
                     job[2] = job[2] + job[0]
@@ -373,8 +521,9 @@ class TickingNode(Node):
     def subscription_handles(self) -> list:
         """The handles of :meth:`subscribe`'s subscriptions (and of ``/clock``)."""
         subs = list(self._direct)
-        if getattr(self, "_clock_subscription", None) is not None:
-            subs.append(self._clock_subscription)
+        for extra in ("_clock_subscription", "_topics_subscription"):
+            if getattr(self, extra, None) is not None:
+                subs.append(getattr(self, extra))
         return subs
 
 
@@ -450,7 +599,7 @@ def _step_sim(executor, ticking, max_wait: float, executor_period: float) -> Non
     clock.dispatch()
     turn_executor(executor, executor_period)
     if clock.now_ns is not None:
-        now = clock.now_ns * 1e-9
+        now = clock.seconds(clock.now_ns)
         for n in ticking:
             n.run_due(now)
 

@@ -30,6 +30,15 @@ POSE_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
+#: Poses subscribed on simulated time: as :data:`POSE_QOS`, keeping the last 100. Every
+#: frame counts there (the batch simulator's agents get each one), and a process the sim
+#: does not wait for may be a few turns behind while it runs ahead.
+SIM_POSE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
 #: An agent's own pose, subscribed: as :data:`POSE_QOS`, keeping only the newest. The agent
 #: takes its messages once per control period (``TickingNode``); its own model needs one
 #: pose per period, and at 120 Hz mocap and 50 Hz control the 1.4 older ones cost a host of

@@ -14,6 +14,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+#: An instant that never comes [ns].
+NEVER = 2**62
+
+
+def ns(seconds: float) -> int:
+    """Seconds as an integer number of nanoseconds, the unit of every simulated instant
+    (a ROS time's): the batch and the sim clock name an instant alike."""
+    return int(round(seconds * 1e9))
+
 
 class Grid(NamedTuple):
     """Instants ``origin + phase + k period``, k = 0, 1, ... [ns]: the control instants of

@@ -37,6 +37,15 @@ DIAGNOSTICS_TOPIC = "/diagnostics"
 #: Simulated time, ``rosgraph_msgs/Clock``: the sim publishes it, nodes run with
 #: ``use_sim_time`` (the ROS convention).
 CLOCK_TOPIC = "/clock"
+#: The sim's instants for the agents, ``std_msgs/UInt64MultiArray``: ``[t, go, n_0, n_1,
+#: ...]``, after what each instant brought: its time [ns], when go takes effect [ns] (0:
+#: not yet), and how many messages the sim has published so far on each topic of
+#: :data:`SIM_TOPICS_TOPIC`, so that an agent hands out exactly what came before each
+#: instant, whatever order the middleware delivers different topics in.
+SIM_INSTANT_TOPIC = "/vtube/sim_instant"
+#: The topics counted on :data:`SIM_INSTANT_TOPIC`, ``std_msgs/String``, comma-separated,
+#: latched.
+SIM_TOPICS_TOPIC = "/vtube/sim_topics"
 #: When go takes effect on simulated time, ``rosgraph_msgs/Clock``, latched: the sim
 #: announces it before its clock gets there, so that every agent starts at that instant.
 GO_TIME_TOPIC = "/vtube/go_time"

@@ -13,7 +13,7 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   ``dropout``, ``response_time``, ``start_spread`` set): every agent is its own
   :class:`~vtube_agent.agent_core.AgentCore`, the same class as in the agent node, hosted
   as the agent nodes host them (``vtube_agent.hosting``: one tracker of the motion capture
-  model's frames when they arrive, the agents due stepped in one call), stepping at the
+  model's frames per process, its agents due stepped in one call), stepping at the
   control rate with a random phase per process (``agents_per_process`` agents share one),
   holding its command in between; vehicles follow their commands through the vehicle
   model, integrated exactly between events. Every step between two deliveries of the
@@ -24,9 +24,10 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   now and then (``link_burst_share``), and vehicles that stop on a stale command
   (``cmd_timeout``, their failsafe).
 
-Bags hold ``/vtube/tube`` and, at 100 Hz, every agent's true position (``/<name>/pose``)
-and command (``/<name>/cmd_vel``), stamped with the run's start (wall clock, whole
-seconds) plus simulated time.
+Bags hold ``/vtube/tube``, go at time 0 (``/vtube/go_time``) and, at 100 Hz, the ground
+truth (``/vtube/ground_truth`` with ``/vtube/agent_names``, as a live bag), every agent's
+true position (``/<name>/pose``) and command (``/<name>/cmd_vel``), stamped with the run's
+start (wall clock, whole seconds) plus simulated time.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from vtube_agent.agent_core import AgentCore
+from vtube_agent.agent_core import AgentCore, step_cores
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import available_laws, law_for
@@ -51,27 +52,44 @@ from vtube_analysis.bag import BagError, BagWriter, qos_metadata
 from vtube_analysis.metrics import FINISH_MARGIN, passed
 from vtube_analysis.report import summary_line, write_report
 from vtube_msgs_py import cdr
+from vtube_msgs_py.exit_area import as_received
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
-from vtube_msgs_py.schedule import draw_schedule
+from vtube_msgs_py.schedule import NEVER, Grid, draw_schedule, ns
 from vtube_msgs_py.settings import LoopSettings
-from vtube_msgs_py.topics import EXIT_SLOTS_TOPIC, EXIT_TOPIC, TUBE_TOPIC, cmd_topic, pose_topic
+from vtube_msgs_py.topics import (
+    AGENT_NAMES_TOPIC,
+    EXIT_SLOTS_TOPIC,
+    EXIT_TOPIC,
+    GO_TIME_TOPIC,
+    GROUND_TRUTH_TOPIC,
+    TUBE_TOPIC,
+    cmd_topic,
+    pose_topic,
+)
 from vtube_msgs_py.tube import TubeError
-from vtube_sim.mocap import make_mocap
+from vtube_sim.lockstep import RECORD_RATE
+from vtube_sim.mocap import arrival_ns, deliver_ns, make_mocap
 from vtube_sim.vehicle import VehicleState, make_vehicle
 
-#: Rate at which poses and commands are recorded [Hz].
-RECORD_RATE = 100.0
 #: Events closer than this are simultaneous [s].
 EPSILON = 1e-9
 
 
 class Recording:
-    """The bag of a batch run: the tube, and at 100 Hz true poses and commands."""
+    """The bag of a batch run: the tube, go (at time 0, ``/vtube/go_time``), and at 100 Hz
+    the ground truth (``/vtube/ground_truth`` in the order of ``/vtube/agent_names``, as a
+    live bag has it), each agent's true pose and its command."""
 
     def __init__(self, bag: BagWriter, scenario: Scenario, epoch_ns: int):
         self.bag, self.scenario, self.epoch_ns = bag, scenario, epoch_ns
         tube = scenario.tube
         bag.add_topic(TUBE_TOPIC, "geometry_msgs/msg/PolygonStamped", qos_metadata(latched=True))
+        bag.add_topic(AGENT_NAMES_TOPIC, "std_msgs/msg/String", qos_metadata(latched=True))
+        bag.add_topic(GO_TIME_TOPIC, "rosgraph_msgs/msg/Clock", qos_metadata(latched=True))
+        bag.add_topic(GROUND_TRUTH_TOPIC, "geometry_msgs/msg/PoseArray",
+                      qos_metadata(latched=False, reliable=False, depth=5))
+        bag.write_raw(AGENT_NAMES_TOPIC, epoch_ns, cdr.encode_string(",".join(scenario.names)))
+        bag.write_raw(GO_TIME_TOPIC, epoch_ns, cdr.encode_clock(epoch_ns))
         for name in scenario.names:
             bag.add_topic(pose_topic(name), "geometry_msgs/msg/PoseStamped",
                           qos_metadata(latched=False, reliable=False, depth=5))
@@ -93,6 +111,8 @@ class Recording:
         stamp_ns = self.epoch_ns + int(round(t * 1e9))
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         frame = self.scenario.tube.frame_id
+        self.bag.write_raw(GROUND_TRUTH_TOPIC, stamp_ns,
+                           cdr.encode_pose_array(sec, nanosec, frame, positions))
         for a, name in enumerate(self.scenario.names):
             self.bag.write_raw(pose_topic(name), stamp_ns, cdr.encode_pose_stamped(
                 sec, nanosec, frame, positions[a, 0], positions[a, 1]))
@@ -188,17 +208,18 @@ class _Deferred:
     of the agents stepped in between are known.
 
     An agent steps on what has been delivered to it, so all the steps between two
-    deliveries can be computed in one call (``AgentGroup.step``, each agent at its own
-    instant) when the next delivery is due. Until then the world's events (the vehicles'
-    moves, captures, the commands as each step sets them, records) are queued in order,
+    deliveries can be computed in one call (``step_cores``, each agent at its own instant,
+    the law and guard once per process) when the next delivery is due. Until then the
+    world's events (the vehicles' moves, captures, the commands as each step sets them,
+    records) are queued in order,
     then played back: the run is the one of stepping each agent as it comes, to the bit
     (``test/test_batch.py``)."""
 
     MOVE, CAPTURE, APPLY, RECORD, EXPIRE = range(5)
 
-    def __init__(self, group: AgentGroup, vehicle, mocap, state: VehicleState,
+    def __init__(self, cores: list[AgentCore], vehicle, mocap, state: VehicleState,
                  commands: np.ndarray, rec: Recording, run: _Run, batched: bool = True):
-        self.group, self.vehicle, self.mocap = group, vehicle, mocap
+        self.cores, self.vehicle, self.mocap = cores, vehicle, mocap
         self.state, self.commands, self.rec, self.run = state, commands, rec, run
         self.batched = batched
         self.events: list[tuple] = []
@@ -246,7 +267,9 @@ class _Deferred:
         which = np.concatenate([step.due for step in self.waiting])
         times = np.concatenate([np.full(len(step.due), step.t) for step in self.waiting])
         begin = time.perf_counter()
-        results = self.group.step(times, which)
+        # One call: the law and the guard run once per host (step_cores batches by
+        # tracker, and each host has its own), as the agent processes run them.
+        results = step_cores([self.cores[k] for k in which], times)
         spent = (time.perf_counter() - begin) / len(which)
         k = 0
         for step in self.waiting:
@@ -282,7 +305,7 @@ class _Deferred:
 
 class _Stalls:
     """When each process stalls: stalls of ``length`` [s] start as a Poisson process with a
-    mean gap of ``every`` [s], one at a time."""
+    mean gap of ``every`` [s], one at a time; kept in integer nanoseconds."""
 
     def __init__(self, every: float, length: float, processes: int, duration: float, rng):
         self.starts, self.ends = [], []
@@ -291,16 +314,16 @@ class _Stalls:
             while (t := t + rng.exponential(every)) < duration:
                 starts.append(t)
                 t += length
-            self.starts.append(np.array(starts))
-            self.ends.append(np.array(starts) + length)
+            self.starts.append(np.array([ns(x) for x in starts], dtype=np.int64))
+            self.ends.append(np.array([ns(x + length) for x in starts], dtype=np.int64))
 
-    def end(self, hosts: np.ndarray, t: float) -> np.ndarray:
-        """When the stall of each process in ``hosts`` that holds at ``t`` [s] ends, or -inf
-        for a process not stalled then."""
-        out = np.full(len(hosts), -math.inf)
+    def end(self, hosts: np.ndarray, t_ns: int) -> np.ndarray:
+        """When the stall of each process in ``hosts`` that holds at ``t_ns`` ends [ns], or
+        -1 for a process not stalled then."""
+        out = np.full(len(hosts), -1, dtype=np.int64)
         for k, h in enumerate(hosts):
-            i = int(np.searchsorted(self.starts[h], t + EPSILON, side="right")) - 1
-            if i >= 0 and t < self.ends[h][i] - EPSILON:
+            i = int(np.searchsorted(self.starts[h], t_ns, side="right")) - 1
+            if i >= 0 and t_ns < self.ends[h][i]:
                 out[k] = self.ends[h][i]
         return out
 
@@ -309,92 +332,105 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
           batched: bool = True) -> int:
     """Every agent its own AgentCore, fed by the motion capture model, at its own rate;
     vehicles integrated exactly between events; the steps between two deliveries computed
-    in one call (``batched``; else each as it comes, the same run). Returns the number of
-    agent steps."""
+    in one call (``batched``; else each as it comes, the same run). Every instant is an
+    integer number of nanoseconds, as on the sim clock (``vtube_sim.lockstep``, which flies
+    this loop live). Returns the number of agent steps."""
     m = scenario.n_agents
     # One control phase per process: agents a // agents_per_process share one.
     drawn = draw_schedule(loop, m)
-    start, host, phase = drawn.start, drawn.host, drawn.phase
-    period = 1.0 / loop.control_rate if loop.control_rate else loop.dt
+    host = drawn.host
+    rate = loop.control_rate or 1.0 / loop.dt
     frame_period = 1.0 / loop.mocap_rate if loop.mocap_rate else loop.dt
     mocap = make_mocap(loop, drawn.mocap)
+    period = 1.0 / rate
     cores = [AgentCore(name, float(vm), scenario.safety_radius, scenario.avoidance_radius,
                        scenario.agent, scenario.law, scenario.controller, period)
              for name, vm in zip(scenario.names, scenario.max_speeds, strict=True)]
+    # The tube as the agents receive it over ROS (single-precision vertices).
+    tube, exit_area = as_received(scenario.tube, scenario.exit_area, scenario.safety_radius,
+                                  scenario.avoidance_radius)
     for core in cores:
-        core.set_tube(scenario.tube, scenario.exit_area)
-    group = AgentGroup(cores)  # one tracker of every pose, steps in one call
+        core.set_tube(tube, exit_area)
+    # Hosted as the agent processes host them: a tracker of every pose per process.
+    hosts = [AgentGroup([cores[i] for i in np.flatnonzero(host == h)])
+             for h in range(host[-1] + 1)]
     frame_id = scenario.tube.frame_id
-    world = _Deferred(group, make_vehicle(loop), mocap,
+    world = _Deferred(cores, make_vehicle(loop), mocap,
                       VehicleState.at_rest(scenario.positions), np.zeros((m, 2)), rec, run,
                       batched)
-    # A process ticks at phase + k period; each agent from its first tick after its start.
-    ticks = np.maximum(np.ceil((start - phase) / period - EPSILON), 0).astype(np.int64)
+    # A process ticks at its grid's instants; each agent from its first after its start.
+    grids = [Grid.of(rate, p) for p in drawn.phase]
+    start = np.array([ns(x) for x in drawn.start], dtype=np.int64)
+    next_tick = np.array([g.first_from(t) for g, t in zip(grids, start, strict=True)],
+                         dtype=np.int64)
     stalls = _Stalls(loop.stall_every, loop.stall_length, host[-1] + 1, run.duration,
                      drawn.stalls) if loop.stall_every else None
-    # The vehicles' failsafe (if any): when each one's command stops acting (inf: never).
+    # The vehicles' failsafe (if any): when each one's command stops acting (NEVER: never).
     failsafe = loop.cmd_timeout is not None
-    timeout = loop.cmd_timeout if failsafe else math.inf
-    expires = np.full(m, math.inf)
+    timeout = ns(loop.cmd_timeout) if failsafe else NEVER
+    expires = np.full(m, NEVER, dtype=np.int64)
+    duration = ns(run.duration)
+    latency = ns(loop.command_latency)
     frames = records = 0
     # Steps whose commands the vehicles act on only command_latency later: (when, step).
     # (a burst on the link: later, and every command after it too, so always in order).
-    acting: deque[tuple[float, _Pending]] = deque()
-    link_free = 0.0
+    acting: deque[tuple[int, _Pending]] = deque()
+    link_free = 0
     delayed = bool(loop.command_latency or loop.link_burst_share)
-    t = 0.0
+    t = 0
     while True:
-        next_tick = phase + ticks * period
-        t_next = min(frames * frame_period, records / RECORD_RATE, float(next_tick.min()),
-                     mocap.pending[0].arrival if mocap.pending else math.inf, run.duration,
-                     acting[0][0] if acting else math.inf,
-                     float(expires.min()) if failsafe else math.inf)
+        t_next = min(ns(frames * frame_period), ns(records / RECORD_RATE),
+                     int(next_tick.min()), arrival_ns(mocap), duration,
+                     acting[0][0] if acting else NEVER, int(expires.min()))
         if t_next > t:
-            world.move(t_next - t)
+            world.move((t_next - t) * 1e-9)
             t = t_next
-        if frames * frame_period <= t + EPSILON:
-            world.capture(mocap.schedule(t, m))
+        now = t * 1e-9
+        if ns(frames * frame_period) <= t:
+            world.capture(mocap.schedule(now, m))
             frames += 1
-        delivered = mocap.deliver(t)
+        delivered = deliver_ns(mocap, t)
         if delivered and world.play():
             break
         for frame in delivered:
-            age = t - frame.stamp
+            age = (t - ns(frame.stamp)) * 1e-9
             seen = frame.positions[frame.visible]
-            for i in np.flatnonzero(frame.visible & (start <= t + EPSILON)):
-                cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, t)
-            group.on_pose_frame(seen, frame_id, age, t)
-        if failsafe and (gone := expires <= t + EPSILON).any():
+            for i in np.flatnonzero(frame.visible & (start <= t)):
+                cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, now)
+            for group in hosts:
+                group.on_pose_frame(seen, frame_id, age, now)
+        if failsafe and (gone := expires <= t).any():
             world.expire(np.flatnonzero(gone))
-            expires[gone] = math.inf
-        while acting and acting[0][0] <= t + EPSILON:
+            expires[gone] = NEVER
+        while acting and acting[0][0] <= t:
             step = acting.popleft()[1]
             world.apply(step)
             expires[step.due] = t + timeout
-        due = np.flatnonzero(next_tick <= t + EPSILON)
+        due = np.flatnonzero(next_tick <= t)
         if stalls is not None and len(due):
             # A stalled process steps none of its agents until the stall is over.
             ends = stalls.end(host[due], t)
             stalled = ends > t
-            held = due[stalled]
-            ticks[held] = np.ceil((ends[stalled] - phase[held]) / period - EPSILON)
+            for i, end in zip(due[stalled], ends[stalled], strict=True):
+                next_tick[i] = grids[i].first_from(int(end))
             due = due[~stalled]
         if len(due):
-            step = world.step(t, due, apply=not delayed)
+            step = world.step(now, due, apply=not delayed)
             if delayed:
-                at = t + loop.command_latency
+                at = t + latency
                 if loop.link_burst_share and drawn.bursts.random() < loop.link_burst_share:
-                    at += drawn.bursts.uniform(0.0, loop.link_burst)
+                    at += ns(drawn.bursts.uniform(0.0, loop.link_burst))
                 # One link, in order: what follows a late command arrives after it.
                 link_free = max(at, link_free)
                 acting.append((link_free, step))
             else:
                 expires[due] = t + timeout
-            ticks[due] += 1
-        if records / RECORD_RATE <= t + EPSILON:
-            world.record(t)
+            for i in due:
+                next_tick[i] = grids[i].first_from(t + 1)
+        if ns(records / RECORD_RATE) <= t:
+            world.record(now)
             records += 1
-            if t >= run.duration - EPSILON:
+            if t >= duration:
                 world.play()
                 break
     return len(run.step_times)

@@ -19,24 +19,19 @@ at rest and its frames have draws of their own.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
 import numpy as np
 
-from vtube_msgs_py.schedule import Grid, draw_schedule
-from vtube_sim.mocap import Frame, MocapModel, make_mocap
+from vtube_msgs_py.schedule import NEVER, Grid, draw_schedule, ns
+from vtube_sim.mocap import Frame, MocapModel, arrival_ns, deliver_ns, make_mocap
 from vtube_sim.vehicle import VehicleState
 
-#: Go takes effect at the first multiple of this at or after it is seen [ns].
+#: Go takes effect at the first multiple of this after it is seen [ns].
 GO_SYNC = 1_000_000_000
-#: Instants closer than this are one (the batch's ``EPSILON``) [s].
-EPSILON = 1e-9
-NEVER = math.inf
-
-
-def _ns(seconds: float) -> int:
-    return int(round(seconds * 1e9))
+#: The batch simulator records its flight at this rate [Hz]; its records are instants of
+#: its world (they end a vehicle's move), so they are this world's too after go.
+RECORD_RATE = 100.0
 
 
 class LockstepWorld:
@@ -49,20 +44,22 @@ class LockstepWorld:
         positions: ``(M, 2)`` initial positions [m].
         control_rate: The agents' control rate [Hz].
         phases: ``(M,)`` each agent's control phase [s] (``draw_schedule``).
+        starts: ``(M,)`` when each agent starts after go [s] (``draw_schedule``).
         cmd_timeout: A vehicle whose command is older than this stops [s] (its failsafe).
         mocap_rate: Frames per second [Hz].
     """
 
-    def __init__(self, loop, vehicle, positions, control_rate: float, phases,
+    def __init__(self, loop, vehicle, positions, control_rate: float, phases, starts,
                  cmd_timeout: float, mocap_rate: float):
         self.loop, self.vehicle = loop, vehicle
         self.state = VehicleState.at_rest(positions)
         m = len(self.state.position)
         self.commands = np.zeros((m, 2))
         self.rate, self.phases = control_rate, np.asarray(phases, float)
+        self.starts = np.array([ns(x) for x in starts], dtype=np.int64)
         self.frame_period = 1.0 / mocap_rate
-        self.timeout_ns = _ns(cmd_timeout)
-        self.latency_ns = _ns(loop.command_latency)
+        self.timeout_ns = ns(cmd_timeout)
+        self.latency_ns = ns(loop.command_latency)
         self.t_ns = 0
         self.origin_ns = 0  # go, once it took effect (0 before)
         self.go_ns: int | None = None  # when go takes effect, once seen
@@ -70,12 +67,13 @@ class LockstepWorld:
         # Before go: draws of their own (the batch's start at go).
         self.mocap: MocapModel = make_mocap(loop, np.random.default_rng([loop.seed, 1]))
         self.frames = 0  # frames captured since the origin
+        self.records = 0  # record instants since go
         self.grids = [Grid.of(control_rate, p) for p in self.phases]
         self.next_tick = np.array([g.first_from(0) for g in self.grids], dtype=np.int64)
         self.answered = np.zeros(m, bool)  # for the instant next_tick
         self.answers: list = [None] * m
         self.dead = np.zeros(m, bool)
-        self.expires = np.full(m, NEVER)  # [ns] when each command stops acting
+        self.expires = np.full(m, NEVER, dtype=np.int64)  # [ns] each command's end
         self.acting: deque[tuple[int, int, np.ndarray]] = deque()  # (from [ns], agent, v)
         self.captured: np.ndarray | None = None  # true positions of this instant's capture
 
@@ -85,23 +83,21 @@ class LockstepWorld:
         return (t_ns - self.origin_ns) * 1e-9
 
     def _frame_ns(self) -> int:
-        return self.origin_ns + _ns(self.frames * self.frame_period)
+        return self.origin_ns + ns(self.frames * self.frame_period)
+
+    def _record_ns(self) -> int:
+        return self.origin_ns + ns(self.records / RECORD_RATE) if self.started else NEVER
 
     def next_instant(self) -> int:
         """The next instant of the world [ns]."""
         live = ~self.dead
-        candidates = [self._frame_ns(),
-                      int(self.next_tick[live].min()) if live.any() else self._frame_ns()]
-        if self.mocap.pending:
-            candidates.append(self.origin_ns + _ns(self.mocap.pending[0].arrival))
-        if self.acting:
-            candidates.append(self.acting[0][0])
-        if self.go_ns is not None and not self.started:
-            candidates.append(self.go_ns)
-        expiry = self.expires.min()
-        if expiry < NEVER:
-            candidates.append(int(expiry))
-        return max(min(candidates), self.t_ns)
+        return max(self.t_ns, min(
+            self._frame_ns(), self._record_ns(),
+            int(self.next_tick[live].min()) if live.any() else NEVER,
+            arrival_ns(self.mocap, self.origin_ns),
+            self.acting[0][0] if self.acting else NEVER,
+            self.go_ns if self.go_ns is not None and not self.started else NEVER,
+            int(self.expires.min())))
 
     def see_go(self) -> int:
         """Go was seen now: it takes effect at the first multiple of :data:`GO_SYNC` after
@@ -130,7 +126,9 @@ class LockstepWorld:
             self.mocap.capture(self.tau(t_ns), self.state.position)
             self.captured = self.state.position.copy()
             self.frames += 1
-        delivered = self.mocap.deliver(self.tau(t_ns))
+        if self._record_ns() <= t_ns:
+            self.records += 1
+        delivered = deliver_ns(self.mocap, t_ns, self.origin_ns)
         gone = self.expires <= t_ns
         if gone.any():
             self.commands[gone] = 0.0
@@ -148,9 +146,8 @@ class LockstepWorld:
         self.mocap = make_mocap(self.loop, draw_schedule(self.loop, len(self.phases),
                                                          self.rate).mocap)
         self.grids = [Grid.of(self.rate, p, self.origin_ns) for p in self.phases]
-        for i, g in enumerate(self.grids):
-            if not self.dead[i] and self.next_tick[i] >= self.t_ns:
-                self.next_tick[i] = g.first_from(self.t_ns)
+        for i, g in enumerate(self.grids):  # each from its start on, as in the batch
+            self.next_tick[i] = g.first_from(self.origin_ns + self.starts[i])
 
     def answer(self, i: int, stamp_ns: int, velocity) -> bool:
         """Agent i's command stamped ``stamp_ns``; whether it is the one awaited (a

@@ -100,3 +100,21 @@ def make_mocap(loop, seed=None) -> MocapModel:
     loop's, e.g. with a spawned generator)."""
     return MocapModel(loop.noise_std, loop.latency, loop.dropout,
                       loop.seed if seed is None else seed, loop.stamp_delay)
+
+
+def arrival_ns(mocap: MocapModel, origin_ns: int = 0) -> int:
+    """When the oldest queued frame arrives [ns] (``origin_ns`` plus its arrival), or a
+    time that never comes."""
+    if not mocap.pending:
+        return 2**62
+    return origin_ns + int(round(mocap.pending[0].arrival * 1e9))
+
+
+def deliver_ns(mocap: MocapModel, t_ns: int, origin_ns: int = 0) -> list[Frame]:
+    """Every queued frame that has arrived by ``t_ns`` [ns], counting its arrival in
+    nanoseconds from ``origin_ns``, oldest first (the simulators' instants are integer
+    nanoseconds)."""
+    out = []
+    while mocap.pending and origin_ns + int(round(mocap.pending[0].arrival * 1e9)) <= t_ns:
+        out.append(mocap.pending.popleft())
+    return out

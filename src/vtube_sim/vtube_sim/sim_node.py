@@ -43,7 +43,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist, TwistStamped
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import String
+from std_msgs.msg import String, UInt64MultiArray
 
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import (
@@ -54,6 +54,7 @@ from vtube_msgs_py.cdr import (
     encode_pose_array,
     encode_pose_stamped,
     encode_string,
+    encode_uint64_array,
 )
 from vtube_msgs_py.conversions import diagnostics
 from vtube_msgs_py.node_support import (
@@ -75,6 +76,8 @@ from vtube_msgs_py.topics import (
     GO_TIME_TOPIC,
     GROUND_TRUTH_TOPIC,
     POSES_TOPIC,
+    SIM_INSTANT_TOPIC,
+    SIM_TOPICS_TOPIC,
     cmd_topic,
     pose_topic,
 )
@@ -127,6 +130,8 @@ class SimParams(Settings):
                                   1000.0)
     control_phases: tuple = setting((0.0,), "clock sim: each agent's control phase, in the "
                                     "scenario's order, or one for all", "s")
+    start_delays: tuple = setting((0.0,), "clock sim: when each agent starts after go, in "
+                                  "the scenario's order, or one for all", "s")
     cmd_stamped: bool = setting(False, "commands are geometry_msgs/TwistStamped (always on "
                                 "the sim clock, where the stamp names the control instant)")
 
@@ -194,11 +199,23 @@ class SimNode(TickingNode):
             if not 0.0 <= value < period:
                 raise ValueError(f"parameter control_phases: each in [0, 1 / control_rate = "
                                  f"{period:g} s), got {value!r}")
+        starts = p.start_delays
+        if len(starts) not in (1, m) or min(starts) < 0:
+            raise ValueError(f"parameter start_delays: one per agent ({m}) or one for all, "
+                             f"each >= 0, got {list(starts)}")
         self.world = LockstepWorld(loop, self.vehicle, scenario.positions, p.control_rate,
-                                   np.resize(np.array(phases, float), m), p.cmd_timeout,
+                                   np.resize(np.array(phases, float), m),
+                                   np.resize(np.array(starts, float), m), p.cmd_timeout,
                                    mocap_rate)
         self.params = p
         self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, qos.CLOCK_QOS)
+        # The agents' instants, with how many messages each counted topic has had.
+        self.instant_pub = self.create_publisher(UInt64MultiArray, SIM_INSTANT_TOPIC,
+                                                 qos.CLOCK_QOS)
+        counted = [POSES_TOPIC, *(pose_topic(n) for n in self.names)]
+        self.topics_pub = self.create_publisher(String, SIM_TOPICS_TOPIC, qos.LATCHED_QOS)
+        self.topics_pub.publish(encode_string(",".join(counted)))
+        self.counts = np.zeros(len(counted), dtype=np.int64)
         self.go_pub = self.create_publisher(Clock, GO_TIME_TOPIC, qos.LATCHED_QOS)
         self.subscribe(String, COMMAND_TOPIC, self._on_swarm_command, qos.LATCHED_QOS,
                        raw=True)
@@ -221,7 +238,11 @@ class SimNode(TickingNode):
             self.get_logger().info(f"go takes effect at t = {go_ns * 1e-9:.3f} s")
 
     def _publish_clock(self) -> None:
-        self.clock_pub.publish(encode_clock(self.world.t_ns))
+        """The instant: the agents' (counted), then ``/clock``."""
+        world = self.world
+        self.instant_pub.publish(encode_uint64_array(
+            [world.t_ns, world.go_ns or 0, *self.counts]))
+        self.clock_pub.publish(encode_clock(world.t_ns))
         self.clock_sent = time.monotonic()
 
     def _turn_lockstep(self, executor) -> None:
@@ -367,11 +388,15 @@ class SimNode(TickingNode):
         (vtube_msgs_py.cdr): far cheaper than building and serialising 21 message objects
         120 times a second."""
         sec, nanosec = stamp(frame.stamp)
-        for i in np.flatnonzero(frame.visible):
+        visible = np.flatnonzero(frame.visible)
+        for i in visible:
             self.pose_pubs[i].publish(encode_pose_stamped(
                 sec, nanosec, self.frame_id, frame.positions[i, 0], frame.positions[i, 1]))
         self.array_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
                                                  frame.positions[frame.visible]))
+        if self.lockstep:
+            self.counts[0] += 1
+            self.counts[1 + visible] += 1
 
     def _publish_diagnostics(self, now: float) -> None:
         if self.lockstep:

@@ -33,7 +33,8 @@ class PoseArraySource(NeighbourSource):
 
     def __init__(self, node, core, settings, own_topic):
         super().__init__(node, core, settings, own_topic)
-        node.subscribe(PoseArray, settings.poses_topic, self._on_array, qos.POSE_QOS, raw=True)
+        profile = qos.SIM_POSE_QOS if node.sim_clock is not None else qos.POSE_QOS
+        node.subscribe(PoseArray, settings.poses_topic, self._on_array, profile, raw=True)
 
     def _on_array(self, data: bytes) -> None:
         received = self.node.now()

@@ -47,7 +47,8 @@ class PoseTopicsSource(NeighbourSource):
                 continue
             self.subscriptions[topic] = self.node.subscribe(
                 PoseStamped, topic, lambda data, key=topic: self._on_pose(key, data),
-                qos.POSE_QOS, raw=True)
+                qos.SIM_POSE_QOS if self.node.sim_clock is not None else qos.POSE_QOS,
+                raw=True)
 
     def _on_pose(self, key: str, data: bytes) -> None:
         received = self.node.now()
