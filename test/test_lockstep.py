@@ -106,7 +106,7 @@ TOLD = {"latency_bound": 0.03, "response_time": 0.25}
 def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
     """The lab's four agents in the harshest loop, live through DDS as fast as lockstep
     allows: at every instant after go that both record, every true position is the
-    batch's, to the nanometre (the same instants, draws, inputs and arithmetic)."""
+    batch.s, to the bit (the same instants, draws, inputs and arithmetic)."""
     from bench.bench_lockstep import largest_difference
 
     from vtube_msgs_py.scenario import load_scenario
@@ -124,7 +124,7 @@ def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
     assert res.returncode == 0, res.stderr
     worst, count = largest_difference(tmp_path / "batch" / "bag", tmp_path / "live" / "bag")
     assert count > 4 * 150
-    assert worst <= 1e-9, f"live - batch: {worst * 1e3:.6f} mm"
+    assert worst == 0.0, f"live - batch: {worst * 1e3:.6f} mm"
     live = json.loads((tmp_path / "live" / "summary.json").read_text())
     assert live["clock"] == "sim" and live["real_time_factor"] > 0
     assert batch["go_time"] == 0.0 and live["go_time"] > 0  # after the first pose

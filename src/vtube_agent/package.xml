@@ -8,7 +8,6 @@
   <license>Apache-2.0</license>
 
   <exec_depend>vtube_msgs_py</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -10,6 +10,8 @@ run's safety judged on its ground truth.
         --loop "50 Hz + 30 ms + 0.25 s + 5 mm + 10 % + 1 s" --busy 2 --rate 0
     .venv/bin/python test/bench/bench_lockstep.py config/paper_sim_park.yaml \\
         --agents-per-process 5 --rate 0 1
+    .venv/bin/python test/bench/bench_lockstep.py --wide 100 --agents-per-process 25 \\
+        --rate 0 1
 """
 
 from __future__ import annotations
@@ -66,7 +68,9 @@ def busy() -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("scenario", type=Path)
+    parser.add_argument("scenario", type=Path, nargs="?")
+    parser.add_argument("--wide", type=int, metavar="N",
+                        help="instead of a scenario: N agents in bench_hosting's wide tube")
     parser.add_argument("--loop", choices=list(LOOPS), default="50 Hz",
                         help="a campaign loop (its keys over the scenario's sim section)")
     parser.add_argument("--agents-per-process", type=int, default=1)
@@ -75,6 +79,13 @@ def main() -> int:
     parser.add_argument("--busy", type=int, default=0, help="busy processes beside the run")
     parser.add_argument("--duration", type=float)
     args = parser.parse_args()
+    scratch = tempfile.TemporaryDirectory()
+    if args.wide:
+        from bench_hosting import wide
+
+        args.scenario = wide(args.wide, Path(scratch.name) / f"wide{args.wide}.yaml")
+    elif args.scenario is None:
+        parser.error("give a scenario or --wide N")
     loop = {**LOOPS[args.loop], "agents_per_process": args.agents_per_process}
     told = _told(LOOPS[args.loop])
     overrides = tuple([f"sim.{k}={v}" for k, v in loop.items()]

@@ -164,7 +164,7 @@ class LockstepClock(SimClock):
 
     What was published before the process first heard the sim (its subscriptions were not
     matched yet) never comes: the first instant's counts are the baseline, and a count that
-    is still short :data:`COUNT_SLACK` later is taken as lost (one warning line)."""
+    is still short :data:`COUNT_SLACK` later is taken as lost (a warning line)."""
 
     def __init__(self):
         super().__init__()
@@ -236,6 +236,10 @@ class LockstepClock(SimClock):
                             time.monotonic() - self.short_since > COUNT_SLACK:
                         self.baseline[slot] += need - len(queue)  # lost on the way
                         self.lost += need - len(queue)
+                        self.nodes[0].get_logger().warning(
+                            f"{need - len(queue)} message(s) of {s.topic_name} counted at "
+                            f"t = {t_ns * 1e-9:.3f} s never came (lost, or published "
+                            f"before this process heard the sim): going on without them")
                         need = len(queue)
                 due[key] = max(need, 0)
             if short and any(len(self.queues[k][1]) < n for k, n in due.items()):
@@ -273,7 +277,7 @@ class LockstepClock(SimClock):
 
 
 #: An instant's messages that have not all come this long after it [s, wall] are lost.
-COUNT_SLACK = 0.5
+COUNT_SLACK = 2.0
 
 _SIM_CLOCK: SimClock | None = None
 
@@ -506,16 +510,27 @@ class TickingNode(Node):
 
     def run_due(self, now: float) -> None:
         for job in list(self._jobs):
-            if now >= job[2]:
+            if job[3] is not None:
+                self._run_on_grid(job, now)
+            elif now >= job[2]:
                 job[1](now)
-                if job[3] is not None:  # a grid: its next instant, none skipped
-                    job[4] = job[3].first_from(job[4] + 1)
-                    job[2] = self.sim_clock.seconds(job[4])
                 # Fell more than a period behind: skip ahead rather than burst.
-                elif now - job[2] < job[0]:
+                if now - job[2] < job[0]:
                     job[2] = job[2] + job[0]
                 else:
                     job[2] = now + job[0]
+
+    def _run_on_grid(self, job: list, now: float) -> None:
+        """A grid job runs exactly at its instants: the sim waits at each instant of an
+        agent that flies. Instants it did not wait for (none of the job's agents had
+        started) are passed over, never run late."""
+        grid, now_ns = job[3], self.sim_clock.now_ns
+        if now_ns > job[4]:
+            job[4] = grid.first_from(now_ns)
+        if now_ns == job[4]:
+            job[1](now)
+            job[4] = grid.first_from(now_ns + 1)
+        job[2] = self.sim_clock.seconds(job[4])
 
     @property
     def subscription_handles(self) -> list:

@@ -30,12 +30,14 @@ POSE_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-#: Poses subscribed on simulated time: as :data:`POSE_QOS`, keeping the last 100. Every
-#: frame counts there (the batch simulator's agents get each one), and a process the sim
-#: does not wait for may be a few turns behind while it runs ahead.
+#: Poses on simulated time, published by the sim and taken by the agents: reliable, keeping
+#: the last 100. Every frame counts there (the batch simulator's agents get each one, and
+#: an agent waits for every frame an instant counts): a sample dropped on the way (a full
+#: shared-memory port of a starved process) is sent again. A process the sim does not wait
+#: for may be a few turns behind while it runs ahead.
 SIM_POSE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
+    reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
 

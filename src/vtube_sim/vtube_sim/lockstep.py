@@ -145,6 +145,10 @@ class LockstepWorld:
         self.frames = 0
         self.mocap = make_mocap(self.loop, draw_schedule(self.loop, len(self.phases),
                                                          self.rate).mocap)
+        # The batch's world at its time 0: every command zero, none to expire or to come.
+        self.commands[:] = 0.0
+        self.expires[:] = NEVER
+        self.acting.clear()
         self.grids = [Grid.of(self.rate, p, self.origin_ns) for p in self.phases]
         for i, g in enumerate(self.grids):  # each from its start on, as in the batch
             self.next_tick[i] = g.first_from(self.origin_ns + self.starts[i])

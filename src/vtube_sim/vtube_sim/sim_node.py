@@ -165,9 +165,11 @@ class SimNode(TickingNode):
         self.physics_step = 1.0 / p.physics_rate
         self.mocap = make_mocap(loop)
         self.clock_offset = time.time() - time.monotonic()
-        self.pose_pubs = [self.create_publisher(PoseStamped, pose_topic(n), qos.POSE_QOS)
+        # On the sim clock every frame must reach the agents (they count them): reliable.
+        pose_qos = qos.SIM_POSE_QOS if p.clock == "sim" else qos.POSE_QOS
+        self.pose_pubs = [self.create_publisher(PoseStamped, pose_topic(n), pose_qos)
                           for n in self.names]
-        self.array_pub = self.create_publisher(PoseArray, POSES_TOPIC, qos.POSE_QOS)
+        self.array_pub = self.create_publisher(PoseArray, POSES_TOPIC, pose_qos)
         self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, qos.POSE_QOS)
         self.names_pub = self.create_publisher(String, AGENT_NAMES_TOPIC, qos.LATCHED_QOS)
         self.names_pub.publish(encode_string(",".join(self.names)))
