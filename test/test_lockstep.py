@@ -106,7 +106,7 @@ TOLD = {"latency_bound": 0.03, "response_time": 0.25}
 def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
     """The lab's four agents in the harshest loop, live through DDS as fast as lockstep
     allows: at every instant after go that both record, every true position is the
-    batch.s, to the bit (the same instants, draws, inputs and arithmetic)."""
+    batch's, to the bit (the same instants, draws, inputs and arithmetic)."""
     from bench.bench_lockstep import largest_difference
 
     from vtube_msgs_py.scenario import load_scenario
