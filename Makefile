@@ -28,8 +28,10 @@ demo: setup
 	$(VENV)/bin/vtube-launch config/paper_sim_park.yaml --out $(DEMO_OUT) $(DEMO_FLAGS)
 	@echo "bag: $(DEMO_OUT)/bag  summary: $(DEMO_OUT)/summary.json  figures: $(DEMO_OUT)/snapshots.png $(DEMO_OUT)/distances.png"
 
+# Two workers: most of the suite is batch flights (one core each) and live flights on the
+# sim clock, which fly the same however loaded the machine is.
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadgroup
 
 lint: setup
 	$(VENV)/bin/ruff check src test

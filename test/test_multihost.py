@@ -20,9 +20,12 @@ from vtube_bringup.environment import pick_domain_id
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.topics import HEARTBEAT_TOPIC
 
-pytestmark = pytest.mark.skipif(
-    os.geteuid() != 0 or shutil.which("ip") is None,
-    reason="building network namespaces needs root and iproute2")
+pytestmark = [
+    pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
+                       reason="building network namespaces needs root and iproute2"),
+    # The private networks these tests build are one at a time (one test worker).
+    pytest.mark.xdist_group("netns"),
+]
 
 LAB = load_scenario("config/paper_lab.yaml")
 

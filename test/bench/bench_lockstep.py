@@ -17,6 +17,7 @@ run's safety judged on its ground truth.
 from __future__ import annotations
 
 import argparse
+import math
 import multiprocessing
 import sys
 import tempfile
@@ -78,6 +79,8 @@ def main() -> int:
                         help="real-time factors to fly at")
     parser.add_argument("--busy", type=int, default=0, help="busy processes beside the run")
     parser.add_argument("--duration", type=float)
+    parser.add_argument("--no-batch", action="store_true",
+                        help="fly live only (the real-time factor, not the comparison)")
     args = parser.parse_args()
     scratch = tempfile.TemporaryDirectory()
     if args.wide:
@@ -98,17 +101,21 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
             duration = args.duration or scenario.duration
-            simulate(replace(scenario, sim=replace(scenario.sim, duration=duration)),
-                     tmp / "batch", progress=False, figures=False)
+            if not args.no_batch:
+                simulate(replace(scenario, sim=replace(scenario.sim, duration=duration)),
+                         tmp / "batch", progress=False, figures=False)
             for rate in args.rate:
                 out = tmp / f"live-{rate:g}"
                 code, s = run(args.scenario, out, Options(
                     progress=False, overrides=overrides, duration=duration,
                     agents_per_process=args.agents_per_process, real_time_factor=rate))
-                if s is None:
-                    print(f"rate {rate:g}: no summary (exit {code})")
+                if s is None or s.get("go_time") is None:
+                    log = (out / "logs" / "sim.log")
+                    print(f"rate {rate:g}: no flight (exit {code}); the sim's log ends: "
+                          f"{log.read_text()[-500:] if log.exists() else '-'}")
                     continue
-                worst, count = largest_difference(tmp / "batch" / "bag", out / "bag")
+                worst, count = (math.nan, 0) if args.no_batch else \
+                    largest_difference(tmp / "batch" / "bag", out / "bag")
                 r_s = scenario.safety_radius
                 print(f"{args.scenario.stem}, {args.loop}, {scenario.n_agents} agents "
                       f"({args.agents_per_process} a process), {args.busy} busy, rate "

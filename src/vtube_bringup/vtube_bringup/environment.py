@@ -39,14 +39,28 @@ def udp_port_is_free(port: int) -> bool:
     return True
 
 
+#: Where :func:`pick_domain_id` picks, as ``LOW-HIGH`` (default 1-100): runs that share a
+#: machine at once (test workers) pick from ranges of their own.
+DOMAIN_IDS_VARIABLE = "VTUBE_DOMAIN_IDS"
+
+
 def pick_domain_id(rng: random.Random | None = None) -> int:
-    """A free ROS_DOMAIN_ID in 1..100, tried in random order."""
-    candidates = list(range(1, 101))
+    """A free ROS_DOMAIN_ID in 1..100 (or ``$VTUBE_DOMAIN_IDS``), tried in random order.
+
+    Raises:
+        RuntimeError: none is free, or ``$VTUBE_DOMAIN_IDS`` is not ``LOW-HIGH`` in 0..232.
+    """
+    text = os.environ.get(DOMAIN_IDS_VARIABLE, "1-100")
+    low, _, high = text.partition("-")
+    if not (low.isdigit() and high.isdigit() and 0 <= int(low) <= int(high) <= 232):
+        raise RuntimeError(f"{DOMAIN_IDS_VARIABLE}: expected LOW-HIGH within 0-232, got "
+                           f"{text!r}")
+    candidates = list(range(int(low), int(high) + 1))
     (rng or random.Random()).shuffle(candidates)
     for domain in candidates:
         if domain_is_free(domain):
             return domain
-    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
+    raise RuntimeError(f"no free ROS_DOMAIN_ID in {text}")
 
 
 def ros_environment(domain: int, discovery_range: str = "LOCALHOST", base=None) -> dict:

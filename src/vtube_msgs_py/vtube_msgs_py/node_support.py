@@ -580,22 +580,24 @@ def turn_executor(executor, period: float = EXECUTOR_PERIOD) -> None:
         _NEXT_TURN[id(executor)] = wall + period
 
 
-def wait_for_messages(executor, nodes, timeout: float) -> None:
+def wait_for_messages(executor, nodes, timeout: float, subs: list | None = None) -> None:
     """Block until a message arrives on any of the nodes' direct subscriptions (or
-    ``/clock``), at most ``timeout`` [s]."""
-    subs = [sub for n in nodes for sub in n.subscription_handles]
-    cached = _WAIT_SETS.get(id(executor))
-    if cached is None or cached[0] != subs:
+    ``/clock``), or on ``subs`` if given, at most ``timeout`` [s]."""
+    if subs is None:
+        subs = [sub for n in nodes for sub in n.subscription_handles]
+    key = (id(executor), tuple(id(sub) for sub in subs))
+    cached = _WAIT_SETS.get(key)
+    if cached is None:
         context = nodes[0].context
         cached = (subs, _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, context.handle))
-        _WAIT_SETS[id(executor)] = cached
+        _WAIT_SETS[key] = cached
     wait_set = cached[1]
     wait_set.clear_entities()
     try:
         for sub in subs:
             wait_set.add_subscription(sub.handle)
     except InvalidHandle:
-        _WAIT_SETS.pop(id(executor), None)
+        _WAIT_SETS.pop(key, None)
         return
     wait_set.wait(int(timeout * 1e9))
 
@@ -607,6 +609,10 @@ def _step_sim(executor, ticking, max_wait: float, executor_period: float) -> Non
     period = max(n.sim_turn_period for n in ticking)
     if period > 0:
         time.sleep(min(period, max_wait))
+    elif isinstance(clock, LockstepClock) and not clock.instants:
+        # An instant comes after what it brings: wake for it alone (what it counts but
+        # has not come yet, it waits for below, on every subscription).
+        wait_for_messages(executor, ticking, max_wait, [clock.subscription])
     else:
         wait_for_messages(executor, ticking, max_wait)
     for n in ticking:

@@ -281,7 +281,10 @@ class SimNode(TickingNode):
         for frame in frames:
             self._publish_frame(frame, lambda t: divmod(origin + int(round(t * 1e9)),
                                                         1_000_000_000))
-        self._publish_clock()
+        # An instant that brings the agents nothing and asks nothing of them (a capture
+        # still on its way, a record, a command that starts to act) is not published.
+        if frames or len(world.waiting()):
+            self._publish_clock()
 
     def _deadlines(self, waiting, wall: float) -> None:
         """Declare dead, in one line each, the agents due now that are silent past their
