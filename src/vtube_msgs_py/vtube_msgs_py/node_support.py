@@ -190,7 +190,7 @@ class LockstepClock(SimClock):
 
     def hold(self, received_ns: int, sub, msg, info) -> None:
         entry = self.queues.get(id(sub))
-        if entry is None and (self.slots is None or sub.topic_name in self.slots):
+        if entry is None and (self.slots is None or _topic(sub) in self.slots):
             entry = self.queues.setdefault(id(sub), (sub, deque()))
         if entry is None:
             self.loose.append((sub, msg))
@@ -216,7 +216,7 @@ class LockstepClock(SimClock):
         if self.slots is None:
             return
         for key, (s, queue) in list(self.queues.items()):  # known now: not counted
-            if s.topic_name not in self.slots:
+            if _topic(s) not in self.slots:
                 self.loose.extend((s, m) for m in queue)
                 del self.queues[key]
         while self.instants:
@@ -228,7 +228,7 @@ class LockstepClock(SimClock):
             due = {}
             short = False
             for key, (s, queue) in self.queues.items():
-                slot = self.slots[s.topic_name]
+                slot = self.slots[_topic(s)]
                 need = int(counts[slot] - self.baseline[slot]) - self.given.get(key, 0)
                 if len(queue) < need:
                     short = True
@@ -237,7 +237,7 @@ class LockstepClock(SimClock):
                         self.baseline[slot] += need - len(queue)  # lost on the way
                         self.lost += need - len(queue)
                         self.nodes[0].get_logger().warning(
-                            f"{need - len(queue)} message(s) of {s.topic_name} counted at "
+                            f"{need - len(queue)} message(s) of {_topic(s)} counted at "
                             f"t = {t_ns * 1e-9:.3f} s never came (lost, or published "
                             f"before this process heard the sim): going on without them")
                         need = len(queue)
@@ -255,7 +255,7 @@ class LockstepClock(SimClock):
                 listener(t_ns)
             now = self.seconds(self.now_ns)
             # Own poses before the swarm's frames, as the batch hands them out.
-            for key in sorted(due, key=lambda k: self.queues[k][0].topic_name == POSES_TOPIC):
+            for key in sorted(due, key=lambda k: _topic(self.queues[k][0]) == POSES_TOPIC):
                 s, queue = self.queues[key]
                 ready = [queue.popleft() for _ in range(due[key])]
                 self.given[key] = self.given.get(key, 0) + due[key]
@@ -274,6 +274,14 @@ class LockstepClock(SimClock):
             _hand_out([(0, 0, s, m, None) for m in queue], self.seconds(self.now_ns or 0))
             queue.clear()
         self._hand_out_loose()
+
+
+def _topic(sub) -> str:
+    """A subscription's topic name (rclpy asks rcl each time: kept on the object)."""
+    name = getattr(sub, "vtube_topic", None)
+    if name is None:
+        name = sub.vtube_topic = sub.topic_name
+    return name
 
 
 #: An instant's messages that have not all come this long after it [s, wall] are lost.
@@ -482,13 +490,15 @@ class TickingNode(Node):
         self._direct.append(sub)
         return sub
 
-    def take_all(self) -> int:
+    def take_all(self, ready: set | None = None) -> int:
         """Run the callback of every pending message of :meth:`subscribe`'s subscriptions
-        (on simulated time: hold it for :meth:`SimClock.dispatch`); returns how many there
-        were."""
+        (on simulated time: hold it for :meth:`SimClock.dispatch`), or of those whose
+        handles are ``ready`` (``wait_for_messages``); returns how many there were."""
         count = 0
         clock = self.sim_clock
         for sub in list(self._direct):
+            if ready is not None and sub.handle.pointer not in ready:
+                continue
             try:
                 with sub.handle:
                     while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
@@ -580,9 +590,10 @@ def turn_executor(executor, period: float = EXECUTOR_PERIOD) -> None:
         _NEXT_TURN[id(executor)] = wall + period
 
 
-def wait_for_messages(executor, nodes, timeout: float, subs: list | None = None) -> None:
+def wait_for_messages(executor, nodes, timeout: float, subs: list | None = None) -> set:
     """Block until a message arrives on any of the nodes' direct subscriptions (or
-    ``/clock``), or on ``subs`` if given, at most ``timeout`` [s]."""
+    ``/clock``), or on ``subs`` if given, at most ``timeout`` [s]; returns the handles
+    (``handle.pointer``) of the subscriptions that have one."""
     if subs is None:
         subs = [sub for n in nodes for sub in n.subscription_handles]
     key = (id(executor), tuple(id(sub) for sub in subs))
@@ -598,8 +609,9 @@ def wait_for_messages(executor, nodes, timeout: float, subs: list | None = None)
             wait_set.add_subscription(sub.handle)
     except InvalidHandle:
         _WAIT_SETS.pop(key, None)
-        return
+        return set()
     wait_set.wait(int(timeout * 1e9))
+    return set(wait_set.get_ready_entities("subscription"))
 
 
 def _step_sim(executor, ticking, max_wait: float, executor_period: float) -> None:

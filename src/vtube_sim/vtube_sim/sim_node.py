@@ -229,6 +229,7 @@ class SimNode(TickingNode):
         self.go_wall: float | None = None  # [wall] when go took effect
         self.go_seen = False
         self.deaths: list[str] = []
+        self.idle_at = -math.inf  # [wall] the last _idle
         self.turn = self._turn_lockstep
         self._publish_clock()
 
@@ -251,7 +252,6 @@ class SimNode(TickingNode):
         """One turn of the sim clock: take the commands; wait while an agent due now has not
         answered (declaring it dead past its deadline), else pace, then go to the next
         instant and publish what it brings, then the instant."""
-        self.take_all()
         wall = time.monotonic()
         world = self.world
         waiting = world.waiting()
@@ -262,7 +262,9 @@ class SimNode(TickingNode):
             if len(world.waiting()):
                 if wall - self.clock_sent >= CLOCK_REPEAT:
                     self._publish_clock()
-                wait_for_messages(executor, [self], LOCKSTEP_WAIT)
+                # Only the subscriptions that have a message: 100 commands' takes a turn
+                # cost the sim a fifth of its time.
+                self.take_all(wait_for_messages(executor, [self], LOCKSTEP_WAIT))
                 return
         world.step()  # the commands of the agents due now act
         self.waiting_since = None
@@ -323,9 +325,14 @@ class SimNode(TickingNode):
         return True
 
     def _idle(self, executor) -> None:
-        """The executor and the periodic jobs (diagnostics), on the wall clock."""
-        turn_executor(executor)
-        self.run_due(time.monotonic())
+        """The executor, the periodic jobs (diagnostics), on the wall clock, and what came
+        while nobody was awaited (the swarm command), every ``LOCKSTEP_WAIT``."""
+        wall = time.monotonic()
+        if wall - self.idle_at >= LOCKSTEP_WAIT:
+            self.idle_at = wall
+            self.take_all()
+            turn_executor(executor)
+            self.run_due(wall)
 
     def _on_cmd(self, i: int, data: bytes, arrival: Arrival, stamped: bool = False) -> None:
         stamp_ns = None
