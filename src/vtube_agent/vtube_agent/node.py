@@ -15,12 +15,14 @@ after the finishing line (``on_arrival``). Publishes ``cmd_topic`` (``geometry_m
 ``land_topic`` (``/<name>/land``: remap it to the driver's, e.g. tello_ros's ``land``
 service bridge or crazyswarm2's).
 
-On simulated time (``use_sim_time:=true``, the sim's ``/clock``) the process's control
-instants are ``control_phase`` plus whole periods, each command is stamped with its instant
+On simulated time (``use_sim_time:=true``) the process is in lockstep with the sim: its time
+and the messages of each instant come from the sim's counted instants
+(``node_support.LockstepClock``, ``/vtube/sim_instant``), its control instants are
+``control_phase`` plus whole periods, each command is stamped with its instant
 (``TwistStamped``; the sim waits for it, ``vtube_sim.lockstep``), a command is sent again when
-the sim repeats an instant already answered, and the flight starts at the instant the sim
-announces on ``/vtube/go_time``: the agents forget what they saw before (``reset_flight``)
-and their instants count from there, as the batch simulator's agents do from its time 0.
+the sim repeats an instant already answered, and the flight starts at the go instant the
+sim's instants carry: the agents forget what they saw before (``reset_flight``) and their
+time counts from there, as the batch simulator's agents do from its time 0 (docs/clock.md).
 
 Parameters, in this order: the node's own (:class:`AgentNodeParams`), what the agent is
 told (:class:`~vtube_msgs_py.settings.AgentSettings`), the law's settings (the law named by
@@ -254,7 +256,7 @@ class AgentNode(TickingNode):
             return
         if self.sim_clock is not None and command == GO and not self.go_announced \
                 and self.core.command_at == now:
-            # On simulated time the flight starts when the sim says (/vtube/go_time).
+            # On simulated time the flight starts at the go instant the sim's instants carry.
             self.core.command_at = math.inf
 
     # Poses arrive raw (CDR bytes) and are decoded with numpy: see vtube_msgs_py.cdr.
