@@ -121,3 +121,28 @@ def test_diagnostic_array_bytes_match_rclpy(statuses):
         assert got == want
     msg = DiagnosticArray(header=back.header, status=back.status)
     assert len(ours) == len(serialize_message(msg))
+
+
+@pytest.mark.parametrize("frame", ["world", "agent_0/base_link"])
+def test_twist_stamped_clock_and_counts_match_rclpy(frame):
+    """The sim clock's messages: stamped commands, /clock and the sim's counted instants."""
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import TwistStamped
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import UInt64MultiArray
+
+    ours = cdr.encode_twist_stamped(12, 345, frame, 0.25, -1.5)
+    msg = deserialize_message(ours, TwistStamped)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == \
+        (12, 345, frame)
+    assert (msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z) == (0.25, -1.5, 0.0)
+    sec, nanosec, frame_id, v = cdr.decode_twist_stamped(serialize_message(msg))
+    assert (sec, nanosec, frame_id, list(v)) == (12, 345, frame, [0.25, -1.5])
+    t_ns = 7 * 10**9 + 123
+    assert deserialize_message(cdr.encode_clock(t_ns), Clock).clock == Time(sec=7, nanosec=123)
+    assert cdr.decode_clock(serialize_message(Clock(clock=Time(sec=7, nanosec=123)))) == t_ns
+    values = [t_ns, 0, 3, 2**40]
+    assert list(deserialize_message(cdr.encode_uint64_array(values), UInt64MultiArray).data) \
+        == values
+    assert list(cdr.decode_uint64_array(serialize_message(UInt64MultiArray(data=values)))) \
+        == values
