@@ -375,14 +375,14 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
         if node.sim_clock is None:
             node.every(1.0 / rate, control)
         else:
-            _lockstep(node, nodes, group, control, rate, first.params.control_phase)
+            _lockstep(node, nodes, group, rate, first.params.control_phase)
 
     node.once(0.0, warm)
     return group
 
 
-def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, control,
-              rate: float, phase: float) -> None:
+def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, rate: float,
+              phase: float) -> None:
     """On simulated time: the control job at ``phase`` plus whole periods; each instant's
     commands sent again when the sim repeats an instant they answer; once the sim's
     instants say when go takes effect, the agents wait for it, and at it every agent's
@@ -390,8 +390,16 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, contro
     instants too; each agent steps from its first instant at or after its
     ``start_delay``."""
     clock = node.sim_clock
-    job = node.every(1.0 / rate, lambda now: None, grid=Grid.of(rate, phase))
     started = []
+
+    def step(now: float) -> None:
+        which = [k for k, n in enumerate(nodes)
+                 if n.flying_from is None or clock.now_ns >= n.flying_from]
+        if which:
+            for k, result in zip(which, group.step(now, which), strict=True):
+                nodes[k].publish_step(result, now)
+
+    job = node.every(1.0 / rate, step, grid=Grid.of(rate, phase))
 
     def on_instant(t_ns: int) -> None:
         go_ns = clock.go_ns
@@ -412,17 +420,6 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, contro
             if n.last_command is not None and n.last_command[0] == t_ns:
                 n.cmd_pub.publish(n.last_command[1])
 
-    def step(now: float) -> None:
-        t_ns = clock.now_ns
-        which = [k for k, n in enumerate(nodes) if n.flying_from is None
-                 or t_ns >= n.flying_from]
-        if len(which) == len(nodes):
-            control(now)
-        elif which:
-            for k, result in zip(which, group.step(now, which), strict=True):
-                nodes[k].publish_step(result, now)
-
-    job[1] = step
     clock.listeners.append(on_instant)
 
 

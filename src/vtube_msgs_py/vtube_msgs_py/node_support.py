@@ -8,12 +8,12 @@ of :mod:`vtube_msgs_py.settings` dataclasses (declared once, with unit and range
 read-only), reads it back with ``.value`` and builds the dataclass, which checks it.
 
 **The clock seam.** A :class:`TickingNode` takes "now" from :meth:`TickingNode.now` alone:
-the monotonic wall clock in a lab, simulated time (``/clock``, the sim's) when the node runs
-with ``use_sim_time`` (the ROS convention). Its jobs, its messages' receive times and its
-stamps all follow it. On simulated time every message a process takes is attributed to the
-first ``/clock`` message that reached the process after it (by the middleware's receive
-stamps): the sim publishes what happens at an instant, then the instant, so a node that sees
-the instant has what the instant brought, and takes it as arriving then (:class:`SimClock`).
+the monotonic wall clock in a lab, simulated time when the node runs with ``use_sim_time``
+(the ROS convention). Its jobs, its messages' receive times and its stamps all follow it.
+The sim publishes what an instant brings, then the instant. A node that only watches
+(recorder, views) times each message by the first ``/clock`` received after it
+(:class:`SimClock`); an agent, in lockstep with the sim, by the sim's counted instants, so
+that it hands out exactly what came before each instant (:class:`LockstepClock`).
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ class SimClock:
         self.origin_ns = 0
         self.nodes: list = []
         self.subscription = None
-        self.held: list[tuple[int, int, object, object, object]] = []  # rx, seq, sub, msg, info
+        self.held: list[tuple[int, int, object, object]] = []  # rx [ns], seq, sub, msg
         self.seq = 0
         #: Called with each clock time taken [ns], before what it brought is handed out.
         self.listeners: list = []
@@ -106,8 +106,9 @@ class SimClock:
         """An instant [ns] as the nodes' "now" [s]."""
         return (t_ns - self.origin_ns) * 1e-9
 
-    def hold(self, received_ns: int, sub, msg, info) -> None:
-        self.held.append((received_ns, self.seq, sub, msg, info))
+    def hold(self, received_ns: int, sub, msg) -> None:
+        """A message taken, received at ``received_ns`` [ns, wall], to hand out later."""
+        self.held.append((received_ns, self.seq, sub, msg))
         self.seq += 1
 
     def dispatch(self) -> None:
@@ -135,19 +136,19 @@ class SimClock:
                 self.now_ns = t_ns
             for listener in self.listeners:
                 listener(t_ns)
-            _hand_out(ready, self.seconds(self.now_ns))
-
+            _hand_out([(h[2], h[3]) for h in ready], self.seconds(self.now_ns))
 
     def flush(self) -> None:
         """Hand out every held message now (a node that stops: nothing taken is lost)."""
         self.dispatch()
         held, self.held = sorted(self.held, key=lambda h: (h[0], h[1])), []
-        _hand_out(held, self.seconds(self.now_ns or 0))
+        _hand_out([(h[2], h[3]) for h in held], self.seconds(self.now_ns or 0))
 
 
-def _hand_out(held: list, now: float) -> None:
-    """Run the callbacks of held messages, received at ``now`` [s, simulated]."""
-    for _, _, sub, msg, _ in held:
+def _hand_out(messages: list, now: float) -> None:
+    """Run the callbacks of ``(subscription, message)`` pairs, received at ``now`` [s,
+    simulated]."""
+    for sub, msg in messages:
         if sub.vtube_with_info:
             sub.callback(msg, Arrival(now, now))
         else:
@@ -176,7 +177,6 @@ class LockstepClock(SimClock):
         self.given: dict = {}  # id(sub) -> messages handed out since the baseline
         self.short_since: float | None = None  # [wall] since the first instant is short
         self.go_ns = 0
-        self.lost = 0
 
     def attach(self, node) -> None:
         self.nodes.append(node)
@@ -188,7 +188,7 @@ class LockstepClock(SimClock):
             node._clock_subscription = self.subscription
             node._topics_subscription = self.topics_subscription
 
-    def hold(self, received_ns: int, sub, msg, info) -> None:
+    def hold(self, received_ns: int, sub, msg) -> None:
         entry = self.queues.get(id(sub))
         if entry is None and (self.slots is None or _topic(sub) in self.slots):
             entry = self.queues.setdefault(id(sub), (sub, deque()))
@@ -226,23 +226,20 @@ class LockstepClock(SimClock):
                 for _, queue in self.queues.values():
                     queue.clear()
             due = {}
-            short = False
             for key, (s, queue) in self.queues.items():
                 slot = self.slots[_topic(s)]
                 need = int(counts[slot] - self.baseline[slot]) - self.given.get(key, 0)
                 if len(queue) < need:
-                    short = True
                     if self.short_since is not None and \
                             time.monotonic() - self.short_since > COUNT_SLACK:
                         self.baseline[slot] += need - len(queue)  # lost on the way
-                        self.lost += need - len(queue)
                         self.nodes[0].get_logger().warning(
                             f"{need - len(queue)} message(s) of {_topic(s)} counted at "
                             f"t = {t_ns * 1e-9:.3f} s never came (lost, or published "
                             f"before this process heard the sim): going on without them")
                         need = len(queue)
                 due[key] = max(need, 0)
-            if short and any(len(self.queues[k][1]) < n for k, n in due.items()):
+            if any(len(self.queues[k][1]) < n for k, n in due.items()):
                 if self.short_since is None:
                     self.short_since = time.monotonic()
                 break
@@ -259,19 +256,19 @@ class LockstepClock(SimClock):
                 s, queue = self.queues[key]
                 ready = [queue.popleft() for _ in range(due[key])]
                 self.given[key] = self.given.get(key, 0) + due[key]
-                _hand_out([(0, 0, s, m, None) for m in ready], now)
+                _hand_out([(s, m) for m in ready], now)
             self._hand_out_loose()
         if self.now_ns is not None:
             self._hand_out_loose()
 
     def _hand_out_loose(self) -> None:
         loose, self.loose = self.loose, []
-        _hand_out([(0, 0, s, m, None) for s, m in loose], self.seconds(self.now_ns))
+        _hand_out(loose, self.seconds(self.now_ns))
 
     def flush(self) -> None:
         self.dispatch()
         for s, queue in self.queues.values():
-            _hand_out([(0, 0, s, m, None) for m in queue], self.seconds(self.now_ns or 0))
+            _hand_out([(s, m) for m in queue], self.seconds(self.now_ns or 0))
             queue.clear()
         self._hand_out_loose()
 
@@ -436,10 +433,6 @@ class TickingNode(Node):
             return time.time_ns()
         return self.sim_clock.now_ns or 0
 
-    def stamp(self) -> tuple[int, int]:
-        """``(sec, nanosec)`` of :meth:`stamp_ns`."""
-        return divmod(self.stamp_ns(), 1_000_000_000)
-
     def age(self, sec: int, nanosec: int) -> float:
         """How old a header stamp is now [s] (against the system clock, or simulated
         time)."""
@@ -449,8 +442,8 @@ class TickingNode(Node):
 
     def every(self, period: float, job, grid: Grid | None = None) -> list:
         """Run ``job(now)`` every ``period`` seconds [s] on the node's clock; with ``grid``
-        exactly at its instants from now on (every one, none skipped). Returns the job's
-        entry (for :meth:`regrid`)."""
+        (simulated time) exactly at its instants from now on (``_run_on_grid``). Returns the
+        job's entry (for :meth:`regrid`)."""
         entry = [period, job, self.now() + period, None, None]
         self._jobs.append(entry)
         if grid is not None:
@@ -503,7 +496,7 @@ class TickingNode(Node):
                 with sub.handle:
                     while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
                         if clock is not None:
-                            clock.hold(taken[1]["received_timestamp"], sub, taken[0], taken[1])
+                            clock.hold(taken[1]["received_timestamp"], sub, taken[0])
                         elif sub.vtube_with_info:
                             info = taken[1]
                             sub.callback(taken[0], Arrival(1e-9 * info["received_timestamp"],
@@ -525,10 +518,7 @@ class TickingNode(Node):
             elif now >= job[2]:
                 job[1](now)
                 # Fell more than a period behind: skip ahead rather than burst.
-                if now - job[2] < job[0]:
-                    job[2] = job[2] + job[0]
-                else:
-                    job[2] = now + job[0]
+                job[2] = job[2] + job[0] if now - job[2] < job[0] else now + job[0]
 
     def _run_on_grid(self, job: list, now: float) -> None:
         """A grid job runs exactly at its instants: the sim waits at each instant of an
@@ -568,17 +558,13 @@ def step_nodes(executor, nodes, max_wait: float = SPIN_TIMEOUT,
         time.sleep(wait)
     for n in ticking:
         n.take_all()
+    turn_executor(executor, executor_period)
     now = time.monotonic()
-    if now >= _NEXT_TURN.get(id(executor), 0.0):
-        executor.spin_once(timeout_sec=0.0)
-        if executor_period > 0:
-            _NEXT_TURN[id(executor)] = now + executor_period
-        now = time.monotonic()
     for n in ticking:
         n.run_due(now)
 
 
-_WAIT_SETS: dict = {}  # id(executor) -> (subscriptions, WaitSet)
+_WAIT_SETS: dict = {}  # (id(executor), ids of its subscriptions) -> WaitSet
 
 
 def turn_executor(executor, period: float = EXECUTOR_PERIOD) -> None:
@@ -597,12 +583,10 @@ def wait_for_messages(executor, nodes, timeout: float, subs: list | None = None)
     if subs is None:
         subs = [sub for n in nodes for sub in n.subscription_handles]
     key = (id(executor), tuple(id(sub) for sub in subs))
-    cached = _WAIT_SETS.get(key)
-    if cached is None:
-        context = nodes[0].context
-        cached = (subs, _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, context.handle))
-        _WAIT_SETS[key] = cached
-    wait_set = cached[1]
+    wait_set = _WAIT_SETS.get(key)
+    if wait_set is None:
+        wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, nodes[0].context.handle)
+        _WAIT_SETS[key] = wait_set
     wait_set.clear_entities()
     try:
         for sub in subs:

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vtube_msgs_py.schedule import NEVER
+
 
 @dataclass(frozen=True)
 class Frame:
@@ -106,7 +108,7 @@ def arrival_ns(mocap: MocapModel, origin_ns: int = 0) -> int:
     """When the oldest queued frame arrives [ns] (``origin_ns`` plus its arrival), or a
     time that never comes."""
     if not mocap.pending:
-        return 2**62
+        return NEVER
     return origin_ns + int(round(mocap.pending[0].arrival * 1e9))
 
 

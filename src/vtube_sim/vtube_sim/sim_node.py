@@ -66,6 +66,7 @@ from vtube_msgs_py.node_support import (
     wait_for_messages,
 )
 from vtube_msgs_py.scenario import ScenarioError, load_scenario
+from vtube_msgs_py.schedule import ns
 from vtube_msgs_py.settings import LoopSettings, Settings, setting
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
@@ -179,8 +180,7 @@ class SimNode(TickingNode):
         stamped = p.cmd_stamped or self.lockstep
         for i, name in enumerate(self.names):
             self.subscribe(TwistStamped if stamped else Twist, cmd_topic(name),
-                           lambda data, arrival, i=i, s=stamped: self._on_cmd(i, data, arrival,
-                                                                               s),
+                           lambda data, arrival, i=i: self._on_cmd(i, data, arrival, stamped),
                            qos.SIM_CMD_QOS, raw=True, with_info=True)
         self.every(1.0, self._publish_diagnostics)
         if self.lockstep:
@@ -270,7 +270,7 @@ class SimNode(TickingNode):
         self.waiting_since = None
         self._idle(executor)
         t_ns = world.next_instant()
-        if not self._paced(t_ns, executor):
+        if not self._paced(t_ns):
             return
         frames = world.advance(t_ns)
         if world.started and self.go_wall is None:
@@ -281,8 +281,7 @@ class SimNode(TickingNode):
                                                      world.captured))
         origin = world.origin_ns
         for frame in frames:
-            self._publish_frame(frame, lambda t: divmod(origin + int(round(t * 1e9)),
-                                                        1_000_000_000))
+            self._publish_frame(frame, lambda t: divmod(origin + ns(t), 1_000_000_000))
         # An instant that brings the agents nothing and asks nothing of them (a capture
         # still on its way, a record, a command that starts to act) is not published.
         if frames or len(world.waiting()):
@@ -307,7 +306,7 @@ class SimNode(TickingNode):
                 self.deaths.append(self.names[i])
                 self.get_logger().error(line)
 
-    def _paced(self, t_ns: int, executor) -> bool:
+    def _paced(self, t_ns: int) -> bool:
         """Whether the wall clock allows simulated time to reach ``t_ns``
         (``real_time_factor``); else wait a little (a turn)."""
         rate = self.params.real_time_factor
