@@ -1,5 +1,6 @@
 """Scenario files: the shipped ones load; every bad input is a one-line ScenarioError."""
 
+import re
 import textwrap
 
 import numpy as np
@@ -137,10 +138,26 @@ def test_bad_scenarios(tmp_path, edit, message):
     ("sim: {dt: 0}", "sim.dt: must be finite and > 0, got 0"),
     ("sim: {steps: 10}", "sim: unknown key 'steps'"),
     ("extra: 1", "scenario: unknown key 'extra'"),
+    ("faults: {agent: agent_0}", "faults: expected a list"),
+    ("faults: [{agent: agent_9, at: 1}]", "faults[0].agent: no agent named 'agent_9'"),
+    ("faults: [{agent: agent_0}]", "faults[0]: missing key 'at'"),
+    ("faults: [{agent: agent_0, at: -1}]", "faults[0].at: must be >= 0, got -1"),
+    ("faults: [{agent: agent_0, at: 1, for: 0}]", "faults[0].for: must be finite and > 0"),
+    ("faults: [{agent: agent_0, at: 1, kind: x}]", "faults[0]: unknown key 'kind'"),
 ])
 def test_bad_optional_sections(tmp_path, extra, message):
-    with pytest.raises(ScenarioError, match=message):
+    with pytest.raises(ScenarioError, match=re.escape(message)):
         load_scenario(_write(tmp_path, GOOD + extra + "\n"))
+
+
+def test_faults(tmp_path):
+    s = load_scenario(_write(tmp_path, GOOD + "faults: [{agent: agent_1, at: 2.5},\n"
+                             "  {agent: agent_0, at: 1, for: 2}]\n"))
+    dead, link = s.faults
+    assert (dead.agent, dead.at, dead.duration) == ("agent_1", 2.5, None)
+    assert not dead.down(2.4) and dead.down(2.5) and dead.down(1e6)
+    assert not link.down(0.9) and link.down(1.0) and link.down(2.9) and not link.down(3.0)
+    assert load_scenario(_write(tmp_path, GOOD)).faults == ()
 
 
 def test_unreadable_and_invalid_yaml(tmp_path):

@@ -22,7 +22,11 @@ the tube, after arrival):
 * ``rest_time``: from when on every agent stays slower than ``REST_SPEED`` to the end,
   and, with an exit area, ``parked``: how many end within ``PARK_TOLERANCE r_s`` of a slot,
   each of its own;
-* with a map, ``min_map_clearance``: the smallest distance to an occupied or unknown cell.
+* with a map, ``min_map_clearance``: the smallest distance to an occupied or unknown cell;
+* ``never_arrived``: each agent that did not end passed (``fly_on``) or in a slot of its
+  own, and why: ``dead`` (the run's own word: its process or its link died), ``outside the
+  tube`` (its last pose outside the airspace), ``held up`` (at rest in the airspace at the
+  end) or ``still flying``.
 """
 
 from __future__ import annotations
@@ -41,6 +45,10 @@ FINISH_MARGIN = 1.0
 DEFAULT_RATE = 100.0
 #: Speeds are measured over this window [s].
 SPEED_WINDOW = 0.1
+#: A living agent that has not arrived and stays slower than ``REST_SPEED`` this long is
+#: at rest for good: once every living agent has arrived or is, a run ends (batch and
+#: live) [s]. Longer than an agent takes to find itself held up (``held_up_after``).
+REST_END = 5.0
 
 
 def passed(tube: Tube, positions: np.ndarray, eps_0: float = 0.0) -> np.ndarray:
@@ -95,6 +103,7 @@ class RunMetrics:
         flight_min_boundary: ``(T,)`` smallest distance to the airspace's walls [m].
         speeds: ``(T, M)`` [m/s] over ``SPEED_WINDOW`` (NaN without poses).
         exit_area: The exit area judged against, or None.
+        tube: The tube judged against.
     """
 
     names: list
@@ -108,6 +117,7 @@ class RunMetrics:
     flight_min_boundary: np.ndarray
     speeds: np.ndarray
     exit_area: ExitArea | None = None
+    tube: Tube | None = None
 
 
 def compute_metrics(tube: Tube, names: list, times: dict, positions: dict,
@@ -152,7 +162,7 @@ def compute_metrics(tube: Tube, names: list, times: dict, positions: dict,
     return RunMetrics(names=names, grid=grid, positions=pos, in_tube=in_tube,
                       pass_times=pass_times, min_pair=min_pair, min_boundary=min_boundary,
                       flight_min_pair=flight_pair, flight_min_boundary=walls, speeds=speeds,
-                      exit_area=exit_area)
+                      exit_area=exit_area, tube=tube)
 
 
 def rest_time(metrics: RunMetrics) -> float | None:
@@ -175,6 +185,52 @@ def parked_count(metrics: RunMetrics, safety_radius: float) -> int | None:
     d = np.linalg.norm(end[:, None] - slots[None], axis=2)
     near = np.where(np.isfinite(d), d, np.inf) <= PARK_TOLERANCE * safety_radius
     return int(min(near.any(axis=1).sum(), near.any(axis=0).sum()))
+
+
+def arrived_at_end(metrics: RunMetrics, safety_radius: float) -> np.ndarray:
+    """Which agents end arrived ``(M,)``: with an exit area, within ``PARK_TOLERANCE r_s`` of
+    a slot (its own: the nearest agent to a slot holds it); else passed."""
+    if metrics.exit_area is None or not metrics.grid.size:
+        return ~np.isnan(metrics.pass_times)
+    end = metrics.positions[-1]
+    d = np.linalg.norm(end[:, None] - metrics.exit_area.slots[None], axis=2)
+    d = np.where(np.isfinite(d), d, np.inf)
+    holder = d.argmin(axis=0)  # of each slot
+    near = d[holder, np.arange(d.shape[1])] <= PARK_TOLERANCE * safety_radius
+    out = np.zeros(len(metrics.names), bool)
+    out[holder[near]] = True
+    return out
+
+
+def never_arrived(metrics: RunMetrics, safety_radius: float,
+                  dead: dict | None = None) -> dict:
+    """``{name: why}`` of the agents that did not arrive (see the module text); ``dead``
+    maps the agents the run knows dead to what it knows (``dead: ...``)."""
+    dead = dead or {}
+    if not metrics.grid.size:
+        return {}
+    done = arrived_at_end(metrics, safety_radius)
+    end = metrics.positions[-1]
+    outside = airspace_distance(metrics.tube, metrics.exit_area,
+                                np.nan_to_num(end)) < 0.0
+    tail = max(1, int(round(1.0 / max(metrics.grid[1] - metrics.grid[0], 1e-9)))) \
+        if metrics.grid.size > 1 else 1
+    still = (metrics.speeds[-tail:] <= REST_SPEED).all(axis=0)
+    out = {}
+    for a, name in enumerate(metrics.names):
+        if done[a]:
+            continue
+        if name in dead:
+            out[name] = f"dead: {dead[name]}"
+        elif np.isnan(end[a, 0]):
+            out[name] = "never seen"
+        elif outside[a]:
+            out[name] = "outside the tube"
+        elif still[a]:
+            out[name] = "held up"
+        else:
+            out[name] = "still flying"
+    return out
 
 
 def map_clearance(occupancy, metrics: RunMetrics) -> float:
@@ -202,9 +258,10 @@ def _nanmin(values: np.ndarray):
 
 def summarize(metrics: RunMetrics, safety_radius: float | None = None,
               compute_time_per_step: float | None = None, extra: dict | None = None,
-              origin: float = 0.0) -> dict:
+              origin: float = 0.0, dead: dict | None = None) -> dict:
     """The ``summary.json`` content; pass and completion times count from ``origin`` [s on
-    the metrics' grid] (the swarm's ``go``, where there was one)."""
+    the metrics' grid] (the swarm's ``go``, where there was one); ``dead`` as
+    :func:`never_arrived`'s."""
     done = ~np.isnan(metrics.pass_times)
     all_passed = bool(done.all())
     passes = metrics.pass_times - origin
@@ -238,6 +295,7 @@ def summarize(metrics: RunMetrics, safety_radius: float | None = None,
         summary["flight_boundary_violation_samples"] = int(
             (walls[np.isfinite(walls)] <= safety_radius).sum())
         summary["parked"] = parked_count(metrics, safety_radius)
+        summary["never_arrived"] = never_arrived(metrics, safety_radius, dead)
     summary.update(extra or {})
     return summary
 

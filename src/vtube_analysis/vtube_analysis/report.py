@@ -102,10 +102,11 @@ def plot_distances(path, metrics: RunMetrics, safety_radius: float | None = None
 
 def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
                  compute_time_per_step: float | None = None, extra: dict | None = None,
-                 rate: float = DEFAULT_RATE, occupancy=None, figures: bool = True) -> dict:
+                 rate: float = DEFAULT_RATE, occupancy=None, figures: bool = True,
+                 dead: dict | None = None) -> dict:
     """Read ``bag``, write ``out/summary.json`` and (``figures``) ``out/snapshots.png`` and
     ``out/distances.png`` (``occupancy``: a map to measure every agent's clearance against,
-    the whole flight).
+    the whole flight; ``dead``: the agents the run knows dead, ``{name: what it knows}``).
 
     Returns:
         The summary.
@@ -121,7 +122,7 @@ def write_report(bag: Path, out: Path, scenario: Scenario | None = None,
     summary = summarize(metrics, r_s, compute_time_per_step,
                         {"judged_on": traj.source, "go_time": traj.go,
                          "recovered": traj.recovered, **(extra or {})},
-                        origin=traj.go or 0.0)
+                        origin=traj.go or 0.0, dead=dead)
     if occupancy is not None:
         summary["min_map_clearance"] = map_clearance(occupancy, metrics)
     out.mkdir(parents=True, exist_ok=True)

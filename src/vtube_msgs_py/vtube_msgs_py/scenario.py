@@ -26,6 +26,9 @@ Schema (every key other than these is an error)::
     exit:                      # optional: where arrived agents park (vtube_msgs_py.exit_area)
       polygon: [[x, y], ...]   # convex; the finishing line is one of its edges  [m]
       slots: [[x, y], ...]     # optional; default a grid 2 r_a apart, r_a inside  [m]
+    faults:                    # optional: vehicles that stop taking commands in flight
+      - {agent: agent_3, at: 15.0}              # from 15 s after go, for good (a dead agent)
+      - {agent: agent_7, at: 5.0, for: 2.0}     # a link down for 2 s  [s]
 
 ``agents.on_arrival`` (``auto``: ``park`` with an exit area, else ``fly_on``) says what
 agents do past the finishing line; ``park`` and ``land`` need an exit area.
@@ -52,11 +55,27 @@ from vtube_msgs_py.tube import Tube, TubeError, segment_distance
 #: The control law when a scenario names none.
 DEFAULT_LAW = "modified"
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+_FAULT_KEYS = {"agent", "at", "for"}
 _AGENT_KEYS = {"safety_radius", "avoidance_radius", "positions", "max_speed", "names"}
 
 
 class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message names the key and its value."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A vehicle that takes no commands from ``at`` [s after go] for ``duration`` [s] (None:
+    for good, as when its agent's process dies). Its vehicle then acts as its failsafe
+    says (``cmd_timeout``: it stops once its last command is that old)."""
+
+    agent: str
+    at: float
+    duration: float | None = None
+
+    def down(self, t: float) -> bool:
+        """Whether the link is down at ``t`` [s after go]."""
+        return self.at <= t and (self.duration is None or t < self.at + self.duration)
 
 
 @dataclass(frozen=True)
@@ -75,6 +94,7 @@ class Scenario:
         controller: The law's settings from the file (checked by the law).
         sim: The loop both simulators reproduce, and the duration and step.
         exit_area: Where arrived agents park, or None (they fly on).
+        faults: Vehicles that stop taking commands in flight.
         source: Where it was loaded from.
     """
 
@@ -89,6 +109,7 @@ class Scenario:
     controller: dict = field(default_factory=dict)
     sim: LoopSettings = field(default_factory=LoopSettings)
     exit_area: ExitArea | None = None
+    faults: tuple[Fault, ...] = ()
     source: str = "<memory>"
 
     @property
@@ -206,7 +227,7 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
 
 def _scenario_from_dict(data, source: str) -> Scenario:
     _check_keys("scenario", data, required={"tube", "agents"},
-                optional={"controller", "sim", "exit"})
+                optional={"controller", "sim", "exit", "faults"})
     tube = tube_from_dict(data["tube"])
     agents = data["agents"]
     _check_keys("agents", agents,
@@ -253,11 +274,33 @@ def _scenario_from_dict(data, source: str) -> Scenario:
         exit_area = exit_from_dict(tube, data["exit"], r_s, r_a, m)
     resolve_on_arrival(agent.on_arrival, exit_area is not None)
     check_initial_positions(tube, positions, r_s, names)
+    faults = faults_from_list(data.get("faults"), names)
     positions.setflags(write=False)
     max_speeds.setflags(write=False)
     return Scenario(tube=tube, names=names, positions=positions, max_speeds=max_speeds,
                     safety_radius=r_s, avoidance_radius=r_a, agent=agent, law=law,
-                    controller=controller, sim=sim, exit_area=exit_area, source=source)
+                    controller=controller, sim=sim, exit_area=exit_area, faults=faults,
+                    source=source)
+
+
+def faults_from_list(data, names) -> tuple[Fault, ...]:
+    """The ``faults`` list: each ``{agent, at, for?}`` with an agent of ``names``."""
+    if data is None:
+        return ()
+    if not isinstance(data, list):
+        raise ScenarioError(f"faults: expected a list, got {data!r}"[:200])
+    out = []
+    for k, item in enumerate(data):
+        where = f"faults[{k}]"
+        _check_keys(where, item, required={"agent", "at"}, optional=_FAULT_KEYS)
+        if item["agent"] not in names:
+            raise ScenarioError(f"{where}.agent: no agent named {item['agent']!r}")
+        at = _number(f"{where}.at", item["at"])
+        if at < 0:
+            raise ScenarioError(f"{where}.at: must be >= 0, got {item['at']!r}")
+        length = None if item.get("for") is None else _positive(f"{where}.for", item["for"])
+        out.append(Fault(item["agent"], at, length))
+    return tuple(out)
 
 
 def exit_from_dict(tube: Tube, data, safety_radius: float | None,

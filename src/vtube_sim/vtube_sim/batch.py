@@ -49,10 +49,10 @@ from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import available_laws, law_for
 from vtube_agent.parking import Parking
 from vtube_analysis.bag import BagError, BagWriter, qos_metadata
-from vtube_analysis.metrics import FINISH_MARGIN, passed
+from vtube_analysis.metrics import FINISH_MARGIN, REST_END, passed
 from vtube_analysis.report import summary_line, write_report
 from vtube_msgs_py import cdr
-from vtube_msgs_py.exit_area import as_received
+from vtube_msgs_py.exit_area import REST_SPEED, as_received
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.schedule import NEVER, Grid, draw_schedule, ns
 from vtube_msgs_py.settings import LoopSettings
@@ -67,6 +67,7 @@ from vtube_msgs_py.topics import (
     pose_topic,
 )
 from vtube_msgs_py.tube import TubeError
+from vtube_sim.faults import Links
 from vtube_sim.lockstep import RECORD_RATE
 from vtube_sim.mocap import arrival_ns, deliver_ns, make_mocap
 from vtube_sim.vehicle import VehicleState, make_vehicle
@@ -125,13 +126,17 @@ class _Run:
     controller's compute time.
 
     An agent is done once it has passed the finishing line (``fly_on``) or, where agents
-    park, once it is parked: within ``PARK_TOLERANCE r_s`` of its slot and at rest. The run
-    stops ``FINISH_MARGIN`` after every agent is done, or at ``duration``."""
+    park, once it is parked: within ``PARK_TOLERANCE r_s`` of its slot and at rest; or once
+    it is dead (a fault took its link for good); or once it has stayed at rest
+    ``REST_END`` (held up for good). The run stops ``FINISH_MARGIN`` after every agent is
+    done, or at ``duration``."""
 
     def __init__(self, scenario: Scenario, duration: float, progress: bool,
                  parking: Parking | None = None):
         self.scenario, self.duration, self.parking = scenario, duration, parking
         self.arrived = np.zeros(scenario.n_agents, bool)
+        self.links = Links.of(scenario)
+        self.still_since = np.full(scenario.n_agents, np.inf)  # at rest since [s]
         self.done_at = None
         self.step_times: list[float] = []
         self.bar = tqdm(total=int(math.ceil(duration)), unit="s", disable=not progress or None,
@@ -150,6 +155,9 @@ class _Run:
         """Update arrival at a recording instant; whether the run is over."""
         self.arrived |= passed(self.scenario.tube, positions)
         done = self.arrived if self.parking is None else self.parked(positions, velocities)
+        still = np.hypot(velocities[:, 0], velocities[:, 1]) <= REST_SPEED
+        self.still_since = np.where(still, np.minimum(self.still_since, t), np.inf)
+        done = done | self.links.dead(t) | (t - self.still_since >= REST_END - EPSILON)
         if self.done_at is None and done.all():
             self.done_at = t
         if int(t) > self.shown:
@@ -172,6 +180,8 @@ def _ideal(scenario: Scenario, flight: Flight, loop: LoopSettings, rec: Recordin
     state = VehicleState.at_rest(scenario.positions)
     v = np.zeros_like(state.position)
     landed = np.zeros(scenario.n_agents, bool)
+    links = Links.of(scenario)
+    every = np.arange(scenario.n_agents)
     flight.commands(state.position, speeds, arrived=run.arrived, velocities=v, dt=dt)  # compile
     for step in range(steps + 1):
         t = step * dt
@@ -179,6 +189,9 @@ def _ideal(scenario: Scenario, flight: Flight, loop: LoopSettings, rec: Recordin
         v = flight.commands(state.position, speeds, arrived=run.arrived, velocities=v,
                             dt=dt).velocity
         v[landed] = 0.0
+        if links.faults:
+            # A vehicle without commands stops at once (no failsafe delay at a 1 ms step).
+            v[~links.up(every, t)] = 0.0
         run.step_times.append((time.perf_counter() - begin) / scenario.n_agents)
         if step % record_every == 0 or step == steps:
             rec.write(t, state.position, v)
@@ -236,24 +249,26 @@ class _Deferred:
     def record(self, t: float) -> None:
         self.events.append((self.RECORD, t))
 
-    def step(self, t: float, due: np.ndarray, apply: bool = True) -> _Pending:
+    def step(self, t: float, due: np.ndarray, up: np.ndarray | None = None) -> _Pending:
         """Agents ``due`` step at ``t``: computed with the others before the next delivery
         (at once if one of them still waits: its step needs its last command). The
-        vehicles act on it now, or (``apply`` false) when :meth:`apply` says so."""
+        vehicles ``up`` (a mask of ``due``) act on it now; none (None) until :meth:`apply`
+        says so."""
         if self.waits[due].any():
             self.compute()
         step = _Pending(t, due)
-        if apply:
-            self.apply(step)
+        if up is not None:
+            self.apply(step, up)
         self.waiting.append(step)
         self.waits[due] = True
         if not self.batched:
             self.compute()
         return step
 
-    def apply(self, step: _Pending) -> None:
-        """The vehicles act on a step's commands from now on."""
-        self.events.append((self.APPLY, step))
+    def apply(self, step: _Pending, up: np.ndarray) -> None:
+        """The vehicles ``up`` (a mask of ``step.due``: those whose link is up) act on a
+        step's commands from now on."""
+        self.events.append((self.APPLY, (step, up)))
 
     def expire(self, which: np.ndarray) -> None:
         """The vehicles ``which`` stop from now on: their commands are too old (their
@@ -290,8 +305,9 @@ class _Deferred:
             elif kind == self.CAPTURE:
                 self.mocap.fill(value, self.state.position)
             elif kind == self.APPLY:
-                self.commands[value.due] = value.velocities
-                self.run.step_times.extend([value.spent] * len(value.due))
+                step, up = value
+                self.commands[step.due[up]] = np.asarray(step.velocities)[up]
+                self.run.step_times.extend([step.spent] * len(step.due))
             elif kind == self.EXPIRE:
                 self.commands[value] = 0.0
             else:
@@ -355,6 +371,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     hosts = [AgentGroup([cores[i] for i in np.flatnonzero(host == h)])
              for h in range(host[-1] + 1)]
     frame_id = scenario.tube.frame_id
+    links = Links.of(scenario)
     world = _Deferred(cores, make_vehicle(loop), mocap,
                       VehicleState.at_rest(scenario.positions), np.zeros((m, 2)), rec, run,
                       batched)
@@ -369,6 +386,8 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     failsafe = loop.cmd_timeout is not None
     timeout = ns(loop.cmd_timeout) if failsafe else NEVER
     expires = np.full(m, NEVER, dtype=np.int64)
+    # Without a failsafe a vehicle whose link goes down stops at once.
+    cuts = deque([] if failsafe else links.starts_ns())
     duration = ns(run.duration)
     latency = ns(loop.command_latency)
     frames = records = 0
@@ -381,7 +400,8 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     while True:
         t_next = min(ns(frames * frame_period), ns(records / RECORD_RATE),
                      int(next_tick.min()), arrival_ns(mocap), duration,
-                     acting[0][0] if acting else NEVER, int(expires.min()))
+                     acting[0][0] if acting else NEVER, int(expires.min()),
+                     cuts[0][0] if cuts else NEVER)
         if t_next > t:
             world.move((t_next - t) * 1e-9)
             t = t_next
@@ -399,13 +419,16 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
                 cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, now)
             for group in hosts:
                 group.on_pose_frame(seen, frame_id, age, now)
+        while cuts and cuts[0][0] <= t:
+            world.expire(np.array([cuts.popleft()[1]]))
         if failsafe and (gone := expires <= t).any():
             world.expire(np.flatnonzero(gone))
             expires[gone] = NEVER
         while acting and acting[0][0] <= t:
             step = acting.popleft()[1]
-            world.apply(step)
-            expires[step.due] = t + timeout
+            up = links.up(step.due, now)
+            world.apply(step, up)
+            expires[step.due[up]] = t + timeout
         due = np.flatnonzero(next_tick <= t)
         if stalls is not None and len(due):
             # A stalled process steps none of its agents until the stall is over.
@@ -415,7 +438,8 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
                 next_tick[i] = grids[i].first_from(int(end))
             due = due[~stalled]
         if len(due):
-            step = world.step(now, due, apply=not delayed)
+            up = None if delayed else links.up(due, now)
+            step = world.step(now, due, up)
             if delayed:
                 at = t + latency
                 if loop.link_burst_share and drawn.bursts.random() < loop.link_burst_share:
@@ -424,7 +448,7 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
                 link_free = max(at, link_free)
                 acting.append((link_free, step))
             else:
-                expires[due] = t + timeout
+                expires[due[up]] = t + timeout
             for i in due:
                 next_tick[i] = grids[i].first_from(t + 1)
         if ns(records / RECORD_RATE) <= t:
@@ -486,7 +510,8 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
              **getattr(built, "stats", {})}
     return write_report(bag_path, out, scenario, extra=extra,
                         compute_time_per_step=float(per_agent.mean() * scenario.n_agents)
-                        if loop.ideal else None, figures=figures)
+                        if loop.ideal else None, figures=figures,
+                        dead=run.links.what(scenario.names))
 
 
 def main(argv=None) -> int:

@@ -24,6 +24,7 @@ from collections import deque
 import numpy as np
 
 from vtube_msgs_py.schedule import NEVER, Grid, draw_schedule, ns
+from vtube_sim.faults import Links
 from vtube_sim.mocap import Frame, MocapModel, arrival_ns, deliver_ns, make_mocap
 from vtube_sim.vehicle import VehicleState
 
@@ -47,11 +48,13 @@ class LockstepWorld:
         starts: ``(M,)`` when each agent starts after go [s] (``draw_schedule``).
         cmd_timeout: A vehicle whose command is older than this stops [s] (its failsafe).
         mocap_rate: Frames per second [Hz].
+        links: The vehicles' command links under the scenario's faults (after go), or
+            None: every link up.
     """
 
     def __init__(self, loop, vehicle, positions, control_rate: float, phases, starts,
-                 cmd_timeout: float, mocap_rate: float):
-        self.loop, self.vehicle = loop, vehicle
+                 cmd_timeout: float, mocap_rate: float, links: Links | None = None):
+        self.loop, self.vehicle, self.links = loop, vehicle, links
         self.state = VehicleState.at_rest(positions)
         m = len(self.state.position)
         self.commands = np.zeros((m, 2))
@@ -176,6 +179,9 @@ class LockstepWorld:
             self.next_tick[i] = self.grids[i].first_from(self.t_ns + 1)
 
     def _act(self, i: int, v) -> None:
+        if self.links is not None and self.started and \
+                not self.links.up(np.array([i]), self.tau(self.t_ns))[0]:
+            return  # its link is down: the vehicle never gets it
         self.commands[i] = v
         self.expires[i] = self.t_ns + self.timeout_ns
 

@@ -82,6 +82,7 @@ from vtube_msgs_py.topics import (
     cmd_topic,
     pose_topic,
 )
+from vtube_sim.faults import Links
 from vtube_sim.lockstep import LockstepWorld
 from vtube_sim.mocap import make_mocap
 from vtube_sim.vehicle import VehicleState, make_vehicle
@@ -101,6 +102,10 @@ COMMAND_MERGE = 1e-4
 CLOCK_REPEAT = 0.1
 #: The longest the sim sleeps at once on the sim clock [s, wall] (it notices a shutdown).
 LOCKSTEP_WAIT = 0.05
+#: On the wall clock an agent that has commanded and then sends nothing this long is
+#: named silent at once, in one line and on /diagnostics (at least twice ``cmd_timeout``)
+#: [s].
+SILENT_AFTER = 1.0
 
 
 @dataclass(frozen=True)
@@ -187,6 +192,14 @@ class SimNode(TickingNode):
             self._start_lockstep(p, loop, scenario, mocap_rate)
             return
         self.last_physics = time.monotonic()
+        # The scenario's faults count from go (the swarm command), on the wall.
+        self.links = Links.of(scenario) if scenario.faults else None
+        self.go_at: float | None = None
+        self.silent = np.zeros(m, bool)
+        self.silent_after = max(SILENT_AFTER, 2.0 * self.cmd_timeout)
+        if self.links is not None:
+            self.subscribe(String, COMMAND_TOPIC, self._on_wall_command, qos.LATCHED_QOS,
+                           raw=True)
         self.every(1.0 / mocap_rate, self._on_mocap)
 
     # ------------------------------------------------------------------ the sim clock
@@ -208,7 +221,7 @@ class SimNode(TickingNode):
         self.world = LockstepWorld(loop, self.vehicle, scenario.positions, p.control_rate,
                                    np.resize(np.array(phases, float), m),
                                    np.resize(np.array(starts, float), m), p.cmd_timeout,
-                                   mocap_rate)
+                                   mocap_rate, Links.of(scenario))
         self.params = p
         self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, qos.CLOCK_QOS)
         # The agents' instants, with how many messages each counted topic has had.
@@ -354,6 +367,9 @@ class SimNode(TickingNode):
         # loop stalls, the vehicles still followed each command in its turn. It cannot have
         # arrived after now: a wall clock stepped forward (NTP) must not hold it back.
         arrived = min(arrival.received - self.clock_offset, time.monotonic())
+        if self.links is not None and self.go_at is not None and \
+                not self.links.up(np.array([i]), arrived - self.go_at)[0]:
+            return  # its link is down (a scenario's fault): the vehicle never gets it
         self.pending.append((arrived + self.command_latency, i, v))
         self.delays.append(arrival.received - arrival.sent)
 
@@ -384,8 +400,27 @@ class SimNode(TickingNode):
     def _stamp(self, t: float) -> tuple[int, int]:
         return divmod(int(round((t + self.clock_offset) * 1e9)), 1_000_000_000)
 
+    def _on_wall_command(self, data: bytes) -> None:
+        if decode_string(data).strip() == GO and self.go_at is None:
+            self.go_at = time.monotonic()
+
+    def _watch_silence(self, now: float) -> None:
+        """Name, in one line each, the agents whose commands stopped (and came back)."""
+        silent = (now - self.command_time > self.silent_after) & np.isfinite(self.command_time)
+        if (silent == self.silent).all():
+            return
+        for i in np.flatnonzero(silent & ~self.silent):
+            self.get_logger().error(
+                f"{self.names[i]} is silent: no command for {now - self.command_time[i]:.1f} "
+                f"s; its vehicle holds still (cmd_timeout {self.cmd_timeout:g} s)")
+        for i in np.flatnonzero(~silent & self.silent):
+            self.get_logger().info(f"{self.names[i]} commands again")
+        self.silent = silent
+        self._publish_diagnostics(now)
+
     def _on_mocap(self, now: float) -> None:
         self.advance(now)
+        self._watch_silence(time.monotonic())
         self.mocap.capture(now, self.state.position)
         sec, nanosec = self._stamp(now)
         self.truth_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
@@ -414,7 +449,10 @@ class SimNode(TickingNode):
             self._publish_lockstep_diagnostics()
             return
         stale = time.monotonic() - self.command_time > self.cmd_timeout
-        if stale.any():
+        silent = [n for n, s in zip(self.names, self.silent, strict=True) if s]
+        if silent:
+            level, message = 2, "silent: " + ", ".join(silent)
+        elif stale.any():
             level, message = 1, "holding still (no fresh cmd_vel): " + ", ".join(
                 n for n, s in zip(self.names, stale, strict=True) if s)
         else:
@@ -423,7 +461,8 @@ class SimNode(TickingNode):
         # delay that the agents' model of themselves does not have.
         delays = np.array(self.delays) * 1e3
         self.delays.clear()
-        values = {"agents": len(self.names), "rejected_commands": self.rejected}
+        values = {"agents": len(self.names), "rejected_commands": self.rejected,
+                  "silent": ",".join(silent)}
         if len(delays):
             values["command_delay_p99_ms"] = f"{np.percentile(delays, 99):.1f}"
             values["command_delay_max_ms"] = f"{delays.max():.1f}"
