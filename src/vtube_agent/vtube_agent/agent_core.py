@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vtube_agent.arrays import per_row
+from vtube_agent.detour import HeldUp, detour, held_up_note, way_round
 from vtube_agent.estimation import NeighbourTracker, OwnEstimate, OwnModel
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.guard import Guard, smallest_gaps
@@ -142,6 +143,7 @@ class _Plan:
     level: int
     message: str
     info: dict
+    state: str = "flying"
 
 
 class AgentCore:
@@ -238,6 +240,7 @@ class AgentCore:
         self._lags: deque[float] = deque(maxlen=PERIOD_WINDOW)
         self.publish_lag = 0.0
         self.steps = 0
+        self.held = HeldUp(s.held_up_after, self.safety_radius)
 
     # --------------------------------------------------------------------- inputs
     @property
@@ -557,7 +560,7 @@ class AgentCore:
             return self._hover(WARN, f"hovering: no free slot in the exit area "
                                      f"({len(self.flight.parking.slots)} slots, all taken)",
                                "hovering", **info)
-        return self._flying(velocity, plan.level, plan.message, "flying", info)
+        return self._flying(velocity, plan.level, plan.message, plan.state, info)
 
     def _parking(self, velocity, own, slot: int, level, message, info) -> Step:
         """Past the finishing line: fly to the slot; parked once near it and at rest; a
@@ -739,9 +742,11 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
     arrived = np.zeros(len(lead), bool)
     arrived[:rows] = [p.core.arrived for p in plans]
     speeds = np.array([p.speed for p in plans])
+    bias = _detours(plans, times, lead, pair_i, pair_j, flight.law.takes_bias)
     if flight.law.neighbour_lists:
         planned = flight.commands(lead, speeds, rows=rows, arrived=arrived,
-                                  dt=first.control_period, candidates=(pair_i, pair_j))
+                                  dt=first.control_period, candidates=(pair_i, pair_j),
+                                  bias=bias)
         nominal, slots = planned.velocity, planned.slot
     else:  # a law with state or its own neighbour search: one agent at a time
         nominal, slots = np.zeros((rows, 2)), np.full(rows, -1, np.int64)
@@ -774,6 +779,49 @@ def _fly(plans: list[_Plan], times: np.ndarray) -> list[Step]:
                          uncertainty=plan.own.uncertainty, horizon=horizons[a], gap=gaps[a])
         steps.append(plan.core._finish(plan, velocity[a], nominal[a], int(slots[a])))
     return steps
+
+
+def _detours(plans: list[_Plan], times: np.ndarray, lead: np.ndarray, pair_i: np.ndarray,
+             pair_j: np.ndarray, steer: bool) -> np.ndarray | None:
+    """Which plans are held up (``vtube_agent.detour``), noted in their status, and (where
+    the law takes a bias, ``steer``) their detours ``(rows, 2)`` [m/s]; None where none
+    is. An agent is judged on its own planned position (row ``a`` of ``lead``) at its
+    acting instant, only while it flies the tube, and only with a neighbour within
+    ``2 (r_a + r_s)`` of it."""
+    rows = len(plans)
+    bias = None
+    progress = None
+    for a, plan in enumerate(plans):
+        core = plan.core
+        if core.held.window <= 0.0 or core.arrived or not plan.inside:
+            core.held.clear()
+            continue
+        if progress is None:
+            progress = core.law.tube.progress(lead[:rows])
+        since = core.held.observe(float(times[a]), float(progress[a]))
+        others = lead[pair_j[pair_i == a]]
+        # Held up by others: one of them near (a vehicle that does not follow its commands
+        # makes no progress either, but nobody holds it up).
+        if since is None or not len(others) or np.hypot(*(others - lead[a]).T).min() > \
+                2.0 * (core.avoidance_radius + core.safety_radius):
+            continue
+        side = "none"
+        if steer:
+            held, tube = core.held, core.law.tube
+            if held.plan_due(float(times[a])):
+                held.way = way_round(lead[a], others, tube, core.safety_radius,
+                                     core.avoidance_radius, core.track_range)
+            velocity, side = detour(lead[a], others, tube, core.safety_radius,
+                                    core.avoidance_radius, plan.speed, core.law.pair_gain,
+                                    held.way)
+            if bias is None:
+                bias = np.zeros((rows, 2))
+            bias[a] = velocity
+        plan.level = max(plan.level, WARN)
+        note = held_up_note(core.held, float(times[a]), side, len(others))
+        plan.message = f"{plan.message}; {note}"
+        plan.state = "held_up"
+    return bias
 
 
 def warm_up(law: str = "modified", law_settings: dict | None = None) -> None:

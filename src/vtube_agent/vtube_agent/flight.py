@@ -67,7 +67,7 @@ class Flight:
 
     def commands(self, positions, max_speeds, rows: int | None = None, arrived=None,
                  velocities=None, dt: float | None = None,
-                 candidates=None) -> FlightCommands:
+                 candidates=None, bias=None) -> FlightCommands:
         """Commands of rows ``0..rows-1`` (see :meth:`vtube_agent.laws.Law.commands`);
         ``arrived`` marks agents known to have arrived (sticky), ``(M,)``. With
         ``candidates`` (laws with ``neighbour_lists`` only) each row sees only its own
@@ -76,6 +76,8 @@ class Flight:
         pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 2)
         rows = pos.shape[0] if rows is None else rows
         extra = {} if candidates is None else {"candidates": candidates}
+        if bias is not None:
+            extra["bias"] = bias
         out = self.law.commands(pos, max_speeds, rows=rows, arrived=arrived,
                                 velocities=velocities, dt=dt, keep_arrived=self.parks,
                                 **extra)

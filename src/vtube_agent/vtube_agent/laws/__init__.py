@@ -62,6 +62,9 @@ class Law:
     #: :meth:`commands`) and keeps no state between calls: a host then commands all its
     #: agents in one call, and agents with the same tube share one instance.
     neighbour_lists: ClassVar[bool] = False
+    #: The law takes ``bias`` (see :meth:`commands`) and has ``pair_gain(distance)``, its
+    #: avoidance gain [1/s]: a held-up agent detours (``vtube_agent.detour``).
+    takes_bias: ClassVar[bool] = False
 
     def __init__(self, tube: Tube, safety_radius: float, avoidance_radius: float,
                  settings: Settings):
@@ -107,6 +110,9 @@ class Law:
                 arrays sorted by i then j, the rows each commanded row may count as
                 neighbours (it still counts only those in range); default: every row is a
                 neighbour of every other.
+            bias: Only where :attr:`neighbour_lists`: ``(rows, 2)`` [m/s] added to each
+                commanded row's sum before the saturation (a held-up agent's detour,
+                ``vtube_agent.detour``); None: the law alone.
         """
         raise NotImplementedError
 

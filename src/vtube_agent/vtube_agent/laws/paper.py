@@ -30,6 +30,7 @@ from numba import njit
 
 from vtube_agent.barrier import (
     MIN_DISTANCE,
+    avoidance_gain,
     avoidance_sums,
     barrier,
     panel_potential_gradient,
@@ -213,6 +214,7 @@ class _PaperLaw(Law):
     Settings = PaperSettings
     panel = False
     neighbour_lists = True
+    takes_bias = True
 
     def __init__(self, tube, safety_radius, avoidance_radius, settings=None):
         super().__init__(tube, safety_radius, avoidance_radius, settings or PaperSettings())
@@ -244,7 +246,7 @@ class _PaperLaw(Law):
         return k // 2 + 1, (k % 2 == 1) & present, q > self.tube.n_quads
 
     def commands(self, positions, max_speeds, rows=None, arrived=None, velocities=None,
-                 dt=None, keep_arrived=False, candidates=None) -> Commands:
+                 dt=None, keep_arrived=False, candidates=None, bias=None) -> Commands:
         pos = as_points("positions", positions)
         rows = pos.shape[0] if rows is None else rows
         vm = as_speeds(max_speeds, rows)
@@ -254,9 +256,19 @@ class _PaperLaw(Law):
             done = done | np.asarray(arrived, dtype=bool)
         active = np.ones(len(pos), bool) if keep_arrived else ~done
         pair_i, pair_j = pairs_within(pos, self.reach, active, rows, candidates)
-        out = _commands(pos, vm, k, done, self.avoidance(pos, k, pair_i, pair_j, rows, dt),
-                        rows, self.geometry, self.gains, self.panel, self.keeping_hold(dt))
+        avoidance = self.avoidance(pos, k, pair_i, pair_j, rows, dt)
+        if bias is not None:
+            # A held-up agent's detour (vtube_agent.detour), inside the saturation.
+            avoidance += bias
+        out = _commands(pos, vm, k, done, avoidance, rows, self.geometry, self.gains,
+                        self.panel, self.keeping_hold(dt))
         return Commands(out, np.where(done, self.tube.n_quads + 1, q)[:rows], done[:rows])
+
+    def pair_gain(self, distance: float) -> float:
+        """The avoidance gain ``b_ij`` at a pair's distance [m] (:func:`avoidance_gain`)
+        [1/s]."""
+        g = self.gains
+        return avoidance_gain(distance, g[0], g[1], g[3], g[5], g[6])
 
     def keeping_hold(self, dt=None) -> float:
         """How long a keeping barrier's push is taken to be held, for its cap [s] (see

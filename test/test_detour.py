@@ -1,0 +1,68 @@
+"""Held up: an agent that makes no progress says so and goes round what holds it
+(vtube_agent.detour), in the core and in the batch simulator's faults."""
+
+import numpy as np
+import pytest
+
+from vtube_agent.detour import HeldUp, detour, way_round
+from vtube_agent.laws import make_law
+from vtube_msgs_py.tube import Tube
+
+TUBE = Tube([[0.0, 4.0], [30.0, 4.0]], [[0.0, -4.0], [30.0, -4.0]])
+R_S, R_A = 0.45, 0.9
+
+
+def _gain():
+    return make_law("modified", TUBE, R_S, R_A, {}).pair_gain
+
+
+def test_held_up_after_its_window_without_progress():
+    held = HeldUp(2.0, R_S)
+    for k in range(100):  # 1 m/s: never held up
+        assert held.observe(0.02 * k, 0.02 * k) is None
+    t0 = 2.0
+    for k in range(150):  # then stuck at 2 m
+        since = held.observe(t0 + 0.02 * k, 2.0)
+    # Held from the first instant whose last two seconds brought less than r_s.
+    assert since == pytest.approx(t0 + 2.0 - R_S, abs=0.021)
+    held.observe(t0 + 3.0, 3.0)  # a metre in a step: moving again
+    assert held.since is None
+    held.clear()
+    assert held.observe(10.0, 3.0) is None  # a new window
+
+
+def _detour(own, others, span=5.4):
+    own = np.asarray(own, float)
+    way = way_round(own, others, TUBE, R_S, R_A, span)
+    return way, detour(own, others, TUBE, R_S, R_A, 1.0, _gain(), way)
+
+
+def test_the_way_goes_round_a_row_on_the_side_with_room():
+    # A stopped row across y = -2.4 .. 0.8 at x = 7.5: room above it (y > 1.7).
+    row = np.array([[7.5, -2.4], [7.5, -0.8], [7.5, 0.8]])
+    for y in (-0.8, 0.8, 2.4):
+        way, (velocity, side) = _detour([6.2, y], row)
+        # It ends well past the row, and passes it above, 2 r_s clear of each.
+        assert way[-1, 0] > 10.0
+        beside = way[np.abs(way[:, 0] - 7.5) < 0.1]
+        assert len(beside) and (beside[:, 1] > 0.8 + 2 * R_S).all()
+        assert np.linalg.norm(way[:, None] - row[None], axis=2).min() >= 2 * R_S
+        assert side == ("ahead" if y == 2.4 else "left")  # the tube's left is +y here
+        assert velocity[1] > 0.3 if side == "left" else velocity[0] > 0.5
+
+
+def test_out_of_a_pocket_the_way_leads_back():
+    # Stopped agents close a pocket against the right leg (y = -4) ahead of the agent and
+    # above it; the way out is back, round the one above, then over the row.
+    stopped = np.array([[7.5, -3.0], [7.5, -1.8], [6.4, -2.3], [7.5, -0.6]])
+    way, (velocity, side) = _detour([6.6, -3.45], stopped)
+    assert way is not None and way[-1, 0] > 10.0
+    assert side == "back" and velocity[0] < 0.0
+    assert way[:, 0].min() < 6.4 - 2 * R_S  # round the one above
+    assert np.linalg.norm(way[1:, None] - stopped[None], axis=2).min() >= 2 * R_S
+
+
+def test_no_passage_no_detour():
+    wall = np.array([[7.5, y] for y in (-3.2, -1.6, 0.0, 1.6, 3.2)])
+    way, (velocity, side) = _detour([6.2, 0.0], wall)
+    assert way is None and side == "none" and not velocity.any()
