@@ -104,9 +104,10 @@ TOLD = {"latency_bound": 0.03, "response_time": 0.25}
 
 
 def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
-    """The lab's four agents in the harshest loop, live through DDS as fast as lockstep
-    allows: at every instant after go that both record, every true position is the
-    batch's, to the bit (the same instants, draws, inputs and arithmetic)."""
+    """The lab's four agents in the harshest loop, one of them with its link down for a
+    second (a scenario's fault), live through DDS as fast as lockstep allows: at every
+    instant after go that both record, every true position is the batch's, to the bit
+    (the same instants, draws, inputs and arithmetic)."""
     from bench.bench_lockstep import largest_difference
 
     from vtube_msgs_py.scenario import load_scenario
@@ -114,7 +115,9 @@ def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
 
     data = yaml.safe_load(Path("config/paper_lab.yaml").read_text())
     data["agents"].update(TOLD)
-    data["sim"] = {**data["sim"], **HARSH, "duration": 10.0}
+    # The batch's vehicles stop on a stale command as the sim's do (its cmd_timeout).
+    data["sim"] = {**data["sim"], **HARSH, "duration": 10.0, "cmd_timeout": 0.2}
+    data["faults"] = [{"agent": "agent_1", "at": 3.0, "for": 1.0}]
     path = tmp_path / "lab.yaml"
     path.write_text(yaml.safe_dump(data))
     batch = simulate(load_scenario(path), tmp_path / "batch", progress=False, figures=False)
@@ -132,9 +135,10 @@ def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
 
 
 def test_on_the_sim_clock_a_killed_agent_is_declared_dead_and_the_run_goes_on(tmp_path):
-    """An agent process killed in flight: the sim waits for it no longer than the lockstep
-    timeout, says so in one line, its vehicle stops (its failsafe), and the others fly on
-    and pass."""
+    """An agent process killed in flight: the launcher names it at once, the sim waits for
+    it no longer than the lockstep timeout and says so in one line, its vehicle stops (its
+    failsafe), the others fly on and pass, and the run ends then, not at its duration,
+    with the dead agent named in the summary."""
     import os
     import signal
     import threading
@@ -165,7 +169,16 @@ def test_on_the_sim_clock_a_killed_agent_is_declared_dead_and_the_run_goes_on(tm
     sim_log = (out / "logs" / "sim.log").read_text()
     dead = [x for x in sim_log.splitlines() if "agent_2 is dead" in x]
     assert len(dead) == 1 and "the run goes on" in dead[0], sim_log[-2000:]
+    told = [x for x in lines if x.startswith("vtube-launch: dead: agent_2: its process")]
+    assert len(told) == 1 and "exited with code -9 at t = " in told[0], lines
+    # The launcher saw the process end no later than the sim (whose time stands still
+    # while it waits out its lockstep timeout).
+    seen = float(told[0].split(" at t = ")[1].split(" s")[0])
     summary = json.loads((out / "summary.json").read_text())
+    assert seen <= float(dead[0].split(" at t = ")[1].split(" s")[0]) - summary["go_time"]
+    assert summary["never_arrived"] == {"agent_2": told[0].split("agent_2: ")[1].split(
+        "; its vehicles")[0].join(["dead: ", ""])}
+    assert summary["duration"] < 30.0  # ended once the living had passed
     assert summary["crashed"] == ["agent_2"] and summary["clock"] == "sim"
     assert summary["pass_times"]["agent_2"] is None
     assert all(summary["pass_times"][n] is not None for n in ("agent_0", "agent_1", "agent_3"))

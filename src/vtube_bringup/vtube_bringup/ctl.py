@@ -8,7 +8,9 @@ Room: command line tool (a short-lived node). Like any ROS tool it joins the env
   its confirmation. ``go --heartbeat`` then keeps the operator's heartbeat going on
   ``/vtube/heartbeat`` until Ctrl-C; agents with ``heartbeat_timeout`` hold when it stops.
 * ``status``: one line per agent from its last ``/diagnostics``: level, state, quadrangle,
-  pose-to-command latency, message; and the swarm command.
+  pose-to-command latency, message; and the swarm command. An agent of the sim's
+  (``/vtube/agent_names``) that the sim names dead or silent, or that said nothing within
+  the timeout, has a line that says so.
 
 Exit codes: 0; 1 if nothing answered in time; 2 for bad input; 130 after Ctrl-C (``go
 --heartbeat`` ends that way by design and exits 0).
@@ -26,10 +28,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
+from vtube_analysis.bag import natural_key
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_string, encode_string
 from vtube_msgs_py.node_support import TickingNode, make_executor, step_nodes
 from vtube_msgs_py.topics import (
+    AGENT_NAMES_TOPIC,
     COMMAND_REQUEST_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
@@ -55,7 +59,12 @@ class Ctl(TickingNode):
         self.heartbeat_pub = self.create_publisher(String, HEARTBEAT_TOPIC, qos.HEARTBEAT_QOS)
         self.command = None
         self.statuses = {}
+        self.names: list[str] = []  # the sim's agents, if a sim runs
+        self.lost: dict[str, str] = {}  # the agents the sim names dead or silent
         self.subscribe(String, COMMAND_TOPIC, self._on_command, qos.LATCHED_QOS, raw=True)
+        self.subscribe(String, AGENT_NAMES_TOPIC,
+                       lambda data: setattr(self, "names", decode_string(data).split(",")),
+                       qos.LATCHED_QOS, raw=True)
         self.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
                        qos.DIAGNOSTICS_QOS)
 
@@ -69,6 +78,13 @@ class Ctl(TickingNode):
         for status in msg.status:
             if status.name.startswith("vtube_agent: "):
                 self.statuses[status.hardware_id] = status
+            elif status.name == "vtube_sim":
+                values = {kv.key: kv.value for kv in status.values}
+                self.lost = {
+                    **{n: "dead: the sim declared it dead (silent past its lockstep "
+                          "timeout)" for n in filter(None, values.get("dead", "").split(","))},
+                    **{n: "silent: the sim hears no command from it"
+                       for n in filter(None, values.get("silent", "").split(","))}}
 
     def has_relay(self) -> bool:
         return self.count_subscribers(COMMAND_REQUEST_TOPIC) > 0
@@ -132,13 +148,19 @@ def main(argv=None) -> int:
 def _run(args, node: Ctl, executor, stop) -> int:
     if args.verb == "status":
         _spin_until(node, executor, stop, lambda: False, args.timeout)
-        if not node.statuses:
+        if not node.statuses and not node.names:
             print(f"vtube-ctl: no agent reported on /diagnostics within {args.timeout:g} s",
                   file=sys.stderr)
             return 1
         print(f"swarm command: {node.command or 'none (no tube server heard)'}")
-        for name in sorted(node.statuses):
-            print(agent_line(name, node.statuses[name]))
+        for name in sorted({*node.statuses, *node.names}, key=natural_key):
+            if name in node.lost:
+                print(f"{name:12} ERROR {node.lost[name]}")
+            elif name not in node.statuses:
+                print(f"{name:12} STALE silent: no diagnostics within {args.timeout:g} s "
+                      f"(its process may be dead)")
+            else:
+                print(agent_line(name, node.statuses[name]))
         return 0
     command = GO if args.verb == "go" else HOLD
     if not _spin_until(node, executor, stop, node.has_relay, args.timeout):

@@ -170,6 +170,7 @@ class Process:
     cmd: list[str]
     critical: bool
     nice: int = 0
+    agents: tuple[str, ...] = ()  # the agents it hosts
 
 
 def plan(scenario_path: Path, scenario: Scenario, out: Path,
@@ -224,7 +225,7 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path,
         else:
             cmd = [sys.executable, "-m", "vtube_agent.container", "--names", *names, *ex, *tail]
         rest.append(Process("+".join(names) if len(names) < 4 else f"{names[0]}..{names[-1]}",
-                            cmd, critical=False, nice=opts.agent_nice))
+                            cmd, critical=False, nice=opts.agent_nice, agents=tuple(names)))
     return recorder, rest
 
 
@@ -278,6 +279,8 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
     previous = {s: signal.signal(s, lambda *_: interrupted.append(True))
                 for s in (signal.SIGINT, signal.SIGTERM)}
     monitor, crashed, usage, factor = None, [], {}, None
+    hosts = {p.name: p.agents for p in rest if p.agents}
+    dead: dict[str, str] = {}  # agent: what the launcher knows of its death
     try:
         if opts.discovery_server is not None:
             sup.start("discovery_server", [sys.executable, "-m", "vtube_bringup.discovery",
@@ -334,10 +337,14 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
                 print(f"vtube-launch: simulated time stood still at {now:.3f} s for "
                       f"{wall - still[1]:.1f} s: stopping", file=sys.stderr)
                 break
+            if go_at is not None and monitor.go_time is not None:
+                # On the sim clock go takes effect a little after it was said: from then.
+                go_at = monitor.go_time
             elapsed = now - (go_at if go_at is not None else now)
+            _news(sup, hosts, monitor, dead, elapsed if go_at is not None else None)
             if not snapshot and go_at is not None and wall - go_wall >= STEADY_AFTER:
                 snapshot, snapshot_at = sup.cpu_seconds(), time.monotonic()
-            if done_at is None and monitor.all_done:
+            if done_at is None and go_at is not None and monitor.all_done(dead, go_at):
                 done_at = elapsed
             if go_at is not None and ((done_at is not None
                                        and elapsed >= done_at + FINISH_MARGIN)
@@ -348,13 +355,13 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
             if opts.progress and go_at is not None and \
                     (elapsed - last_print >= (0.5 if tty else 5.0)):
                 last_print = elapsed
-                print(monitor.line(elapsed, _factor(elapsed, wall - go_wall)),
+                print(monitor.line(elapsed, _factor(elapsed, wall - go_wall), dead),
                       end="\r" if tty else "\n", file=sys.stderr, flush=True)
         end_wall = time.monotonic()
         flown = clock() - go_at if go_at is not None else 0.0
         factor = _factor(flown, end_wall - go_wall) if go_at is not None else None
         if opts.progress:
-            print(monitor.line(flown, factor), file=sys.stderr)
+            print(monitor.line(flown, factor, dead), file=sys.stderr)
         crashed = sup.crashed()
         usage = sup.usage(snapshot, time.monotonic() - snapshot_at)
         sup.stop([c for c in sup.children if c is not recorder])
@@ -379,11 +386,37 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
             or DEFAULT_CONTROL_RATE, "agents_per_process": opts.agents_per_process,
             "loop": scenario.sim.changed(), "agents_told": scenario.agent.changed(),
             "process_usage": usage, "agent_diagnostics": read_agent_diagnostics(bag),
-            "clock": opts.clock, "real_time_factor": factor})
+            "clock": opts.clock, "real_time_factor": factor}, dead=dead)
     else:
         print(f"vtube-launch: the recorder left no complete bag in {bag}", file=sys.stderr)
     code = 130 if interrupted else (1 if crashed or summary is None else 0)
     return code, summary
+
+
+def _news(sup: Supervisor, hosts: dict, monitor: Monitor, dead: dict,
+          elapsed: float | None) -> None:
+    """Name at once, in one line each, the agents lost since the last look: a process of
+    agents that exited, agents the sim names dead or silent; and those heard again. Adds
+    to (and takes from) ``dead``."""
+    at = "before go" if elapsed is None else f"at t = {elapsed:.3f} s"
+    for child in sup.children:
+        names = hosts.get(child.name, ())
+        code = child.process.poll()
+        if not names or code is None or child.stopping or names[0] in dead:
+            continue
+        what = f"its process {child.name} exited with code {code} {at}"
+        dead.update(dict.fromkeys(names, what))
+        print(f"vtube-launch: dead: {', '.join(names)}: {what}; its vehicles stop on their "
+              f"failsafe; the flight goes on", file=sys.stderr, flush=True)
+    for name, what in monitor.sim_lost.items():
+        if name not in dead:
+            dead[name] = f"{what} {at}"
+            print(f"vtube-launch: dead: {name}: {what} {at}; the flight goes on",
+                  file=sys.stderr, flush=True)
+    for name in [n for n, what in dead.items() if what.startswith("the sim hears")]:
+        if name not in monitor.sim_lost:
+            del dead[name]
+            print(f"vtube-launch: {name} commands again {at}", file=sys.stderr, flush=True)
 
 
 def _factor(simulated: float, wall: float) -> float | None:

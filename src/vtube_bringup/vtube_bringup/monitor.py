@@ -1,6 +1,7 @@
 """The launcher's live monitor: a node that watches the simulator's ground truth and keeps
 the progress line (who has passed, the smallest distances so far), which agents are ready
-(their diagnostics), and the swarm command.
+(their diagnostics), which the sim names dead or silent (its diagnostics), who is at rest,
+and the swarm command.
 
 Room: node (in the launcher's process). The latest frame is cached; a 10 Hz job evaluates
 it with the one metrics module (``vtube_analysis.metrics``).
@@ -11,17 +12,20 @@ from __future__ import annotations
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from vtube_analysis.metrics import snapshot
+from vtube_analysis.metrics import REST_END, snapshot
 from vtube_msgs_py import qos
-from vtube_msgs_py.cdr import decode_pose_array, decode_string, encode_string
+from vtube_msgs_py.cdr import decode_clock, decode_pose_array, decode_string, encode_string
+from vtube_msgs_py.exit_area import REST_SPEED
 from vtube_msgs_py.node_support import TickingNode
 from vtube_msgs_py.scenario import Scenario
 from vtube_msgs_py.topics import (
     COMMAND_REQUEST_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
+    GO_TIME_TOPIC,
     GROUND_TRUTH_TOPIC,
 )
 
@@ -42,9 +46,14 @@ class Monitor(TickingNode):
         self.first_positions = None
         self.min_pair, self.min_boundary = np.inf, np.inf
         self.states = {}  # agent: state from its last diagnostics
+        # Agents the sim names dead (sim clock) or silent (wall clock), newest first seen.
+        self.sim_lost: dict[str, str] = {}
+        self.moved_at = np.full(scenario.n_agents, -np.inf)  # [s] each one last moved
+        self.last_update: tuple[float, np.ndarray] | None = None
         self.recorded_truth = 0  # ground truth messages the recorder has
         self.recorded_tube = 0  # tube messages the recorder has (the latched one: 1)
         self.command = None
+        self.go_time: float | None = None  # when go took effect, on the sim clock [s]
         self.request_pub = self.create_publisher(String, COMMAND_REQUEST_TOPIC,
                                                  qos.COMMAND_REQUEST_QOS)
         self.subscribe(PoseArray, GROUND_TRUTH_TOPIC, lambda data: setattr(self, "latest", data),
@@ -54,6 +63,9 @@ class Monitor(TickingNode):
         self.subscribe(String, COMMAND_TOPIC,
                        lambda data: setattr(self, "command", decode_string(data)),
                        qos.LATCHED_QOS, raw=True)
+        self.subscribe(Clock, GO_TIME_TOPIC,
+                       lambda data: setattr(self, "go_time", decode_clock(data) * 1e-9),
+                       qos.LATCHED_QOS, raw=True)
         self.every(0.1, self._update)
 
     def _on_diagnostics(self, msg) -> None:
@@ -61,6 +73,12 @@ class Monitor(TickingNode):
             values = {kv.key: kv.value for kv in status.values}
             if status.name.startswith("vtube_agent: "):
                 self.states[status.hardware_id] = values.get("state", "")
+            elif status.name == "vtube_sim":
+                self.sim_lost = {
+                    **{n: "the sim declared it dead (silent past --lockstep-timeout)"
+                       for n in filter(None, values.get("dead", "").split(","))},
+                    **{n: "the sim hears no command from it"
+                       for n in filter(None, values.get("silent", "").split(","))}}
             elif status.name == "vtube_recorder":
                 self.recorded_truth = int(values.get("ground_truth_messages", 0))
                 self.recorded_tube = int(values.get("tube_messages", 0))
@@ -84,6 +102,11 @@ class Monitor(TickingNode):
             return
         if self.first_positions is None:
             self.first_positions = positions
+        if self.last_update is not None and now > self.last_update[0]:
+            then, before = self.last_update
+            speed = np.hypot(*(positions - before).T) / (now - then)
+            self.moved_at[speed > REST_SPEED] = now
+        self.last_update = (now, positions)
         snap = snapshot(self.scenario.tube, positions, self.passed)
         self.passed = snap.passed
         self.min_pair = min(self.min_pair, snap.min_pair)
@@ -102,12 +125,28 @@ class Monitor(TickingNode):
         """Agents that report they are parked (or landed) in their slot."""
         return sum(self.states.get(n) in PARKED_STATES for n in self.scenario.names)
 
-    @property
-    def all_done(self) -> bool:
-        """Every agent has passed (``fly_on``) or reports it is parked or landed."""
+    def arrived(self) -> np.ndarray:
+        """Who has passed (``fly_on``) or reports it is parked or landed ``(M,)``."""
         if self.scenario.on_arrival == "fly_on":
-            return self.all_passed
-        return self.parked_count == self.scenario.n_agents
+            return self.passed.copy()
+        return np.array([self.states.get(n) in PARKED_STATES for n in self.scenario.names])
+
+    def at_rest(self, since: float) -> np.ndarray:
+        """Who has been at rest ``REST_END`` by the ground truth, counted from ``since``
+        (go) at the earliest ``(M,)``."""
+        if self.last_update is None:
+            return np.zeros(self.scenario.n_agents, bool)
+        return self.last_update[0] - np.maximum(self.moved_at, since) >= REST_END
+
+    def all_done(self, dead, since: float) -> bool:
+        """Every agent has arrived, is dead (``dead``: names) or has been at rest
+        ``REST_END`` since ``since`` (go) [s]."""
+        dead = np.array([n in dead for n in self.scenario.names])
+        return bool((self.arrived() | dead | self.at_rest(since)).all())
+
+    def held_up(self) -> list[str]:
+        """The agents that report they are held up."""
+        return [n for n in self.scenario.names if self.states.get(n) == "held_up"]
 
     def moved(self, tolerance: float = 1e-6) -> bool:
         """Whether any agent has left its first seen position."""
@@ -117,13 +156,16 @@ class Monitor(TickingNode):
         return len(now) == len(self.first_positions) and bool(
             np.abs(now - self.first_positions).max() > tolerance)
 
-    def line(self, elapsed: float, real_time_factor: float | None = None) -> str:
+    def line(self, elapsed: float, real_time_factor: float | None = None,
+             dead=()) -> str:
         """The progress line at ``elapsed`` [s] since go (with the achieved real-time
-        factor, on simulated time)."""
+        factor, on simulated time, and how many are ``dead`` and held up)."""
         pair = "n/a" if not np.isfinite(self.min_pair) else f"{self.min_pair:.3f} m"
         bound = "n/a" if not np.isfinite(self.min_boundary) else f"{self.min_boundary:.3f} m"
         parked = "" if self.scenario.on_arrival == "fly_on" else \
             f"  parked {self.parked_count}/{self.scenario.n_agents}"
         pace = "" if real_time_factor is None else f"  x{real_time_factor:.2f} real time"
+        held = len(self.held_up())
+        faults = (f"  dead {len(dead)}" if dead else "") + (f"  held up {held}" if held else "")
         return (f"[{elapsed:6.1f} s] passed {self.passed_count}/{self.scenario.n_agents}"
-                f"{parked}  min pair {pair}  min boundary {bound}{pace}")
+                f"{parked}{faults}  min pair {pair}  min boundary {bound}{pace}")
