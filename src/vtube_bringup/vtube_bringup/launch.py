@@ -281,6 +281,7 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
     monitor, crashed, usage, factor = None, [], {}, None
     hosts = {p.name: p.agents for p in rest if p.agents}
     dead: dict[str, str] = {}  # agent: what the launcher knows of its death
+    exited: set[str] = set()  # the processes whose end it told
     try:
         if opts.discovery_server is not None:
             sup.start("discovery_server", [sys.executable, "-m", "vtube_bringup.discovery",
@@ -341,7 +342,7 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
                 # On the sim clock go takes effect a little after it was said: from then.
                 go_at = monitor.go_time
             elapsed = now - (go_at if go_at is not None else now)
-            _news(sup, hosts, monitor, dead, elapsed if go_at is not None else None)
+            _news(sup, hosts, monitor, dead, exited, elapsed if go_at is not None else None)
             if not snapshot and go_at is not None and wall - go_wall >= STEADY_AFTER:
                 snapshot, snapshot_at = sup.cpu_seconds(), time.monotonic()
             if done_at is None and go_at is not None and monitor.all_done(dead, go_at):
@@ -350,7 +351,10 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
                                        and elapsed >= done_at + FINISH_MARGIN)
                                       or elapsed >= duration):
                 break
-            if any(c.critical for c in sup.crashed()):
+            # After go the tube server is no longer needed (the agents and the recorder have
+            # the latched tube, exit area and command): its death is news, not the end.
+            if any(c.critical and not (c.name == "tube_server" and go_at is not None)
+                   for c in sup.crashed()):
                 break
             if opts.progress and go_at is not None and \
                     (elapsed - last_print >= (0.5 if tty else 5.0)):
@@ -393,21 +397,32 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
     return code, summary
 
 
-def _news(sup: Supervisor, hosts: dict, monitor: Monitor, dead: dict,
+def _news(sup: Supervisor, hosts: dict, monitor: Monitor, dead: dict, exited: set,
           elapsed: float | None) -> None:
     """Name at once, in one line each, the agents lost since the last look: a process of
-    agents that exited, agents the sim names dead or silent; and those heard again. Adds
-    to (and takes from) ``dead``."""
+    agents that exited, agents the sim names dead or silent; those heard again; and a
+    node of the graph's that exited. Adds to (and takes from) ``dead``; ``exited`` holds
+    the processes already told of."""
     at = "before go" if elapsed is None else f"at t = {elapsed:.3f} s"
     for child in sup.children:
         names = hosts.get(child.name, ())
         code = child.process.poll()
-        if not names or code is None or child.stopping or names[0] in dead:
+        if code is None or child.stopping or child.name in exited:
             continue
+        exited.add(child.name)
         what = f"its process {child.name} exited with code {code} {at}"
+        if not names:  # a node of the graph's (the tube server after go)
+            print(f"vtube-launch: {child.name} exited with code {code} {at}; the flight goes "
+                  f"on", file=sys.stderr, flush=True)
+            continue
         dead.update(dict.fromkeys(names, what))
+        monitor.forget(names)
         print(f"vtube-launch: dead: {', '.join(names)}: {what}; its vehicles stop on their "
               f"failsafe; the flight goes on", file=sys.stderr, flush=True)
+    for name in [n for n, what in dead.items() if "its process" in what and n in monitor.heard]:
+        # An agent of a dead process that reports again (restarted by hand): back.
+        del dead[name]
+        print(f"vtube-launch: {name} is back {at}", file=sys.stderr, flush=True)
     for name, what in monitor.sim_lost.items():
         if name not in dead:
             dead[name] = f"{what} {at}"

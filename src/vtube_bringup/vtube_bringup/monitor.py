@@ -46,6 +46,7 @@ class Monitor(TickingNode):
         self.first_positions = None
         self.min_pair, self.min_boundary = np.inf, np.inf
         self.states = {}  # agent: state from its last diagnostics
+        self.heard: set[str] = set()  # agents heard since they were last forgotten
         # Agents the sim names dead (sim clock) or silent (wall clock), newest first seen.
         self.sim_lost: dict[str, str] = {}
         self.moved_at = np.full(scenario.n_agents, -np.inf)  # [s] each one last moved
@@ -73,6 +74,7 @@ class Monitor(TickingNode):
             values = {kv.key: kv.value for kv in status.values}
             if status.name.startswith("vtube_agent: "):
                 self.states[status.hardware_id] = values.get("state", "")
+                self.heard.add(status.hardware_id)
             elif status.name == "vtube_sim":
                 self.sim_lost = {
                     **{n: "the sim declared it dead (silent past --lockstep-timeout)"
@@ -82,6 +84,11 @@ class Monitor(TickingNode):
             elif status.name == "vtube_recorder":
                 self.recorded_truth = int(values.get("ground_truth_messages", 0))
                 self.recorded_tube = int(values.get("tube_messages", 0))
+
+    def forget(self, names) -> None:
+        """Forget that these agents were heard (their process died): whether they report
+        again shows in :attr:`heard`."""
+        self.heard -= set(names)
 
     def ready(self) -> bool:
         """Whether every agent reports that it waits for go (it has its tube and pose) and

@@ -28,7 +28,7 @@ import numpy as np
 import yaml
 
 from vtube_agent.laws import law_class
-from vtube_msgs_py.scenario import ScenarioError, load_scenario
+from vtube_msgs_py.scenario import ScenarioError, faults_from_list, load_scenario
 
 #: The loops of the campaign, by name: ``sim`` keys over the scenario's own.
 LOOPS = {
@@ -50,6 +50,9 @@ MISMATCH_RESPONSE = (0.1, 0.2, 0.3, 0.5, 0.8)
 #: Truths of a model the agents do not have: second-order vehicles (a damped velocity loop)
 #: with the response time agents are told, at these damping ratios.
 MISMATCH_SECOND_ORDER = (1.0, 0.7, 0.4)
+#: The loop of the fault cells (``--faults``): the lab's, its vehicles stopping on a command
+#: older than the agents' ``command_timeout`` (their failsafe, as the live sim's).
+FAULT_LOOP = {"control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.02, "cmd_timeout": 0.2}
 #: The law whose ideal runs every law's completion is also compared with.
 PAPER_LAW = "modified"
 #: Targets of the campaign (issue 7): no sample inside, every agent passes, and at most
@@ -64,12 +67,16 @@ def _told(loop: dict) -> dict:
             "command_latency": loop.get("command_latency", 0.0)}
 
 
-def run_cell(path: str, name: str, loop: dict, told: dict, law: str | None, out: str) -> dict:
-    """One batch run (with ``law``, or the scenario's); its figures, judged from its bag."""
+def run_cell(path: str, name: str, loop: dict, told: dict, law: str | None, out: str,
+             faults: tuple = ()) -> dict:
+    """One batch run (with ``law``, or the scenario's; with ``faults`` instead of the
+    scenario's, as ``faults`` entries); its figures, judged from its bag."""
     from vtube_sim.batch import simulate
 
     scenario = load_scenario(path)
     scenario = replace(scenario, agent=replace(scenario.agent, **told))
+    if faults:
+        scenario = replace(scenario, faults=faults_from_list(list(faults), scenario.names))
     begin = time.perf_counter()
     # A cell's figures would go with its temporary directory: none are drawn.
     s = simulate(scenario, Path(out), progress=False, loop=replace(scenario.sim, **loop),
@@ -90,6 +97,8 @@ def run_cell(path: str, name: str, loop: dict, told: dict, law: str | None, out:
         "flight_pair_violation_samples": s["flight_pair_violation_samples"],
         "flight_boundary_violation_samples": s["flight_boundary_violation_samples"],
         "rest_time": s["rest_time"], "parked": s["parked"],
+        "never_arrived": s["never_arrived"], "dead": sorted({f.agent for f in scenario.faults
+                                                             if f.duration is None}),
         "judged_on": s["judged_on"], "wall_time": time.perf_counter() - begin,
     }
 
@@ -136,12 +145,39 @@ def mismatch_jobs(path: Path, hosting: dict | None = None,
     return jobs
 
 
+def fault_jobs(paths, hosting: dict | None = None, laws: list | None = None) -> list[tuple]:
+    """For each scenario, its front row and its back row dead mid-flight (:data:`FAULTS`):
+    the quarter of its agents farthest along the tube at the start, or the quarter
+    farthest behind, their links down for good at :func:`fault_time`."""
+    jobs = []
+    for law in laws or [None]:
+        for p in paths:
+            scenario = load_scenario(p)
+            order = np.argsort(-scenario.tube.progress(scenario.positions), kind="stable")
+            row = max(1, scenario.n_agents // 4)
+            at = fault_time(scenario)
+            for which, agents in (("front", order[:row]), ("back", order[-row:])):
+                faults = tuple({"agent": scenario.names[i], "at": at} for i in sorted(agents))
+                jobs.append((str(p), f"{which} row ({row}) dead at {at:g} s",
+                             {**FAULT_LOOP, **(hosting or {})}, _told(FAULT_LOOP), law,
+                             faults))
+    return jobs
+
+
+def fault_time(scenario) -> float:
+    """When a fault cell's row dies: a fifth of the way along the tube at the agents'
+    median speed, to a tenth of a second [s]."""
+    length = float(scenario.tube.centreline_cumulative[-1])
+    return round(0.2 * length / float(np.median(scenario.max_speeds)), 1)
+
+
 def run_all(jobs: list[tuple], workers: int, tmp: Path) -> list[dict]:
     outs = [str(tmp / f"run{k}") for k in range(len(jobs))]
     if workers <= 1:
-        return [run_cell(*job, out) for job, out in zip(jobs, outs, strict=True)]
+        return [run_cell(*job[:5], out, *job[5:]) for job, out in zip(jobs, outs, strict=True)]
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(run_cell, *job, out) for job, out in zip(jobs, outs, strict=True)]
+        futures = [pool.submit(run_cell, *job[:5], out, *job[5:])
+                   for job, out in zip(jobs, outs, strict=True)]
         return [f.result() for f in futures]
 
 
@@ -178,6 +214,28 @@ def print_table(rows: list[dict]) -> None:
               f"{r['flight_pair_violation_samples']:>4}/"
               f"{r['flight_boundary_violation_samples']:<4} {_f(r['rest_time'], 2):>8} "
               f"{parked:>6}")
+
+
+def print_faults(rows: list[dict]) -> None:
+    """The fault cells: the whole flight (every body, the dead too) and the living: how
+    many arrived, and why the others did not."""
+    print(f"{'scenario':15} {'law':8} {'fault':24} {'flight pair':>11} {'walls':>6} "
+          f"{'viol p/b':>9} {'living arrived':>14} {'rest [s]':>8}  never arrived (living)")
+    for r in rows:
+        living = r["agents"] - len(r["dead"])
+        stuck = {n: why for n, why in r["never_arrived"].items() if n not in r["dead"]}
+        print(f"{r['scenario']:15} {r['law']:8} {r['loop']:24} "
+              f"{_f(r['flight_min_pair_ratio']):>11} {_f(r['flight_min_boundary_ratio']):>6} "
+              f"{r['flight_pair_violation_samples']:>4}/"
+              f"{r['flight_boundary_violation_samples']:<4} "
+              f"{living - len(stuck):>6}/{living:<7} {_f(r['rest_time'], 2):>8}  "
+              f"{', '.join(f'{n}: {w}' for n, w in stuck.items()) or '-'}")
+    bad = [r for r in rows if r["flight_pair_violation_samples"]
+           or r["flight_boundary_violation_samples"]
+           or set(r["never_arrived"]) - set(r["dead"])]
+    print(f"all {len(rows)} fault cells: no sample inside, every living agent arrived"
+          if not bad else "\n".join(f"TARGET MISSED: {r['scenario']}, {r['law']}, {r['loop']}"
+                                    for r in bad))
 
 
 def verdict(rows: list[dict]) -> str:
@@ -299,6 +357,9 @@ def main(argv=None) -> int:
                         help="loops to fly (default: all)")
     parser.add_argument("--mismatch", nargs="+", default=["paper_sim", "crowd"],
                         help="scenarios of the mismatch study ('none': skip it)")
+    parser.add_argument("--faults", action="store_true",
+                        help="also fly each scenario with its front row and with its back "
+                             "row dead mid-flight, and judge every living agent")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                         help="runs in parallel (default: one per core)")
     parser.add_argument("--agents-per-process", type=int, default=1, metavar="K",
@@ -331,11 +392,14 @@ def main(argv=None) -> int:
     jobs = campaign_jobs(paths, args.loops, hosting, args.laws)
     extra = [job for law in (args.laws or [None]) for path in mismatch_paths
              for job in mismatch_jobs(path, hosting, law)]
-    print(f"vtube-campaign: {len(jobs)} cells and {len(extra)} mismatch runs on "
-          f"{args.jobs} worker(s) ...", file=sys.stderr)
+    faulty = fault_jobs(paths, hosting, args.laws) if args.faults else []
+    print(f"vtube-campaign: {len(jobs)} cells, {len(faulty)} fault cells and {len(extra)} "
+          f"mismatch runs on {args.jobs} worker(s) ...", file=sys.stderr)
     with tempfile.TemporaryDirectory() as tmp:
-        results = run_all(jobs + extra, args.jobs, Path(tmp))
-    rows, mismatch = results[:len(jobs)], results[len(jobs):]
+        results = run_all(jobs + faulty + extra, args.jobs, Path(tmp))
+    rows = results[:len(jobs)]
+    faults = results[len(jobs):len(jobs) + len(faulty)]
+    mismatch = results[len(jobs) + len(faulty):]
     add_ratios(rows)
     print_table(rows)
     for law in dict.fromkeys(r["law"] for r in rows):
@@ -352,9 +416,12 @@ def main(argv=None) -> int:
                   f"{_f(r['min_boundary_ratio'])} x r_s, violations "
                   f"{r['pair_violation_samples']}/{r['boundary_violation_samples']}, passed "
                   f"{r['passed']}/{r['agents']}")
+    if faults:
+        print(f"\nfaults: {FAULT_LOOP}")
+        print_faults(faults)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "campaign.json").write_text(json.dumps(
-        {"cells": rows, "mismatch": mismatch, "told_in_mismatch": TOLD,
+        {"cells": rows, "faults": faults, "mismatch": mismatch, "told_in_mismatch": TOLD,
          "wall_time": time.perf_counter() - begin}, indent=2) + "\n")
     plot(args.out / "campaign.png", rows, mismatch)
     print(f"\nwrote {args.out / 'campaign.json'} and {args.out / 'campaign.png'} "
