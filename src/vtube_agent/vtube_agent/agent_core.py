@@ -97,7 +97,8 @@ class Step:
         output: What to publish: ``velocity`` (world) or the body-frame, scaled command.
         level: ``OK``, ``WARN`` or ``ERROR``.
         message: Human-readable state.
-        state: One word: ``flying``, ``hovering``, ``arrived`` (flying on), ``parking``,
+        state: One word: ``flying``, ``held_up`` (flying, but held up: see
+            ``vtube_agent.detour``), ``hovering``, ``arrived`` (flying on), ``parking``,
             ``parked``, ``landed``, ``waiting``, ``holding``, ``error``.
         pose_age: Age of the newest believed own pose [s], None without one.
         neighbours: Neighbours used.

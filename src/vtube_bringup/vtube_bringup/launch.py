@@ -5,9 +5,11 @@ Room: orchestration. Validates the scenario (law, tube, agents' settings), picks
 ``vtube-agent`` per agent or K per ``vtube-agent-container``, each agent started at a random
 time within the scenario's ``start_spread``; agents ``--agent-nice`` steps below the
 others), starts and watches them (``supervisor``),
-shows a live progress line (``monitor``), stops when every agent has passed (``fly_on``) or
-reports it is parked in its slot (plus a margin)
-or at ``--duration``, shuts every child down (SIGINT, then SIGTERM, then SIGKILL; children
+shows a live progress line (``monitor``), names at once, in one line each, agents whose
+process exits and those the sim names dead or silent (and the tube server if it dies after
+go: the flight goes on), stops once every living agent has passed (``fly_on``) or reports
+it is parked in its slot, or has stayed at rest ``REST_END`` (plus a margin), or at
+``--duration``, shuts every child down (SIGINT, then SIGTERM, then SIGKILL; children
 also die with the launcher through ``PR_SET_PDEATHSIG``), and writes the report of the
 recorded bag, judged on the simulator's ground truth.
 With ``--discovery-server PORT`` it first starts ``vtube-discovery-server`` and has every
@@ -72,6 +74,8 @@ MAX_NICE = 19
 #: On the sim clock, simulated time that stands still this long past the lockstep timeout
 #: [s, wall] stops the run (the sim declares silent agents dead long before).
 STALL_LIMIT = 10.0
+#: On the wall clock, the sim's ground truth silent this long is news [s, wall].
+SIM_QUIET = 0.5
 #: Keys of the sim section that the sim node takes as parameters.
 SIM_NODE_KEYS = ("mocap_rate", "latency", "stamp_delay", "noise_std", "dropout",
                  "response_time", "vehicle", "damping", "seed")
@@ -282,6 +286,7 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
     hosts = {p.name: p.agents for p in rest if p.agents}
     dead: dict[str, str] = {}  # agent: what the launcher knows of its death
     exited: set[str] = set()  # the processes whose end it told
+    quiet: list[float] = []  # wall clock: since when the sim's poses stopped, if they have
     try:
         if opts.discovery_server is not None:
             sup.start("discovery_server", [sys.executable, "-m", "vtube_bringup.discovery",
@@ -343,6 +348,8 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
                 go_at = monitor.go_time
             elapsed = now - (go_at if go_at is not None else now)
             _news(sup, hosts, monitor, dead, exited, elapsed if go_at is not None else None)
+            if not opts.sim_clock:
+                _sim_news(monitor, quiet, elapsed if go_at is not None else None)
             if not snapshot and go_at is not None and wall - go_wall >= STEADY_AFTER:
                 snapshot, snapshot_at = sup.cpu_seconds(), time.monotonic()
             if done_at is None and go_at is not None and monitor.all_done(dead, go_at):
@@ -419,7 +426,8 @@ def _news(sup: Supervisor, hosts: dict, monitor: Monitor, dead: dict, exited: se
         monitor.forget(names)
         print(f"vtube-launch: dead: {', '.join(names)}: {what}; its vehicles stop on their "
               f"failsafe; the flight goes on", file=sys.stderr, flush=True)
-    for name in [n for n, what in dead.items() if "its process" in what and n in monitor.heard]:
+    for name in [n for n, what in dead.items() if "its process" in what and n in monitor.heard
+                 and n not in monitor.sim_lost]:
         # An agent of a dead process that reports again (restarted by hand): back.
         del dead[name]
         print(f"vtube-launch: {name} is back {at}", file=sys.stderr, flush=True)
@@ -432,6 +440,22 @@ def _news(sup: Supervisor, hosts: dict, monitor: Monitor, dead: dict, exited: se
         if name not in monitor.sim_lost:
             del dead[name]
             print(f"vtube-launch: {name} commands again {at}", file=sys.stderr, flush=True)
+
+
+def _sim_news(monitor: Monitor, quiet_since: list, elapsed: float | None) -> None:
+    """On the wall clock: name at once the sim's ground truth stopping for
+    ``SIM_QUIET`` (a stalled sim or motion capture: the agents hover on stale poses), and
+    its return. ``quiet_since`` holds when it stopped [s, wall], or nothing."""
+    if monitor.truth_at is None or elapsed is None:
+        return
+    gap = time.monotonic() - monitor.truth_at
+    if gap > SIM_QUIET and not quiet_since:
+        quiet_since.append(monitor.truth_at)
+        print(f"vtube-launch: the sim's poses stopped {gap:.1f} s ago at t = {elapsed:.3f} s;"
+              f" the agents hover on stale poses", file=sys.stderr, flush=True)
+    elif gap <= SIM_QUIET and quiet_since:
+        print(f"vtube-launch: the sim's poses are back after "
+              f"{monitor.truth_at - quiet_since.pop():.1f} s", file=sys.stderr, flush=True)
 
 
 def _factor(simulated: float, wall: float) -> float | None:

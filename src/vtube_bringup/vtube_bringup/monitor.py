@@ -9,6 +9,8 @@ it with the one metrics module (``vtube_analysis.metrics``).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
@@ -57,8 +59,8 @@ class Monitor(TickingNode):
         self.go_time: float | None = None  # when go took effect, on the sim clock [s]
         self.request_pub = self.create_publisher(String, COMMAND_REQUEST_TOPIC,
                                                  qos.COMMAND_REQUEST_QOS)
-        self.subscribe(PoseArray, GROUND_TRUTH_TOPIC, lambda data: setattr(self, "latest", data),
-                       qos.POSE_QOS, raw=True)
+        self.truth_at: float | None = None  # [s, wall] the last ground truth came
+        self.subscribe(PoseArray, GROUND_TRUTH_TOPIC, self._on_truth, qos.POSE_QOS, raw=True)
         self.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
                        qos.DIAGNOSTICS_QOS)
         self.subscribe(String, COMMAND_TOPIC,
@@ -68,6 +70,10 @@ class Monitor(TickingNode):
                        lambda data: setattr(self, "go_time", decode_clock(data) * 1e-9),
                        qos.LATCHED_QOS, raw=True)
         self.every(0.1, self._update)
+
+    def _on_truth(self, data) -> None:
+        self.latest = data
+        self.truth_at = time.monotonic()
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:

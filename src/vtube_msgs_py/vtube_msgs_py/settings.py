@@ -323,7 +323,8 @@ class LoopSettings(Settings):
                                 "(uniform from 0)", "s", 0.0, 60.0)
     cmd_timeout: float | None = setting(
         None, "batch: a vehicle whose command is older than this stops (its failsafe, as "
-        "vtube-sim's cmd_timeout; unset: it holds its command)", "s", 0.0, 60.0,
+        "vtube-sim's cmd_timeout; unset: it holds its command, and stops at once when a "
+        "fault takes its link)", "s", 0.0, 60.0,
         low_open=True, optional=True)
     seed: int = setting(0, "random seed of noise, dropout, start times and control phases",
                         "", 0, 2**31 - 1)

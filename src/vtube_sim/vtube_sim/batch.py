@@ -21,8 +21,13 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   played back with its commands (:class:`_Deferred`): the run of stepping each as it comes,
   to the bit, about twice as fast. Deterministic for a seed. The world can also be worse
   than the agents are told: processes that stall (``stall_every``), a link that is late
-  now and then (``link_burst_share``), and vehicles that stop on a stale command
-  (``cmd_timeout``, their failsafe).
+  now and then (``link_burst_share``), vehicles that stop on a stale command
+  (``cmd_timeout``, their failsafe), and the scenario's ``faults``: links that go down in
+  flight (``vtube_sim.faults``).
+
+A run ends ``FINISH_MARGIN`` after every agent has arrived, is dead (a fault took its link
+for good) or has stayed at rest ``REST_END`` (held up for good), or at ``duration``; the
+summary's ``never_arrived`` says who did not arrive and why.
 
 Bags hold ``/vtube/tube``, go at time 0 (``/vtube/go_time``) and, at 100 Hz, the ground
 truth (``/vtube/ground_truth`` with ``/vtube/agent_names``, as a live bag), every agent's

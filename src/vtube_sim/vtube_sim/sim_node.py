@@ -19,7 +19,8 @@ section; parameters override it.
 Two clocks (``clock``):
 
 * ``wall``: the vehicles follow the wall clock, as in a lab; each command acts from when it
-  arrived.
+  arrived. An agent that has commanded and then goes silent for ``SILENT_AFTER`` is named
+  at once, in one line and on ``/diagnostics`` (``silent``), and again when it is back.
 * ``sim``: the sim owns simulated time. Its world (``vtube_sim.lockstep``) steps from one
   instant to the next; at each it publishes the frames that arrive, then ``/clock``; at an
   agent's control instant it waits until that agent's command stamped with the instant
