@@ -30,8 +30,9 @@ from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 def plot_snapshots(path, traj: Trajectories, metrics: RunMetrics,
                    safety_radius: float | None = None, max_speeds: dict | None = None,
                    count: int = 4) -> None:
-    """The paper's snapshot figure: tube and agents at ``count`` instants, coloured by max
-    speed, safety discs drawn."""
+    """The paper's snapshot figure over the whole flight: the tube, its exit area and slots,
+    and the agents at ``count`` instants from the first pose to the last, coloured by max
+    speed, safety discs drawn; every pose of the flight inside the axes."""
     from matplotlib import colormaps
     from matplotlib.collections import PatchCollection
     from matplotlib.colors import Normalize
@@ -39,27 +40,37 @@ def plot_snapshots(path, traj: Trajectories, metrics: RunMetrics,
     from matplotlib.patches import Circle, Polygon
 
     tube = traj.tube
-    end = np.nanmax(metrics.pass_times) if np.isfinite(metrics.pass_times).any() else None
-    last = metrics.grid[-1] if end is None else min(end, metrics.grid[-1])
-    instants = np.linspace(0.0, last, count)
+    exit_area = metrics.exit_area
+    instants = np.linspace(0.0, metrics.grid[-1], count)
     if max_speeds:
         values = np.array([max_speeds.get(n, np.nan) for n in metrics.names])
         label = "max speed [m/s]"
     else:
         values = np.arange(len(metrics.names), dtype=float)
         label = "agent"
-    norm = Normalize(np.nanmin(values), max(np.nanmax(values), np.nanmin(values) + 1e-9))
+    low, high = np.nanmin(values), np.nanmax(values)
+    norm = Normalize(low, high) if high > low else Normalize(low - 1.0, low + 1.0)
     cmap = colormaps["viridis"]
     outline = tube.outline()
-    span = np.ptp(outline, axis=0)
-    fig = Figure(figsize=(10, count * (8.0 * span[1] / max(span[0], 1e-9) + 0.7)))
+    seen = metrics.positions[~np.isnan(metrics.positions[..., 0])]
+    shapes = [outline, seen] + ([exit_area.polygon] if exit_area is not None else [])
+    points = np.vstack(shapes)
+    radius = safety_radius if safety_radius else 0.02 * max(np.ptp(outline, axis=0))
+    pad = 1.5 * radius
+    lo, hi = points.min(axis=0) - pad, points.max(axis=0) + pad
+    span = hi - lo
+    fig = Figure(figsize=(10, count * (8.0 * span[1] / max(span[0], 1e-9) + 0.7)),
+                 layout="constrained")
     axes = fig.subplots(count, 1, squeeze=False)[:, 0]
-    radius = safety_radius if safety_radius else 0.02 * max(span)
     for ax, t in zip(axes, instants, strict=True):
         k = int(np.clip(np.searchsorted(metrics.grid, t), 0, metrics.grid.size - 1))
         ax.add_patch(Polygon(outline, closed=True, facecolor="0.93", edgecolor="0.2"))
         for left, right in zip(tube.left, tube.right, strict=True):
             ax.plot(*np.stack([left, right]).T, color="0.6", lw=0.6)
+        if exit_area is not None:
+            ax.add_patch(Polygon(exit_area.polygon, closed=True, facecolor="0.97",
+                                 edgecolor="0.45", ls="--", lw=0.8))
+            ax.plot(*exit_area.slots.T, "+", color="0.55", ms=4, mew=0.8)
         shown = ~np.isnan(metrics.positions[k, :, 0])
         p = metrics.positions[k, shown]
         discs = PatchCollection([Circle(xy, radius) for xy in p], cmap=cmap, norm=norm,
@@ -68,12 +79,14 @@ def plot_snapshots(path, traj: Trajectories, metrics: RunMetrics,
         ax.add_collection(discs)
         ax.set_title(f"t = {metrics.grid[k]:.1f} s", fontsize=9)
         ax.set_aspect("equal")
-        pad = 1.5 * radius
-        ax.set_xlim(outline[:, 0].min() - pad, outline[:, 0].max() + pad)
-        ax.set_ylim(outline[:, 1].min() - pad, outline[:, 1].max() + pad)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
         ax.set_ylabel("y [m]")
     axes[-1].set_xlabel("x [m]")
-    fig.colorbar(discs, ax=list(axes), label=label, shrink=0.8)
+    if high > low:
+        fig.colorbar(discs, ax=list(axes), label=label, shrink=0.8)
+    elif max_speeds:
+        fig.suptitle(f"every agent's max speed {low:g} m/s", fontsize=9)
     fig.savefig(path, dpi=110)
 
 
