@@ -44,6 +44,7 @@ class NetLab:
         self.hosts = {h: f"{self.tag}-{h}" for h in hosts}
         self.address = {h: f"{SUBNET}.{k + 1}" for k, h in enumerate(hosts)}
         self.procs: list[subprocess.Popen] = []
+        self.multicast = multicast
         self._neigh: dict[str, str] = {}
         atexit.register(self.close)
         try:
@@ -83,6 +84,16 @@ class NetLab:
             if int(value) < need << k:
                 self._neigh[name] = value
                 path.write_text(str(need << k))
+
+    def cut(self, host: str, seconds: float) -> None:
+        """Cut ``host`` from the LAN for ``seconds`` (its link down, then up again with its
+        routes)."""
+        ns = self.hosts[host]
+        self.exec_ip(ns, "link", "set", "eth0", "down")
+        time.sleep(seconds)
+        self.exec_ip(ns, "link", "set", "eth0", "up")
+        if self.multicast:
+            self.exec_ip(ns, "route", "replace", "224.0.0.0/4", "dev", "eth0")
 
     @staticmethod
     def exec_ip(ns: str, *args):

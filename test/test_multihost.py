@@ -58,7 +58,10 @@ def _wait(condition, timeout):
     return False
 
 
-def _fly_lab(tmp_path, multicast: bool, discovery_server: bool):
+def _fly_lab(tmp_path, multicast: bool, discovery_server: bool, cut: float = 0.0):
+    """The lab across hosts; with ``cut``, agent_0's host is cut from the LAN for that long
+    [s] a few seconds after go: its vehicle stops on its failsafe, the sim names it silent
+    and back, and the flight goes on."""
     hosts = ["ground", *[f"h{i}" for i in range(LAB.n_agents)]]
     lab = NetLab(hosts, multicast=multicast)
     extra = {"ROS_DOMAIN_ID": str(pick_domain_id())}
@@ -76,8 +79,10 @@ def _fly_lab(tmp_path, multicast: bool, discovery_server: bool):
         lab.run("ground", [exe("vtube-tube-server"), "--ros-args", "-p",
                            "tube_file:=config/paper_lab.yaml", "-p", "safety_radius:=0.2",
                            "-p", "avoidance_radius:=0.4"], env)
+        sim_log = open(tmp_path / "sim.log", "w")  # noqa: SIM115 (the sim's, to its end)
         lab.run("ground", [exe("vtube-sim"), "--ros-args", "-p",
-                           "scenario_file:=config/paper_lab.yaml"], env)
+                           "scenario_file:=config/paper_lab.yaml"], env, stdout=sim_log,
+                stderr=subprocess.STDOUT)
         for i, name in enumerate(LAB.names):
             lab.run(f"h{i}", [exe("vtube-agent"), "--ros-args", "-r",
                               f"__node:={name}", "-p", f"name:={name}", "-p", "max_speed:=0.4",
@@ -91,6 +96,9 @@ def _fly_lab(tmp_path, multicast: bool, discovery_server: bool):
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = operator.stdout.readline()
         assert "confirmed" in line, operator.stderr.read()
+        if cut:
+            time.sleep(4.0)
+            lab.cut("h0", cut)
         # "arrived: hovering" (past exit_distance), not the first "arrived": that is judged
         # on the agent's prediction, which leads the ground truth the recorder is writing.
         assert _wait(lambda: (s := _status(lab, env)) and all(
@@ -110,10 +118,15 @@ def _fly_lab(tmp_path, multicast: bool, discovery_server: bool):
     assert passed.all()
     assert min_pair > 2 * LAB.safety_radius
     assert min_boundary > LAB.safety_radius
+    if cut:
+        log = (tmp_path / "sim.log").read_text()
+        assert "agent_0 is silent" in log and "agent_0 commands again" in log, log[-2000:]
+        assert log.index("agent_0 is silent") < log.index("agent_0 commands again")
 
 
 def test_the_lab_across_hosts(tmp_path):
-    _fly_lab(tmp_path, multicast=True, discovery_server=False)
+    """With one agent's host cut from the LAN for 2 s in flight."""
+    _fly_lab(tmp_path, multicast=True, discovery_server=False, cut=2.0)
 
 
 def test_without_multicast_nobody_is_found(tmp_path):

@@ -145,7 +145,8 @@ def run_cell(cell: str, path: Path, out: Path, size: int, at: float,
     summary = json.loads((out / "summary.json").read_text())
     told = [(at_ - fault_at, line) for at_, line in lines
             if fault_at is not None and at_ >= fault_at and line.startswith("vtube-launch: ")
-            and any(w in line for w in ("dead:", "exited", "is back", "commands again"))]
+            and any(w in line for w in ("dead:", "exited", "is back", "commands again",
+                                        "poses stopped", "poses are back"))]
     return {"cell": cell, "clock": clock, "summary": summary, "told": told}
 
 
