@@ -140,6 +140,24 @@ def test_agent_hovers_without_tube_then_flies_then_hovers_on_stale_pose(harness)
     assert agent.core.tube == STRAIGHT or np.allclose(agent.core.tube.left, STRAIGHT.left)
 
 
+def test_a_namespace_alone_names_the_agent_and_its_topics():
+    """``-r __ns:=/cf7``: the agent is cf7, on /cf7/pose and /cf7/cmd_vel."""
+    h = Harness("cf7")
+    try:
+        agent = h.add(AgentNode(namespace="/cf7", parameter_overrides=[
+            Parameter(k, value=v) for k, v in {"safety_radius": 0.3, "avoidance_radius": 0.6,
+                                               "max_speed": 1.0}.items()]))
+        assert agent.agent_name == "cf7" and agent.pose_topic == "/cf7/pose"
+        assert agent.cmd_pub.topic_name == "/cf7/cmd_vel"
+        assert agent.land_pub.topic_name == "/cf7/land"
+        h.tube_pub.publish(tube_to_polygon(STRAIGHT))
+        assert h.wait_for(lambda: h.cmds and h.last_cmd()[0] > 0.99, pose=(1.0, 0.0))
+        assert h.wait_for(lambda: any(s.hardware_id == "cf7" for s in h.diags),
+                          pose=(1.0, 0.0))
+    finally:
+        h.close()
+
+
 def test_foreign_frame_and_outside_are_reported(harness):
     harness.add(make_agent())
     harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
@@ -286,6 +304,35 @@ def test_node_timers_run_and_signals_stop_it_cleanly(tmp_path, executor, sig):
         assert proc.returncode == 0, err
         assert time.monotonic() - begin < 5.0
         assert "Traceback" not in err and "Exception" not in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        harness.close()
+
+
+def test_a_container_of_namespaced_agents_keyed_by_full_name(tmp_path):
+    params = tmp_path / "swarm.yaml"
+    params.write_text("/cf7/agent:\n  ros__parameters: {max_speed: 0.5}\n"
+                      "/cf8/agent:\n  ros__parameters: {max_speed: 1.5}\n")
+    harness = Harness("cf7")
+    other = []
+    harness.node.create_subscription(Twist, "/cf8/cmd_vel", other.append, qos.CMD_QOS)
+    pose8 = harness.node.create_publisher(PoseStamped, "/cf8/pose", qos.POSE_QOS)
+    proc = subprocess.Popen([sys.executable, "-m", "vtube_agent.container", "--names",
+                             "/cf7/agent", "/cf8/agent", "--ros-args", "--params-file",
+                             str(params)], stderr=subprocess.PIPE, text=True)
+    try:
+        harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+
+        def flying():
+            ns = time.time_ns()
+            pose8.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world", 5.0, 0.0))
+            return (harness.cmds and other and harness.last_cmd()[0] > 0.49
+                    and other[-1].linear.x > 1.49)
+        assert harness.wait_for(flying, timeout=30.0, pose=(1.0, 0.0))
+        assert harness.last_cmd()[0] == pytest.approx(0.5)
+        assert harness.wait_for(lambda: any(s.hardware_id == "cf7" for s in harness.diags),
+                                pose=(1.0, 0.0))
     finally:
         if proc.poll() is None:
             proc.kill()

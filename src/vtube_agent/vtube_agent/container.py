@@ -2,7 +2,9 @@
 together.
 
 Room: process hosting. Each agent is still its own ``AgentNode`` with its own parameters
-(from ``--ros-args --params-file``, keyed by node name = agent name), its own pose, its own
+(from ``--ros-args --params-file``, keyed by the node's name, or by its full name where it
+has a namespace: ``--names /cf7/agent /cf8/agent`` hosts agents ``cf7`` and ``cf8`` on
+``/cf7/pose``, ``/cf7/cmd_vel``, ...), its own pose, its own
 state, failsafes, diagnostics and command topic. The process shares the DDS participant,
 the spin loop, one subscription to the neighbours' poses (each ``/vtube/poses`` frame
 decoded and tracked once) and one control job that steps every agent in one law call and
@@ -22,8 +24,16 @@ from vtube_msgs_py.node_support import spin_node
 from vtube_msgs_py.tube import TubeError
 
 
+def _node(name: str) -> AgentNode:
+    """``NAME`` (a node in no namespace) or ``/NAMESPACE/NAME``."""
+    if name.startswith("/"):
+        namespace, _, node = name.rpartition("/")
+        return AgentNode(node_name=node, namespace=namespace or "/", hosted=True)
+    return AgentNode(node_name=name, hosted=True)
+
+
 def _nodes(names: list[str]) -> list[AgentNode]:
-    nodes = [AgentNode(node_name=name, hosted=True) for name in names]
+    nodes = [_node(name) for name in names]
     host(nodes[0], nodes)
     return nodes
 
@@ -31,7 +41,9 @@ def _nodes(names: list[str]) -> list[AgentNode]:
 def main(args=None) -> int:
     parser = argparse.ArgumentParser(prog="vtube-agent-container",
                                      description="Several vtube agent nodes in one process.")
-    parser.add_argument("--names", nargs="+", required=True, help="agent (node) names")
+    parser.add_argument("--names", nargs="+", required=True,
+                        help="node names (the agents' names), or full names /NAMESPACE/NODE "
+                             "(the agents named by their namespaces)")
     return spin_node(lambda opts: _nodes(opts.names),
                      "vtube-agent-container", args, errors=(ValueError, TubeError),
                      parser=parser)

@@ -24,6 +24,11 @@ the sim repeats an instant already answered, and the flight starts at the go ins
 sim's instants carry: the agents forget what they saw before (``reset_flight``) and their
 time counts from there, as the batch simulator's agents do from its time 0 (docs/clock.md).
 
+Names: in a namespace (``vtube-agent --ros-args -r __ns:=/cf7``) the agent is ``cf7`` and its
+own topics are relative, ``pose``, ``cmd_vel`` and ``land`` (``/cf7/pose``, ...); without one
+it is its ``name`` (or its node name) and they are ``/<name>/pose``, ``/<name>/cmd_vel``,
+``/<name>/land``, the same names. The swarm's topics stay absolute (``/vtube/...``).
+
 Parameters, in this order: the node's own (:class:`AgentNodeParams`), what the agent is
 told (:class:`~vtube_msgs_py.settings.AgentSettings`), the law's settings (the law named by
 ``law``), the neighbour source's settings (the source named by ``neighbours``).
@@ -83,8 +88,8 @@ class AgentNodeParams(Settings):
 
     SECTION = "parameter"
 
-    name: str = setting("", "agent name; default the node name; gives /<name>/pose and "
-                        "/<name>/cmd_vel")
+    name: str = setting("", "agent name; default the node's namespace (-r __ns:=/cf7: cf7), "
+                        "else the node name")
     safety_radius: float = setting(0.5, "r_s", "m", 1e-3, 100.0)
     avoidance_radius: float = setting(0.8, "r_a, > r_s", "m", 1e-3, 100.0)
     max_speed: float = setting(1.0, "v_m of this agent", "m/s", 1e-3, 100.0)
@@ -96,11 +101,13 @@ class AgentNodeParams(Settings):
                                    1.0)
     cmd_stamped: bool = setting(False, "publish geometry_msgs/TwistStamped stamped with the "
                                 "step's instant (always on simulated time) instead of Twist")
-    pose_topic: str = setting("", "own pose topic; default /<name>/pose (e.g. "
+    pose_topic: str = setting("", "own pose topic, relative to the node's namespace or "
+                              "absolute; default pose in a namespace, else /<name>/pose (e.g. "
                               "/vrpn_mocap/<body>/pose)")
-    cmd_topic: str = setting("", "command topic; default /<name>/cmd_vel")
+    cmd_topic: str = setting("", "command topic; default cmd_vel in a namespace, else "
+                             "/<name>/cmd_vel")
     land_topic: str = setting("", "land request topic (std_msgs/Empty, on_arrival land); "
-                              "default /<name>/land")
+                              "default land in a namespace, else /<name>/land")
     tube_topic: str = setting(TUBE_TOPIC, "tube topic (PolygonStamped, latched)")
     neighbours: str = setting("poses", "where neighbours come from: poses (one PoseArray) | "
                               "topics (one PoseStamped topic per body)")
@@ -129,6 +136,14 @@ class AgentNode(TickingNode):
 
     lockstep = True  # on simulated time: the sim's counted instants (LockstepClock)
 
+    def _own_topic(self, given: str, relative: str, default: str) -> str:
+        """One of the agent's own topics, resolved: as given (relative to the node's
+        namespace, or absolute); else ``relative`` in the node's namespace, or ``default``
+        (``/<name>/...``) where it has none."""
+        if given:
+            return self.resolve_topic_name(given)
+        return self.resolve_topic_name(relative) if self.get_namespace() != "/" else default
+
     def __init__(self, node_name: str = "vtube_agent", hosted: bool = False, **kwargs):
         super().__init__(node_name, **kwargs)
         p = declare_settings(self, AgentNodeParams)
@@ -143,8 +158,10 @@ class AgentNode(TickingNode):
         law_settings = declare_settings(self, law_class(p.law).Settings)
         source = source_class(p.neighbours)
         source_settings = declare_settings(self, source.Settings)
-        name = p.name or self.get_name()
-        self.pose_topic = p.pose_topic or pose_topic(name)
+        namespace = self.get_namespace()
+        name = p.name or (namespace.rsplit("/", 1)[-1] if namespace != "/" else
+                          self.get_name())
+        self.pose_topic = self._own_topic(p.pose_topic, "pose", pose_topic(name))
         self.core = AgentCore(name, p.max_speed, p.safety_radius, p.avoidance_radius, told,
                               p.law, law_settings.as_dict(), 1.0 / p.control_rate,
                               own_key=self.pose_topic)
@@ -153,10 +170,12 @@ class AgentNode(TickingNode):
         #: Commands stamped with their instant: on simulated time the sim waits for them.
         self.stamped = p.cmd_stamped or self.sim_clock is not None
         self.cmd_pub = self.create_publisher(TwistStamped if self.stamped else Twist,
-                                             p.cmd_topic or cmd_topic(name), qos.CMD_QOS)
+                                             self._own_topic(p.cmd_topic, "cmd_vel",
+                                                             cmd_topic(name)), qos.CMD_QOS)
         self.last_command: tuple[int, bytes] | None = None  # (instant [ns], bytes) sent last
         self.go_announced = False  # simulated time: the sim said when go takes effect
-        self.land_pub = self.create_publisher(Empty, p.land_topic or land_topic(name),
+        self.land_pub = self.create_publisher(Empty, self._own_topic(p.land_topic, "land",
+                                                                     land_topic(name)),
                                               qos.CMD_QOS)
         self.periods = deque(maxlen=STATS_WINDOW)
         self.latencies = deque(maxlen=STATS_WINDOW)
