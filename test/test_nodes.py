@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
+from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist, TwistStamped
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -225,6 +225,29 @@ def test_body_mode_command(harness):
     assert harness.wait_for(lambda: harness.cmds and abs(harness.last_cmd()[1] + 0.5) < 1e-6,
                             pose=(1.0, 0.0, "world", np.pi / 2))
     assert abs(harness.last_cmd()[0]) < 1e-6
+
+
+@pytest.mark.parametrize("mode, frame, expected", [("world", "world", (1.0, 0.0)),
+                                                   ("body", "base_link", (0.0, -1.0))])
+def test_stamped_commands_in_the_tube_or_the_body_frame(harness, mode, frame, expected):
+    stamped = []
+    harness.node.create_subscription(TwistStamped, cmd_topic("agent_s"), stamped.append,
+                                     qos.CMD_QOS)
+    pose = harness.node.create_publisher(PoseStamped, pose_topic("agent_s"), qos.POSE_QOS)
+    harness.add(make_agent("agent_s", cmd_stamped=True, cmd_mode=mode))
+    harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
+
+    def flying():
+        ns = time.time_ns()
+        pose.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world", 1.0, 0.0,
+                                             np.pi / 2))
+        return stamped and abs(stamped[-1].twist.linear.x - expected[0]) < 1e-6 and \
+            abs(stamped[-1].twist.linear.y - expected[1]) < 1e-6
+    assert harness.wait_for(flying)
+    last = stamped[-1]
+    assert last.header.frame_id == frame
+    # Stamped with its step's instant: the wall clock here, within a second of now.
+    assert abs(last.header.stamp.sec + last.header.stamp.nanosec * 1e-9 - time.time()) < 1.0
 
 
 def test_tube_server_reload_refuses_a_bad_file_and_keeps_the_tube(harness, tmp_path):

@@ -100,7 +100,10 @@ class AgentNodeParams(Settings):
                                    "are go + control_phase + k / control_rate", "s", 0.0,
                                    1.0)
     cmd_stamped: bool = setting(False, "publish geometry_msgs/TwistStamped stamped with the "
-                                "step's instant (always on simulated time) instead of Twist")
+                                "step's instant (always on simulated time) instead of Twist, "
+                                "in the tube's frame (cmd_mode world) or body_frame_id (body)")
+    body_frame_id: str = setting("base_link", "cmd_mode body: the frame of a stamped "
+                                 "command")
     pose_topic: str = setting("", "own pose topic, relative to the node's namespace or "
                               "absolute; default pose in a namespace, else /<name>/pose (e.g. "
                               "/vrpn_mocap/<body>/pose)")
@@ -199,8 +202,10 @@ class AgentNode(TickingNode):
         self.last_tick = now
         if self.stamped:
             t_ns = self.stamp_ns()
-            data = encode_twist_stamped(*divmod(t_ns, 1_000_000_000), self.core.frame_id or "",
-                                        step.output[0], step.output[1])
+            frame = self.params.body_frame_id if self.core.settings.cmd_mode == "body" else \
+                self.core.frame_id or ""
+            data = encode_twist_stamped(*divmod(t_ns, 1_000_000_000), frame, step.output[0],
+                                        step.output[1])
             self.last_command = (t_ns, data)
         else:
             data = encode_twist(step.output[0], step.output[1])
