@@ -50,26 +50,30 @@ def plot_tube(path: Path, scenario: Scenario) -> None:
     """Quadrangles, inscribed (blue) and bottom (orange) trapezoids, safety discs."""
     from matplotlib.figure import Figure
 
-    outline = scenario.tube.outline()
-    span = np.ptp(outline, axis=0)
-    fig = Figure(figsize=(10, max(3.0, 10 * span[1] / max(span[0], 1e-9)) + 0.8))
+    area = scenario.exit_area
+    points = np.vstack([scenario.tube.outline(), scenario.positions,
+                        *([area.polygon] if area is not None else [])])
+    pad = 2 * scenario.safety_radius
+    lo, hi = points.min(axis=0) - pad, points.max(axis=0) + pad
+    span = hi - lo
+    fig = Figure(figsize=(12, max(3.0, 10 * span[1] / max(span[0], 1e-9)) + 0.8))
     ax = fig.add_subplot()
     draw_tube(ax, scenario)
-    pad = 2 * scenario.safety_radius
-    ax.set_xlim(outline[:, 0].min() - pad, outline[:, 0].max() + pad)
-    ax.set_ylim(outline[:, 1].min() - pad, outline[:, 1].max() + pad)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     save_map_figure(fig, ax, path, f"{Path(scenario.source).name}: {scenario.tube.n_quads} "
                     f"quadrangles, {scenario.n_agents} agents (r_s = "
                     f"{scenario.safety_radius:g} m)")
 
 
 def save_map_figure(fig, ax, path: Path, title: str) -> None:
-    """Equal axes in metres, the title and legend, then the PNG."""
+    """Equal axes in metres, the title, the legend beside the axes (never over the
+    airspace), then the PNG."""
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(title, fontsize=10)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
