@@ -1,4 +1,4 @@
-# Benchmark tube 'slow_crowd' (vtube-campaign, issue 15): a 7 m wide straight tube with 12
+# Benchmark tube 'slow_crowd' (vtube-campaign): a 7 m wide straight tube with 12
 # agents, r_s 0.35 m, r_a 0.7 m, and one slow agent (0.4 m/s, a drone with a weak battery)
 # in front of the others (1.2 m/s), one of them right behind it on the centre line and the
 # rest placed symmetrically about it. With the paper's law the one behind trails the slow

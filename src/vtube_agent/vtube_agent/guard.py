@@ -24,8 +24,8 @@ Legs are constrained along the direction from the lead point, which holds a lagg
 vehicle off a straight leg. Round the end of a leg (a corner of the tube pointing into it,
 where the safe set is not convex) the vehicle cuts inside the lead point's path, so there a
 second constraint, along the direction from the vehicle itself, holds it
-(:func:`_corner_limit`; fourteenth session: the crowd's neck, with vtube's law, came
-0.5 mm inside ``r_s``).
+(:func:`_corner_limit`; without it the crowd's neck, with vtube's law, came 0.5 mm
+inside ``r_s``).
 
 Away from contact (``h > 2 H v_m / gamma``) the guard changes nothing, so the ideal loop
 (``H`` = the integration step) flies exactly the paper's law.

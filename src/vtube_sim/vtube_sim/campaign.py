@@ -55,7 +55,7 @@ MISMATCH_SECOND_ORDER = (1.0, 0.7, 0.4)
 FAULT_LOOP = {"control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.02, "cmd_timeout": 0.2}
 #: The law whose ideal runs every law's completion is also compared with.
 PAPER_LAW = "modified"
-#: Targets of the campaign (issue 7): no sample inside, every agent passes, and at most
+#: Targets of the campaign: no sample inside, every agent passes, and at most
 #: this much slower than the ideal run.
 COMPLETION_TARGET = 1.3
 

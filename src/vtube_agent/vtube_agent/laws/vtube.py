@@ -15,8 +15,8 @@ the next (lab_park at 50 Hz: 0.15 to 0.21 m/s a step, across its line; 1.6 s of 
 lost in the harshest loop). vtube caps each pair's push so that, held for ``k_hold h``, it
 moves the agent at most back to the edge: ``|b_ij (p_i - p_j)| <= (r_a + r_s - |p_i -
 p_j|) / (k_hold h)``. With ``k_hold = 1`` the pair's distance settles within one period
-(a deadbeat step) where the paper's overshoots. The keeping barriers are capped alike
-(fourteenth session): a leg's push at distance ``d`` (and the entry's, in the first
+(a deadbeat step) where the paper's overshoots. The keeping barriers are capped
+alike: a leg's push at distance ``d`` (and the entry's, in the first
 quadrangle) is at most ``(r_a - d) / (k_hold h)``: in lab_park's bend the back row
 chattered between a neighbour and the leg, whose push was still the paper's. Near contact
 the caps still exceed any speed the line term asks for, and safety under held commands
