@@ -10,13 +10,15 @@ along the tube (:class:`HeldUp`) and, once it has made less than ``r_s`` of it i
 ``window`` seconds, adds a **detour** (:func:`detour`) to its law's sum, before the
 saturation:
 
-* **A way round.** On a grid of ``r_s / 2`` cells over the square of its tracking range
+* **A way round.** On a grid of ``r_s / 4`` cells over the square of its tracking range
   around it, a cell is free where it is inside the tube ``r_s`` (plus ``PASS_MARGIN r_s``)
   from the legs and ``2 r_s`` (plus the margin) from every neighbour it tracks. The
   shortest way (Dijkstra over the 8-connected free cells) from its own cell to the free
   cell reachable farthest along the tube (:meth:`~vtube_msgs_py.tube.Tube.progress`) is
-  its detour; first with a comfortable margin, then a tight one. None gets past what
-  holds it (``2 (r_a + r_s)`` farther along): no passage, no detour, and it says so.
+  its detour; first with a comfortable margin, then a tight one. It must lead out, three
+  quarters of the square's half-width farther along (or to the finishing line): a way to
+  another place among the neighbours is none. No way: no passage, no detour, and it says
+  so.
 * **Following it.** It steers towards the point of that way ``r_a`` ahead of it (back and
   round where the way leads back), at ``DETOUR_GAIN v_m``: more than the line term's
   ``v_m``, which still pulls it forward.
@@ -50,6 +52,12 @@ PASS_MARGIN = 0.1
 TURN = 1.0
 #: The detour's speed towards its way, over ``v_m``.
 DETOUR_GAIN = 2.0
+#: The way's grid cells, over ``r_s``: fine enough for a lane ``2.1 r_s`` from a stopped
+#: agent and ``1.1 r_s`` from a leg at a slant (at ``r_s / 2`` such lanes closed where the
+#: way had to cut a corner).
+CELL = 0.25
+#: A way must lead this share of the grid's half-width farther along the tube.
+REACH = 0.75
 #: A held-up agent plans its way again this often [s].
 REPLAN = 0.5
 
@@ -124,20 +132,20 @@ def _grid_graph(free: np.ndarray, cell: float) -> csr_matrix:
 def way_round(own: np.ndarray, others: np.ndarray, tube: Tube, safety_radius: float,
               avoidance_radius: float, span: float) -> np.ndarray | None:
     """The way from ``own`` to the free point farthest along the tube within ``span`` [m]
-    of it (see the module text), ``(K, 2)`` [m] from ``own`` on; None if that is not past
-    what holds it (``2 (r_a + r_s)`` farther along, or to within ``r_s`` of the finishing
-    line). Planned with a comfortable margin first (``(r_a - r_s) / 2`` more), then with
-    the tight one."""
+    of it (see the module text), ``(K, 2)`` [m] from ``own`` on; None if that is not out
+    past what holds it: ``REACH span`` farther along (a way that leads only to another
+    place among the neighbours is none), or to within ``r_s`` of the finishing line.
+    Planned with a comfortable margin first (``(r_a - r_s) / 2`` more), then with the
+    tight one."""
     r_s = safety_radius
-    cell = 0.5 * r_s
+    cell = CELL * r_s
     k = int(math.ceil(span / cell))
     axis = np.arange(-k, k + 1) * cell
     xs, ys = np.meshgrid(own[0] + axis, own[1] + axis)
     centres = np.column_stack([xs.ravel(), ys.ravel()])
     progress = tube.progress(centres)
     here = float(tube.progress(own[None])[0])
-    needed = min(2.0 * (avoidance_radius + r_s),
-                 float(tube.centreline_cumulative[-1]) - here - r_s)
+    needed = min(REACH * span, float(tube.centreline_cumulative[-1]) - here - r_s)
     walls = tube.boundary_distance(centres)
     tree = cKDTree(np.asarray(others, float).reshape(-1, 2)) if len(others) else None
     start = k * (2 * k + 1) + k  # own cell, the centre, free or not
@@ -212,5 +220,5 @@ def held_up_note(held: HeldUp, now: float, side: str, blockers: int) -> str:
         f"near): {what}"
 
 
-__all__ = ["DETOUR_GAIN", "PASS_MARGIN", "REPLAN", "TURN", "HeldUp", "detour", "held_up_note",
-           "way_round"]
+__all__ = ["CELL", "DETOUR_GAIN", "PASS_MARGIN", "REACH", "REPLAN", "TURN", "HeldUp", "detour",
+           "held_up_note", "way_round"]

@@ -25,8 +25,8 @@ the tube, after arrival):
 * with a map, ``min_map_clearance``: the smallest distance to an occupied or unknown cell;
 * ``never_arrived``: each agent that did not end passed (``fly_on``) or in a slot of its
   own, and why: ``dead`` (the run's own word: its process or its link died), ``outside the
-  tube`` (its last pose outside the airspace), ``held up`` (at rest in the airspace at the
-  end) or ``still flying``.
+  tube`` (its last pose outside the airspace), ``held up`` (less than ``r_s`` of progress
+  along the tube in the last ``REST_END``) or ``still flying``.
 """
 
 from __future__ import annotations
@@ -45,10 +45,20 @@ FINISH_MARGIN = 1.0
 DEFAULT_RATE = 100.0
 #: Speeds are measured over this window [s].
 SPEED_WINDOW = 0.1
-#: A living agent that has not arrived and stays slower than ``REST_SPEED`` this long is
-#: at rest for good: once every living agent has arrived or is, a run ends (batch and
-#: live) [s]. Longer than an agent takes to find itself held up (``held_up_after``).
+#: A living agent that has not arrived and makes less than ``r_s`` of progress along the
+#: tube in this long is settled (held up for good, or milling in place): once every
+#: living agent has arrived or settled, a run ends (batch and live) [s]. Longer than an
+#: agent takes to find itself held up (``held_up_after``).
 REST_END = 5.0
+
+
+def settled(tube: Tube, track: np.ndarray, safety_radius: float) -> np.ndarray:
+    """Which agents made less than ``r_s`` of progress along the tube over ``track``
+    ``(K, M, 2)`` [m] (their positions over the last ``REST_END``): their farthest along it
+    less where they were at its start."""
+    k, m = track.shape[:2]
+    progress = tube.progress(track.reshape(-1, 2)).reshape(k, m)
+    return progress.max(axis=0) - progress[0] < safety_radius
 
 
 def passed(tube: Tube, positions: np.ndarray, eps_0: float = 0.0) -> np.ndarray:
@@ -213,9 +223,8 @@ def never_arrived(metrics: RunMetrics, safety_radius: float,
     end = metrics.positions[-1]
     outside = airspace_distance(metrics.tube, metrics.exit_area,
                                 np.nan_to_num(end)) < 0.0
-    tail = max(1, int(round(1.0 / max(metrics.grid[1] - metrics.grid[0], 1e-9)))) \
-        if metrics.grid.size > 1 else 1
-    still = (metrics.speeds[-tail:] <= REST_SPEED).all(axis=0)
+    recent = metrics.positions[metrics.grid >= metrics.grid[-1] - REST_END]
+    still = settled(metrics.tube, np.nan_to_num(recent), safety_radius)
     out = {}
     for a, name in enumerate(metrics.names):
         if done[a]:

@@ -8,7 +8,7 @@ others), starts and watches them (``supervisor``),
 shows a live progress line (``monitor``), names at once, in one line each, agents whose
 process exits and those the sim names dead or silent (and the tube server if it dies after
 go: the flight goes on), stops once every living agent has passed (``fly_on``) or reports
-it is parked in its slot, or has stayed at rest ``REST_END`` (plus a margin), or at
+it is parked in its slot, or has made no progress for ``REST_END`` (plus a margin), or at
 ``--duration``, shuts every child down (SIGINT, then SIGTERM, then SIGKILL; children
 also die with the launcher through ``PR_SET_PDEATHSIG``), and writes the report of the
 recorded bag, judged on the simulator's ground truth.

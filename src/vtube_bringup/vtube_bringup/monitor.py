@@ -10,6 +10,7 @@ it with the one metrics module (``vtube_analysis.metrics``).
 from __future__ import annotations
 
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -17,10 +18,9 @@ from geometry_msgs.msg import PoseArray
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from vtube_analysis.metrics import REST_END, snapshot
+from vtube_analysis.metrics import REST_END, settled, snapshot
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_clock, decode_pose_array, decode_string, encode_string
-from vtube_msgs_py.exit_area import REST_SPEED
 from vtube_msgs_py.node_support import TickingNode
 from vtube_msgs_py.scenario import Scenario
 from vtube_msgs_py.topics import (
@@ -51,8 +51,7 @@ class Monitor(TickingNode):
         self.heard: set[str] = set()  # agents heard since they were last forgotten
         # Agents the sim names dead (sim clock) or silent (wall clock), newest first seen.
         self.sim_lost: dict[str, str] = {}
-        self.moved_at = np.full(scenario.n_agents, -np.inf)  # [s] each one last moved
-        self.last_update: tuple[float, np.ndarray] | None = None
+        self.track: deque[tuple[float, np.ndarray]] = deque()  # the last REST_END
         self.recorded_truth = 0  # ground truth messages the recorder has
         self.recorded_tube = 0  # tube messages the recorder has (the latched one: 1)
         self.command = None
@@ -115,11 +114,9 @@ class Monitor(TickingNode):
             return
         if self.first_positions is None:
             self.first_positions = positions
-        if self.last_update is not None and now > self.last_update[0]:
-            then, before = self.last_update
-            speed = np.hypot(*(positions - before).T) / (now - then)
-            self.moved_at[speed > REST_SPEED] = now
-        self.last_update = (now, positions)
+        self.track.append((now, positions))
+        while len(self.track) > 1 and self.track[1][0] <= now - REST_END:
+            self.track.popleft()
         snap = snapshot(self.scenario.tube, positions, self.passed)
         self.passed = snap.passed
         self.min_pair = min(self.min_pair, snap.min_pair)
@@ -145,15 +142,17 @@ class Monitor(TickingNode):
         return np.array([self.states.get(n) in PARKED_STATES for n in self.scenario.names])
 
     def at_rest(self, since: float) -> np.ndarray:
-        """Who has been at rest ``REST_END`` by the ground truth, counted from ``since``
-        (go) at the earliest ``(M,)``."""
-        if self.last_update is None:
+        """Who has made less than ``r_s`` of progress along the tube in ``REST_END`` by the
+        ground truth, counted from ``since`` (go) at the earliest ``(M,)``."""
+        track = [(t, p) for t, p in self.track if t >= since]
+        if not track or track[-1][0] - track[0][0] < REST_END - 1e-6:
             return np.zeros(self.scenario.n_agents, bool)
-        return self.last_update[0] - np.maximum(self.moved_at, since) >= REST_END
+        return settled(self.scenario.tube, np.array([p for _, p in track]),
+                       self.scenario.safety_radius)
 
     def all_done(self, dead, since: float) -> bool:
-        """Every agent has arrived, is dead (``dead``: names) or has been at rest
-        ``REST_END`` since ``since`` (go) [s]."""
+        """Every agent has arrived, is dead (``dead``: names) or has made less than ``r_s``
+        of progress in ``REST_END`` since ``since`` (go) [s]."""
         dead = np.array([n in dead for n in self.scenario.names])
         return bool((self.arrived() | dead | self.at_rest(since)).all())
 

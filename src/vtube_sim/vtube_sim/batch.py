@@ -26,7 +26,8 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   flight (``vtube_sim.faults``).
 
 A run ends ``FINISH_MARGIN`` after every agent has arrived, is dead (a fault took its link
-for good) or has stayed at rest ``REST_END`` (held up for good), or at ``duration``; the
+for good) or has made less than ``r_s`` of progress in ``REST_END`` (held up for good), or
+at ``duration``; the
 summary's ``never_arrived`` says who did not arrive and why.
 
 Bags hold ``/vtube/tube``, go at time 0 (``/vtube/go_time``) and, at 100 Hz, the ground
@@ -54,10 +55,10 @@ from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import available_laws, law_for
 from vtube_agent.parking import Parking
 from vtube_analysis.bag import BagError, BagWriter, qos_metadata
-from vtube_analysis.metrics import FINISH_MARGIN, REST_END, passed
+from vtube_analysis.metrics import FINISH_MARGIN, REST_END, passed, settled
 from vtube_analysis.report import summary_line, write_report
 from vtube_msgs_py import cdr
-from vtube_msgs_py.exit_area import REST_SPEED, as_received
+from vtube_msgs_py.exit_area import as_received
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.schedule import NEVER, Grid, draw_schedule, ns
 from vtube_msgs_py.settings import LoopSettings
@@ -132,16 +133,16 @@ class _Run:
 
     An agent is done once it has passed the finishing line (``fly_on``) or, where agents
     park, once it is parked: within ``PARK_TOLERANCE r_s`` of its slot and at rest; or once
-    it is dead (a fault took its link for good); or once it has stayed at rest
-    ``REST_END`` (held up for good). The run stops ``FINISH_MARGIN`` after every agent is
-    done, or at ``duration``."""
+    it is dead (a fault took its link for good); or once it has made less than ``r_s`` of
+    progress along the tube in ``REST_END`` (held up for good). The run stops
+    ``FINISH_MARGIN`` after every agent is done, or at ``duration``."""
 
     def __init__(self, scenario: Scenario, duration: float, progress: bool,
                  parking: Parking | None = None):
         self.scenario, self.duration, self.parking = scenario, duration, parking
         self.arrived = np.zeros(scenario.n_agents, bool)
         self.links = Links.of(scenario)
-        self.still_since = np.full(scenario.n_agents, np.inf)  # at rest since [s]
+        self.track: deque[tuple[float, np.ndarray]] = deque()  # the last REST_END
         self.done_at = None
         self.step_times: list[float] = []
         self.bar = tqdm(total=int(math.ceil(duration)), unit="s", disable=not progress or None,
@@ -160,9 +161,13 @@ class _Run:
         """Update arrival at a recording instant; whether the run is over."""
         self.arrived |= passed(self.scenario.tube, positions)
         done = self.arrived if self.parking is None else self.parked(positions, velocities)
-        still = np.hypot(velocities[:, 0], velocities[:, 1]) <= REST_SPEED
-        self.still_since = np.where(still, np.minimum(self.still_since, t), np.inf)
-        done = done | self.links.dead(t) | (t - self.still_since >= REST_END - EPSILON)
+        self.track.append((t, positions.copy()))
+        while self.track[0][0] < t - REST_END - EPSILON:
+            self.track.popleft()
+        if self.track[0][0] <= t - REST_END + EPSILON:
+            done = done | settled(self.scenario.tube, np.array([p for _, p in self.track]),
+                                  self.scenario.safety_radius)
+        done = done | self.links.dead(t)
         if self.done_at is None and done.all():
             self.done_at = t
         if int(t) > self.shown:
