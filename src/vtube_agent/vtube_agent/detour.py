@@ -136,7 +136,18 @@ def way_round(own: np.ndarray, others: np.ndarray, tube: Tube, safety_radius: fl
     past what holds it: ``REACH span`` farther along (a way that leads only to another
     place among the neighbours is none), or to within ``r_s`` of the finishing line.
     Planned with a comfortable margin first (``(r_a - r_s) / 2`` more), then with the
-    tight one."""
+    tight one; then over twice the span (a passage on the far side of a wide tube), the
+    neighbours beyond ``span`` unknown."""
+    for reach in (span, 2.0 * span):
+        way = _way(own, others, tube, safety_radius, avoidance_radius, reach)
+        if way is not None:
+            return way
+    return None
+
+
+def _way(own, others, tube: Tube, safety_radius: float, avoidance_radius: float,
+         span: float) -> np.ndarray | None:
+    """:func:`way_round` over one square of half-width ``span`` [m]."""
     r_s = safety_radius
     cell = CELL * r_s
     k = int(math.ceil(span / cell))

@@ -76,7 +76,10 @@ def run_cell(path: str, name: str, loop: dict, told: dict, law: str | None, out:
     scenario = load_scenario(path)
     scenario = replace(scenario, agent=replace(scenario.agent, **told))
     if faults:
+        # Twice the scenario's duration: the living may take the long way round (a run
+        # ends once they have arrived or settled).
         scenario = replace(scenario, faults=faults_from_list(list(faults), scenario.names))
+        loop = {**loop, "duration": 2.0 * scenario.duration}
     begin = time.perf_counter()
     # A cell's figures would go with its temporary directory: none are drawn.
     s = simulate(scenario, Path(out), progress=False, loop=replace(scenario.sim, **loop),
