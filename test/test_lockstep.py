@@ -175,7 +175,9 @@ def test_on_the_sim_clock_a_killed_agent_is_declared_dead_and_the_run_goes_on(tm
     # while it waits out its lockstep timeout).
     seen = float(told[0].split(" at t = ")[1].split(" s")[0])
     summary = json.loads((out / "summary.json").read_text())
-    assert seen <= float(dead[0].split(" at t = ")[1].split(" s")[0]) - summary["go_time"]
+    # (both print milliseconds: equal instants may differ by the rounding)
+    assert seen <= float(dead[0].split(" at t = ")[1].split(" s")[0]) - summary["go_time"] \
+        + 1e-3
     assert summary["never_arrived"] == {"agent_2": told[0].split("agent_2: ")[1].split(
         "; its vehicles")[0].join(["dead: ", ""])}
     assert summary["duration"] < 30.0  # ended once the living had passed

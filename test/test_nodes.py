@@ -333,6 +333,18 @@ def test_node_timers_run_and_signals_stop_it_cleanly(tmp_path, executor, sig):
         harness.close()
 
 
+def _both_fly(harness, pose8, other) -> None:
+    """The harness's agent (at x = 1) and the other (at x = 5, its poses on ``pose8``)
+    fly at their own max speeds, 0.5 and 1.5 m/s."""
+    def flying():
+        ns = time.time_ns()
+        pose8.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world", 5.0, 0.0))
+        return (harness.cmds and other and harness.last_cmd()[0] > 0.49
+                and other[-1].linear.x > 1.49)
+    assert harness.wait_for(flying, timeout=30.0, pose=(1.0, 0.0))
+    assert harness.last_cmd()[0] == pytest.approx(0.5)
+
+
 def test_a_container_of_namespaced_agents_keyed_by_full_name(tmp_path):
     params = tmp_path / "swarm.yaml"
     params.write_text("/cf7/agent:\n  ros__parameters: {max_speed: 0.5}\n"
@@ -346,14 +358,7 @@ def test_a_container_of_namespaced_agents_keyed_by_full_name(tmp_path):
                              str(params)], stderr=subprocess.PIPE, text=True)
     try:
         harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
-
-        def flying():
-            ns = time.time_ns()
-            pose8.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world", 5.0, 0.0))
-            return (harness.cmds and other and harness.last_cmd()[0] > 0.49
-                    and other[-1].linear.x > 1.49)
-        assert harness.wait_for(flying, timeout=30.0, pose=(1.0, 0.0))
-        assert harness.last_cmd()[0] == pytest.approx(0.5)
+        _both_fly(harness, pose8, other)
         assert harness.wait_for(lambda: any(s.hardware_id == "cf7" for s in harness.diags),
                                 pose=(1.0, 0.0))
     finally:
@@ -377,14 +382,7 @@ def test_container_hosts_agents_with_their_own_parameters(tmp_path):
                             stderr=subprocess.PIPE, text=True)
     try:
         harness.tube_pub.publish(tube_to_polygon(STRAIGHT))
-
-        def flying():
-            ns = time.time_ns()
-            pose8.publish(cdr.encode_pose_stamped(ns // 10**9, ns % 10**9, "world", 5.0, 0.0))
-            return (harness.cmds and other and harness.last_cmd()[0] > 0.49
-                    and other[-1].linear.x > 1.49)
-        assert harness.wait_for(flying, timeout=30.0, pose=(1.0, 0.0))
-        assert harness.last_cmd()[0] == pytest.approx(0.5)
+        _both_fly(harness, pose8, other)
         assert other[-1].linear.x == pytest.approx(1.5)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=10)
@@ -417,7 +415,7 @@ def test_a_tube_too_narrow_for_the_agent_is_refused_through_dds(harness):
     assert harness.wait_for(lambda: any("refused a tube too narrow" in s.message
                                         for s in harness.diags), timeout=5.0, pose=(1.0, 1.0))
     # Still flying in the last good tube: at (1, 1) the narrow one would be outside.
-    assert harness.last_cmd()[0] > 0.9
+    assert harness.wait_for(lambda: harness.last_cmd()[0] > 0.9, pose=(1.0, 1.0))
 
 
 def test_a_jumping_own_pose_is_suspect_through_dds(harness):
@@ -585,7 +583,8 @@ def test_agents_wait_for_go_then_hold_then_go_again(harness, tmp_path):
     assert harness.wait_for(lambda: any("waiting for go" in s.message for s in harness.diags),
                             timeout=10.0, pose=(1.0, 0.0))
     assert harness.cmds and not harness.last_cmd().any(), "waiting: zero command"
-    assert all(s.level == b"\x00" for s in harness.diags if "waiting for go" in s.message)
+    assert all(s.level == b"\x00" for s in harness.diags if "waiting for go" in s.message), \
+        [s.message for s in harness.diags]
     _request(harness, "go")
     assert harness.wait_for(lambda: harness.last_cmd()[0] > 0.99, timeout=5.0, pose=(1.0, 0.0))
     _request(harness, "hold")
