@@ -53,12 +53,17 @@ REST_END = 5.0
 
 
 def settled(tube: Tube, track: np.ndarray, safety_radius: float) -> np.ndarray:
-    """Which agents made less than ``r_s`` of progress along the tube over ``track``
-    ``(K, M, 2)`` [m] (their positions over the last ``REST_END``): their farthest along it
-    less where they were at its start."""
+    """Which agents settled over ``track`` ``(K, M, 2)`` [m] (their positions over the last
+    ``REST_END``): in the tube, less than ``r_s`` of progress along it (their farthest
+    along it less where they were at its start); from ``r_s`` before the finishing line
+    on, where agents park and move across, within ``r_s`` of one place."""
     k, m = track.shape[:2]
     progress = tube.progress(track.reshape(-1, 2)).reshape(k, m)
-    return progress.max(axis=0) - progress[0] < safety_radius
+    stalled = progress.max(axis=0) - progress[0] < safety_radius
+    extent = np.ptp(track, axis=0)
+    still = np.hypot(extent[:, 0], extent[:, 1]) < safety_radius
+    past = progress[-1] >= float(tube.centreline_cumulative[-1]) - safety_radius
+    return np.where(past, still, stalled)
 
 
 def passed(tube: Tube, positions: np.ndarray, eps_0: float = 0.0) -> np.ndarray:
