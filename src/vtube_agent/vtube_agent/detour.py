@@ -158,14 +158,12 @@ def _way(own, others, tube: Tube, safety_radius: float, avoidance_radius: float,
     here = float(tube.progress(own[None])[0])
     needed = min(REACH * span, float(tube.centreline_cumulative[-1]) - here - r_s)
     walls = tube.boundary_distance(centres)
-    tree = cKDTree(np.asarray(others, float).reshape(-1, 2)) if len(others) else None
+    # Each cell's nearest neighbour, once for both margins.
+    nearest = cKDTree(np.asarray(others, float).reshape(-1, 2)).query(centres)[0] \
+        if len(others) else np.full(len(centres), np.inf)
     start = k * (2 * k + 1) + k  # own cell, the centre, free or not
     for margin in (PASS_MARGIN * r_s + 0.5 * (avoidance_radius - r_s), PASS_MARGIN * r_s):
-        free = walls >= r_s + margin
-        if tree is not None:
-            near = tree.query_ball_point(centres[free], 2.0 * r_s + margin)
-            blocked = np.fromiter((len(x) > 0 for x in near), bool, count=len(near))
-            free[np.flatnonzero(free)[blocked]] = False
+        free = (walls >= r_s + margin) & (nearest > 2.0 * r_s + margin)
         free[start] = True
         graph = _grid_graph(free.reshape(2 * k + 1, 2 * k + 1), cell)
         length, parent = dijkstra(graph, indices=start, return_predecessors=True)

@@ -58,11 +58,18 @@ def settled(tube: Tube, track: np.ndarray, safety_radius: float) -> np.ndarray:
     along it less where they were at its start); from ``r_s`` before the finishing line
     on, where agents park and move across, within ``r_s`` of one place."""
     k, m = track.shape[:2]
-    progress = tube.progress(track.reshape(-1, 2)).reshape(k, m)
+    return settled_along(tube.progress(track.reshape(-1, 2)).reshape(k, m), track,
+                         safety_radius, float(tube.centreline_cumulative[-1]))
+
+
+def settled_along(progress: np.ndarray, track: np.ndarray, safety_radius: float,
+                  length: float) -> np.ndarray:
+    """:func:`settled` from the track's progress ``(K, M)`` [m] along a tube ``length`` [m]
+    long, already known."""
     stalled = progress.max(axis=0) - progress[0] < safety_radius
     extent = np.ptp(track, axis=0)
     still = np.hypot(extent[:, 0], extent[:, 1]) < safety_radius
-    past = progress[-1] >= float(tube.centreline_cumulative[-1]) - safety_radius
+    past = progress[-1] >= length - safety_radius
     return np.where(past, still, stalled)
 
 

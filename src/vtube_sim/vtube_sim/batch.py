@@ -55,7 +55,7 @@ from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import available_laws, law_for
 from vtube_agent.parking import Parking
 from vtube_analysis.bag import BagError, BagWriter, qos_metadata
-from vtube_analysis.metrics import FINISH_MARGIN, REST_END, passed, settled
+from vtube_analysis.metrics import FINISH_MARGIN, REST_END, passed, settled_along
 from vtube_analysis.report import summary_line, write_report
 from vtube_msgs_py import cdr
 from vtube_msgs_py.exit_area import as_received
@@ -142,7 +142,8 @@ class _Run:
         self.scenario, self.duration, self.parking = scenario, duration, parking
         self.arrived = np.zeros(scenario.n_agents, bool)
         self.links = Links.of(scenario)
-        self.track: deque[tuple[float, np.ndarray]] = deque()  # the last REST_END
+        # (t, positions, progress) over the last REST_END
+        self.track: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self.done_at = None
         self.step_times: list[float] = []
         self.bar = tqdm(total=int(math.ceil(duration)), unit="s", disable=not progress or None,
@@ -161,12 +162,16 @@ class _Run:
         """Update arrival at a recording instant; whether the run is over."""
         self.arrived |= passed(self.scenario.tube, positions)
         done = self.arrived if self.parking is None else self.parked(positions, velocities)
-        self.track.append((t, positions.copy()))
+        # Each record's progress along the tube once, not again at every later record.
+        tube = self.scenario.tube
+        self.track.append((t, positions.copy(), tube.progress(positions)))
         while self.track[0][0] < t - REST_END - EPSILON:
             self.track.popleft()
         if self.track[0][0] <= t - REST_END + EPSILON:
-            done = done | settled(self.scenario.tube, np.array([p for _, p in self.track]),
-                                  self.scenario.safety_radius)
+            done = done | settled_along(np.array([g for *_, g in self.track]),
+                                        np.array([p for _, p, _ in self.track]),
+                                        self.scenario.safety_radius,
+                                        float(tube.centreline_cumulative[-1]))
         done = done | self.links.dead(t)
         if self.done_at is None and done.all():
             self.done_at = t
