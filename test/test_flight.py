@@ -14,7 +14,12 @@ from vtube_agent.agent_core import AgentCore
 from vtube_agent.flight import Flight
 from vtube_agent.laws import make_law
 from vtube_agent.parking import Parking, assign_slots
-from vtube_msgs_py.exit_area import airspace_distance, grid_slots, make_exit_area
+from vtube_msgs_py.exit_area import (
+    airspace_distance,
+    as_received,
+    grid_slots,
+    make_exit_area,
+)
 from vtube_msgs_py.scenario import ScenarioError, load_scenario, scenario_from_dict
 from vtube_msgs_py.settings import AgentSettings
 from vtube_msgs_py.tube import Tube, TubeError
@@ -81,12 +86,15 @@ def test_either_orientation_and_any_first_vertex_give_the_same_area():
 
 @pytest.mark.parametrize("polygon, message", [
     ([[12, 3.6], [12, -3.6], [16, 0], [14, 0.5], [16, 3.6]], "exit.polygon: not strictly convex"),
-    ([[12, 3.6], [12, 0], [16, 0], [16, 3.6]], "exit.polygon: does not share the finishing "
-                                               "line: its right end (12, -3.6)"),
+    ([[12, 3.6], [12, 0], [16, 0], [16, 3.6]], "exit.polygon: does not hold the finishing "
+                                               "line: its right end (12, -3.6) lies on none "
+                                               "of its edges"),
     ([[12, 3.6], [12, -3.6], [10, -3.6], [10, 3.6]], "exit.polygon: the finishing line "
-                                                     "(12, 3.6, 12, -3.6) is not one of its "
-                                                     "edges (or the polygon lies on the "
-                                                     "tube's side of it)"),
+                                                     "(12, 3.6, 12, -3.6) does not lie within "
+                                                     "one of its edges (or the polygon lies "
+                                                     "on the tube's side of it)"),
+    ([[12, 5], [12.1, -5], [16, -5], [16, 5]], "exit.polygon: does not hold the finishing "
+                                               "line: its left end (12, 3.6)"),
     ([[12, 3.6], [10, 0], [12, -3.6], [16, 0]], "exit.polygon: the finishing line"),
     ([[12, 3.6], [12, -3.6], [14, -3.6], [12.0, 3.6 + 1e-9]], "exit.polygon: not strictly "
                                                               "convex"),
@@ -95,6 +103,32 @@ def test_a_bad_exit_polygon_is_refused_naming_it(polygon, message):
     with pytest.raises(TubeError, match=None) as err:
         make_exit_area(straight(), polygon, avoidance_radius=R_A)
     assert str(err.value).startswith(message), str(err.value)
+
+
+def test_an_area_wider_than_the_finishing_line_holds_it_within_one_edge():
+    """The edge that holds the line runs on past both its ends: the area is the same whether
+    the line's ends are given as vertices or not, its slots fill the whole width, and the
+    pieces of that edge beyond the line are walls of the airspace."""
+    tube = straight()
+    wide = [[12, 7.2], [12, -4.8], [14.4, -4.8], [14.4, 7.2]]
+    area = make_exit_area(tube, wide, avoidance_radius=R_A)
+    np.testing.assert_array_equal(area.polygon[:2], [[12, 3.6], [12, -3.6]])
+    assert len(area.polygon) == 6
+    same = make_exit_area(tube, [[12, 7.2], [12, 3.6], [12, -3.6], [12, -4.8], [14.4, -4.8],
+                                 [14.4, 7.2]], avoidance_radius=R_A)
+    np.testing.assert_array_equal(area.polygon, same.polygon)
+    np.testing.assert_array_equal(area.slots, same.slots)
+    # 12 m wide, 2.4 m deep: 2 rows of 10 at 1.2 m, the rows beyond the line's ends too.
+    assert len(area.slots) == 20
+    assert area.slots[:, 1].max() == pytest.approx(6.6) and \
+        area.slots[:, 1].min() == pytest.approx(-4.2)
+    beyond = np.array([[12.0, 5.0], [12.0, -4.0]])  # on the edge, past the line's ends
+    np.testing.assert_allclose(airspace_distance(tube, area, beyond), 0.0, atol=1e-12)
+    # The line is no wall: from its middle the nearest wall is the far edge.
+    assert airspace_distance(tube, area, [[12.0, 0.0]])[0] == pytest.approx(2.4)
+    received, again = as_received(tube, area, R_S, R_A)
+    np.testing.assert_allclose(again.polygon, area.polygon, atol=1e-5)
+    assert len(again.slots) == 20
 
 
 def test_24_slots_take_24_agents_and_23_are_refused_in_one_line(tmp_path):

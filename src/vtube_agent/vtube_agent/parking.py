@@ -8,13 +8,14 @@ of everyone.
 
 **Whose slot.** No IDs and no communication: every agent evaluates the same rule on the
 same poses. With ``n`` agents parking, the slots in use are the first
-``n`` in fill order (deepest first), and they are shared out by the assignment of least
-total distance (``scipy.optimize.linear_sum_assignment``). That assignment keeps a parked
-agent on its slot when another arrives (by the triangle inequality, moving it can only
-cost more, unless its slot lies on the newcomer's straight way, which deepest-first
-excludes), and it stays optimal while every agent flies straight at its slot (each
-distance shrinks by as much as any distance can). Agents are sorted by depth and lateral
-position first, so that every agent sees the same problem whatever its own row.
+``n`` in fill order (farthest from the finishing line first), and they are shared out by
+the assignment of least total distance (``scipy.optimize.linear_sum_assignment``). That
+assignment keeps a parked agent on its slot when another arrives (by the triangle
+inequality, moving it can only cost more, unless its slot lies on the newcomer's straight
+way, which farthest-first excludes), and it stays optimal while every agent flies straight
+at its slot (each distance shrinks by as much as any distance can). Agents are sorted by
+depth and lateral position first, so that every agent sees the same problem whatever its
+own row.
 
 **The parking law.** ``v = sat(k_p (s - p) + sum_j b_ij (p - p_j) + sum_w c_w, v_m)``: a
 saturated spring towards the slot ``s`` (the negative gradient of a convex potential),

@@ -3,14 +3,17 @@ flight (pure numpy, no ROS).
 
 Room: layer 1, pure geometry, beside :mod:`vtube_msgs_py.tube`. The paper's Assumption 2
 says an arrived agent "quits the tube"; vtube makes that real: past the finishing line
-every agent flies into the **exit area**, a convex polygon whose one edge is the finishing
-line, to a **parking slot**, and stops there. The slots are filled deepest first (see
-:attr:`ExitArea.slots`): a later arrival's slot is never deeper than a parked agent's, so
-no parked agent stands between the finishing line and a slot still to be filled.
+every agent flies into the **exit area**, a convex polygon one of whose edges holds the
+finishing line (the edge may run on past either end of it), to a **parking slot**, and
+stops there. The slots are filled farthest from the finishing line first (see
+:attr:`ExitArea.slots`; in front of the line that is deepest first): a later arrival's
+slot is never farther from the line than a parked agent's, so no parked agent stands
+between the finishing line and a slot still to be filled.
 
 The **airspace** of a flight is the tube with its exit area; its boundary is every leg,
 the start section (the entry is a wall: Theorem 2 keeps agents off the whole boundary of
-the tube) and every edge of the exit area but the finishing line.
+the tube) and the exit area's boundary but the finishing line (what its edge holds beyond
+the line's ends is wall).
 
 Positions are arrays ``(M, 2)`` in metres, in the tube's frame.
 """
@@ -52,9 +55,12 @@ class ExitArea:
 
     Attributes:
         polygon: Vertices, counter-clockwise, the finishing line's left vertex then its
-            right vertex first (edge 0 is the finishing line), ``(K, 2)`` [m].
-        slots: Parking slots in the order they are filled: deepest first (depth past the
-            finishing line along ``t_c,N``), then from left to right, ``(S, 2)`` [m].
+            right vertex first (edge 0 is the finishing line), ``(K, 2)`` [m]. Where the
+            given polygon's edge runs on past an end of the line, that edge's far vertex
+            follows (or precedes) it on the same straight line: those pieces are walls.
+        slots: Parking slots in the order they are filled (:func:`fill_order`):
+            farthest from the finishing line first (in front of it, the depth along
+            ``t_c,N``), then from left to right, ``(S, 2)`` [m].
         finish: ``(2, 2)`` the finishing line ``[p_fl,N, p_fr,N]`` [m].
     """
 
@@ -121,7 +127,7 @@ def grid_slots(polygon: np.ndarray, finish: np.ndarray, spacing: float,
                inset: float) -> np.ndarray:
     """The default slots: rows parallel to the finishing line, ``spacing`` apart, from
     ``inset`` past it; in each row as many slots ``spacing`` apart as fit ``inset`` inside
-    every edge, centred in the room the row has. Fill order (deepest first), ``(S, 2)`` [m].
+    every edge, centred in the room the row has. In fill order, ``(S, 2)`` [m].
     """
     t = rot90_ccw(_unit(finish[1] - finish[0]))
     u = rot90_cw(t)
@@ -155,11 +161,20 @@ def grid_slots(polygon: np.ndarray, finish: np.ndarray, spacing: float,
 
 
 def fill_order(slots: np.ndarray, finish: np.ndarray) -> np.ndarray:
-    """Slots ``(S, 2)`` sorted deepest first, then left to right (as seen travelling)."""
+    """Slots ``(S, 2)`` sorted farthest from the finishing line first, then left to right
+    (as seen travelling). In front of the line the distance is the depth (deepest first,
+    to the bit); beside it, beyond one of its ends, the distance from that end: the slots
+    out there are filled before those in front of the line, which agents coming through
+    the line would otherwise pass on their way out (8 agents in a planned area that ran
+    on 2.4 m past the line's end: 2 of them stopped against each other in the harshest
+    campaign loop)."""
     t = rot90_ccw(_unit(finish[1] - finish[0]))
-    depth = np.round((slots - finish[0]) @ t, 9)
-    lateral = (slots - finish[0]) @ rot90_cw(t)
-    return slots[np.lexsort((lateral, -depth))]
+    u = rot90_cw(t)
+    depth = (slots - finish[0]) @ t
+    lateral = (slots - finish[0]) @ u
+    beyond = np.maximum(np.maximum(-lateral, lateral - (finish[1] - finish[0]) @ u), 0.0)
+    far = np.where(beyond > 0.0, np.hypot(depth, beyond), depth)
+    return slots[np.lexsort((lateral, -np.round(far, 9)))]
 
 
 def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | None = None,
@@ -169,8 +184,8 @@ def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | No
 
     Args:
         tube: The tube whose finishing line the area adjoins.
-        polygon: ``(K, 2)`` convex polygon, either orientation; two consecutive vertices
-            are the finishing line's [m].
+        polygon: ``(K, 2)`` convex polygon, either orientation; the finishing line lies
+            within one of its edges (its ends may be vertices, or lie inside the edge) [m].
         slots: Optional explicit slots ``(S, 2)`` [m]; default :func:`grid_slots` at
             ``2 r_a``, ``r_a`` inside every edge.
         safety_radius: ``r_s`` [m].
@@ -185,16 +200,16 @@ def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | No
     """
     poly = _as_points("polygon", polygon, 3, "vertices")
     finish = np.array([tube.left[-1], tube.right[-1]])
-    poly = _starting_at_finish(poly, finish)
-    turns = _turns(poly)
+    poly, corners = _starting_at_finish(poly, finish)
+    turns = _turns(corners)
     if not np.all(turns > 0):
         raise TubeError(f"exit.polygon: not strictly convex (turn cross products "
-                        f"{_fmt(turns)} for vertices {_fmt(poly)})")
-    ahead = (poly[2:] - finish[0]) @ tube.forward_normals[-1]
+                        f"{_fmt(turns)} for vertices {_fmt(corners)})")
+    ahead = (corners[2:] - finish[0]) @ tube.forward_normals[-1]
     if ahead.min() <= VERTEX_TOLERANCE:
         k = int(np.argmin(ahead)) + 2
-        raise TubeError(f"exit.polygon[{k}] {_fmt(poly[k])}: not past the finishing line "
-                        f"(depth {ahead.min():.6g} m); the exit area must lie beyond it")
+        raise TubeError(f"exit.polygon: vertex {_fmt(corners[k])} is not past the finishing "
+                        f"line (depth {ahead.min():.6g} m); the exit area must lie beyond it")
     for q in range(1, tube.n_quads):
         if not _convex_separated(poly, tube.quadrangle(q)):
             raise TubeError(f"exit.polygon: overlaps quadrangle {q} of the tube")
@@ -293,25 +308,57 @@ def _as_points(key: str, value, least: int, what: str) -> np.ndarray:
     return points
 
 
-def _starting_at_finish(poly: np.ndarray, finish: np.ndarray) -> np.ndarray:
-    """The polygon counter-clockwise from ``p_fl,N`` then ``p_fr,N``; an error if those are
-    not two consecutive vertices."""
+def _starting_at_finish(poly: np.ndarray,
+                        finish: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The area's vertices counter-clockwise from ``p_fl,N`` then ``p_fr,N`` (see
+    :attr:`ExitArea.polygon`), and its corners: the polygon as given, counter-clockwise
+    from the start ``a`` of the edge ``a b`` that holds the finishing line.
+
+    The line lies within ``a b``: both its ends within ``SLOT_TOLERANCE`` of the edge,
+    ``p_fl,N`` on ``a``'s side (so the area lies past the line). A vertex at an end of the
+    line inside a straight edge (an area received as its own polygon) is no corner. The
+    error names what is wrong."""
     if np.sum(_turns(poly)) < 0:
         poly = poly[::-1]
-    near = [np.flatnonzero(np.linalg.norm(poly - f, axis=1) <= VERTEX_TOLERANCE)
-            for f in finish]
-    if not (near[0].size and near[1].size):
-        k = 0 if not near[0].size else 1
-        raise TubeError(f"exit.polygon: does not share the finishing line: its "
-                        f"{('left', 'right')[k]} end {_fmt(finish[k])} is not a vertex of "
-                        f"the polygon {_fmt(poly)}")
-    i, j = int(near[0][0]), int(near[1][0])
-    if (i + 1) % len(poly) != j:
-        raise TubeError(f"exit.polygon: the finishing line {_fmt(finish)} is not one of its "
-                        f"edges (or the polygon lies on the tube's side of it)")
-    poly = np.roll(poly, -i, axis=0).copy()
-    poly[0], poly[1] = finish[0], finish[1]
-    return poly
+    poly = _without_inner_ends(poly, finish)
+    a, b = poly, np.roll(poly, -1, axis=0)
+    edges = np.stack([a, b], axis=1)
+    lying = np.array([[segment_distance(f[None], edges[k:k + 1])[0] <= SLOT_TOLERANCE
+                       for k in range(len(poly))] for f in finish])
+    for k in range(2):
+        if not lying[k].any():
+            raise TubeError(f"exit.polygon: does not hold the finishing line: its "
+                            f"{('left', 'right')[k]} end {_fmt(finish[k])} lies on none of "
+                            f"its edges")
+    forward = (b - a) @ (finish[1] - finish[0]) > 0
+    both = np.flatnonzero(lying[0] & lying[1] & forward)
+    if not both.size:
+        raise TubeError(f"exit.polygon: the finishing line {_fmt(finish)} does not lie "
+                        f"within one of its edges (or the polygon lies on the tube's side "
+                        f"of it)")
+    corners = np.roll(poly, -int(both[0]), axis=0)
+    head = [finish[0], finish[1]]
+    if np.linalg.norm(corners[1] - finish[1]) > VERTEX_TOLERANCE:
+        head.append(corners[1])
+    tail = [corners[0]] if np.linalg.norm(corners[0] - finish[0]) > VERTEX_TOLERANCE else []
+    return np.array(head + list(corners[2:]) + tail), corners
+
+
+def _without_inner_ends(poly: np.ndarray, finish: np.ndarray) -> np.ndarray:
+    """``poly`` without the vertices at an end of the finishing line that lie within
+    ``SLOT_TOLERANCE`` of the straight edge their two neighbours make, strictly between
+    them."""
+    keep = []
+    for k, p in enumerate(poly):
+        prev, nxt = poly[k - 1], poly[(k + 1) % len(poly)]
+        at_end = np.linalg.norm(finish - p, axis=1).min() <= VERTEX_TOLERANCE
+        inner = (at_end and len(poly) > 3
+                 and min(np.linalg.norm(p - prev), np.linalg.norm(nxt - p)) > VERTEX_TOLERANCE
+                 and (p - prev) @ (nxt - p) > 0
+                 and segment_distance(p[None], np.array([[prev, nxt]]))[0] <= SLOT_TOLERANCE)
+        if not inner:
+            keep.append(k)
+    return poly[keep]
 
 
 def as_received(tube: Tube, exit_area: ExitArea | None, safety_radius: float,
