@@ -742,6 +742,32 @@ def test_the_tube_server_plans_on_a_map_topic(harness):
     assert polygon_to_tube(got[-1]) == tube, "the previous tube is kept"
 
 
+def test_the_tube_server_plans_an_exit_area_around_the_goal(harness):
+    """With ``plan_agents`` the tube may end before the goal; the exit area it publishes
+    holds the goal and a slot for every agent, in the planned tube's frame."""
+    from vtube_msgs_py.conversions import messages_to_exit
+    from vtube_msgs_py.qos import MAP_QOS
+    from vtube_msgs_py.topics import EXIT_SLOTS_TOPIC, EXIT_TOPIC
+
+    map_pub = harness.node.create_publisher(type(_grid(_walled())), "/map", MAP_QOS)
+    map_pub.publish(_grid(_walled(door=30)))
+    harness.add(TubeServer(parameter_overrides=[
+        Parameter("map_topic", value="/map"), Parameter("plan_start", value=[1.5, 4.5]),
+        Parameter("plan_goal", value=[10.5, 1.5]), Parameter("plan_agents", value=6),
+        Parameter("safety_radius", value=0.2), Parameter("avoidance_radius", value=0.4)]))
+    got = {}
+    for topic, kind in ((TUBE_TOPIC, PolygonStamped), (EXIT_TOPIC, PolygonStamped),
+                        (EXIT_SLOTS_TOPIC, PoseArray)):
+        harness.node.create_subscription(kind, topic, lambda m, t=topic: got.__setitem__(t, m),
+                                         qos.TUBE_QOS)
+    assert harness.wait_for(lambda: len(got) == 3, timeout=30.0)
+    tube = polygon_to_tube(got[TUBE_TOPIC])
+    area = messages_to_exit(tube, got[EXIT_TOPIC], got[EXIT_SLOTS_TOPIC], 0.2, 0.4)
+    assert got[EXIT_TOPIC].header.frame_id == "map"
+    assert len(area.slots) >= 6
+    assert area.contains(np.array([[10.5, 1.5]]), tol=1e-5)[0]
+
+
 @pytest.mark.parametrize("params, message", [
     ([], "parameter tube_file: give either tube_file or map_topic"),
     (["map_topic:=/map"], "parameter safety_radius: map planning needs the agents' radii"),

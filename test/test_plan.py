@@ -61,6 +61,33 @@ def slalom():
     return b
 
 
+def corridor():
+    """A corridor 40 m long and 12 m wide, closed at its far end (x = 39.8)."""
+    b = _room(40.0, 12.4)
+    _box(b, 0, 40, 0, 0.2), _box(b, 0, 40, 12.2, 12.4), _box(b, 39.8, 40, 0, 12.4)
+    return b
+
+
+def depot():
+    """An open floor 30 m x 15 m: two shelves, and a small object (1 m square) beside
+    where the swarm is to end up."""
+    b = _room(30.0, 15.0)
+    _box(b, 8, 10, 3, 6), _box(b, 14, 16, 9, 12), _box(b, 22.5, 23.5, 6.0, 7.0)
+    return b
+
+
+def alcove():
+    """A room with an alcove 1.2 m wide and 5 m deep in its far wall (x 15 to 20)."""
+    b = _room(20.0, 10.0)
+    _box(b, 15.0, 20.0, 0, 4.4), _box(b, 15.0, 20.0, 5.6, 10)
+    return b
+
+
+#: Eight agents of the issue's size (r_s 0.3 m, r_a 0.6 m, 1 m/s).
+BIG = ["--agents", "8", "--safety-radius", "0.3", "--avoidance-radius", "0.6",
+       "--max-speed", "1.0"]
+
+
 def blocked_cells(map_yaml):
     """The map's blocked cells, read here from the files by map_server's rule (not by the
     planner's reader): ``(rows, cols)`` with row 0 at the origin, and the header."""
@@ -71,24 +98,28 @@ def blocked_cells(map_yaml):
 
 
 def touches_blocked(scenario_file, map_yaml) -> list:
-    """Quadrangles of the planned tube that overlap a blocked cell (or leave the map):
-    separating-axis test of each quadrangle against every blocked cell square."""
+    """Quadrangles of the planned tube (1..N) and its exit area (``"exit"``) that overlap
+    a blocked cell (or leave the map): separating-axis test of each convex polygon against
+    every blocked cell square."""
     blocked, meta = blocked_cells(map_yaml)
     res, (ox, oy, yaw) = meta["resolution"], meta["origin"]
-    tube = yaml.safe_load(scenario_file.read_text())["tube"]
-    left, right = np.array(tube["left"]), np.array(tube["right"])
+    data = yaml.safe_load(scenario_file.read_text())
+    left, right = np.array(data["tube"]["left"]), np.array(data["tube"]["right"])
     c, s = math.cos(yaw), math.sin(yaw)
     to_local = np.array([[c, s], [-s, c]])
     rows, cols = np.nonzero(blocked)
     centres = np.stack([(cols + 0.5) * res, (rows + 0.5) * res], axis=1)
     square = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * res / 2
+    shapes = {q + 1: np.array([right[q], right[q + 1], left[q + 1], left[q]])
+              for q in range(len(left) - 1)}
+    if "exit" in data:
+        shapes["exit"] = np.array(data["exit"]["polygon"])
     bad = []
-    for q in range(len(left) - 1):
-        quad = (np.array([right[q], right[q + 1], left[q + 1], left[q]]) - [ox, oy]) \
-            @ to_local.T
+    for q, shape in shapes.items():
+        quad = (shape - [ox, oy]) @ to_local.T
         w, h = blocked.shape[1] * res, blocked.shape[0] * res
         if quad.min() < 0 or quad[:, 0].max() > w or quad[:, 1].max() > h:
-            bad.append(q + 1)
+            bad.append(q)
             continue
         edges = np.roll(quad, -1, axis=0) - quad
         axes = [np.array([1.0, 0.0]), np.array([0.0, 1.0])]
@@ -100,7 +131,7 @@ def touches_blocked(scenario_file, map_yaml) -> list:
             sp = square @ a
             overlap &= (cp + sp.max() > qp.min() + 1e-9) & (cp + sp.min() < qp.max() - 1e-9)
         if overlap.any():
-            bad.append(q + 1)
+            bad.append(q)
     return bad
 
 
@@ -126,20 +157,26 @@ HARSHEST = LOOPS[campaign.HARSHEST]
 
 
 @pytest.mark.parametrize("loop", [None, HARSHEST], ids=["ideal", "harshest"])
-@pytest.mark.parametrize("name, image, start, goal", [
-    ("rooms", rooms(), (1.5, 5.0), (18.0, 5.0)),
-    ("slalom", slalom(), (1.5, 6.0), (21.0, 3.0)),
+@pytest.mark.parametrize("name, image, start, goal, radii", [
+    ("rooms", rooms(), (1.5, 5.0), (18.0, 5.0), []),
+    ("slalom", slalom(), (1.5, 6.0), (21.0, 3.0), []),
+    # The goal 2 m before a wall the path faces, and 1 m beside an object on open floor.
+    ("corridor", corridor(), (2.0, 6.2), (37.8, 6.2), BIG),
+    ("depot", depot(), (2.0, 7.5), (24.5, 7.0), BIG),
 ])
 def test_the_whole_planned_flight_is_safe_and_ends_at_rest(tmp_path, name, image, start,
-                                                           goal, loop):
+                                                           goal, radii, loop):
     """From the first pose to rest: no pair inside 2 r_s, nobody within r_s of an occupied
-    cell, every agent parked in a slot of its own in the planned exit area and at rest."""
+    cell, every agent parked in a slot of its own in the planned exit area and at rest;
+    the area holds the goal (on its finishing line where the tube reaches the goal)."""
     map_yaml = write_map(tmp_path / f"{name}.yaml", image, RES)
     out = tmp_path / f"{name}_scenario.yaml"
-    res = _plan_cli(map_yaml, start, goal, out)
+    res = _plan_cli(map_yaml, start, goal, out, *radii)
     assert res.returncode == 0, res.stderr
     scenario = load_scenario(out)
-    assert scenario.on_arrival == "park" and len(scenario.exit_area.slots) >= 6
+    assert scenario.on_arrival == "park"
+    assert len(scenario.exit_area.slots) >= scenario.n_agents
+    assert scenario.exit_area.contains(np.array([goal]), tol=1e-6)[0]
     # The start grid keeps r_a from the start line (the entry's barrier is zero there).
     t0 = scenario.tube.forward_normals[0]
     assert (scenario.positions @ t0 - t0 @ scenario.tube.left[0]).min() >= \
@@ -158,12 +195,54 @@ def test_the_whole_planned_flight_is_safe_and_ends_at_rest(tmp_path, name, image
     assert j["final_speed"] < 0.05
 
 
-def test_no_room_past_the_goal_is_a_one_line_error(tmp_path):
-    map_yaml = write_map(tmp_path / "rooms.yaml", rooms(), RES)
-    res = _plan_cli(map_yaml, (1.5, 5.0), (19.0, 5.0), tmp_path / "out.yaml")
+def test_no_room_around_the_goal_names_the_nearest_goal_with_room(tmp_path):
+    """Deep in an alcove one slot wide there is no room for 6; the error names a goal on
+    the way that has room, and a plan to it succeeds."""
+    map_yaml = write_map(tmp_path / "alcove.yaml", alcove(), RES)
+    res = _plan_cli(map_yaml, (1.5, 5.0), (18.5, 5.0), tmp_path / "out.yaml")
     assert res.returncode == 2
-    assert res.stderr.strip() == ("vtube-plan: error: no room past the goal for 6 agents: "
-                                  "move --goal or fly fewer")
+    head = ("vtube-plan: error: no room for 6 agents around the goal (18.5, 5) (the tube may "
+            "end up to 3 m before it); the nearest goal with room on the way: (")
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(head), res.stderr
+    x, y = (float(v) for v in lines[0][len(head):].rstrip(")").split(","))
+    assert x < 18.5 - 3.0 + 1e-9 and abs(y - 5.0) < 0.5
+    res = _plan_cli(map_yaml, (1.5, 5.0), (x, y), tmp_path / "nearer.yaml")
+    assert res.returncode == 0, res.stderr
+    # With room to end 6 m before it, the goal itself has room.
+    res = _plan_cli(map_yaml, (1.5, 5.0), (18.5, 5.0), tmp_path / "reach.yaml",
+                    "--exit-reach", "6")
+    assert res.returncode == 0, res.stderr
+
+
+def test_a_goal_facing_a_close_wall_now_has_room(tmp_path):
+    """0.9 m before the end wall the path faces: the tube ends before the goal and its
+    exit area holds it; every slot r_a from every blocked cell."""
+    map_yaml = write_map(tmp_path / "rooms.yaml", rooms(), RES)
+    out = tmp_path / "out.yaml"
+    res = _plan_cli(map_yaml, (1.5, 5.0), (19.0, 5.0), out)
+    assert res.returncode == 0, res.stderr
+    scenario = load_scenario(out)
+    area = scenario.exit_area
+    assert area.contains(np.array([[19.0, 5.0]]))[0]
+    assert scenario.tube.forward_normals[-1] @ (np.array([19.0, 5.0]) - area.finish[0]) > 0.1
+    assert touches_blocked(out, map_yaml) == []
+    blocked, _ = blocked_cells(map_yaml)
+    rows, cols = np.nonzero(blocked)
+    centres = np.stack([(cols + 0.5) * RES, (rows + 0.5) * RES], axis=1)
+    gap = np.abs(area.slots[:, None, :] - centres[None]) - RES / 2
+    assert np.linalg.norm(np.maximum(gap, 0.0), axis=2).min() >= scenario.avoidance_radius
+
+
+@pytest.mark.parametrize("reach, message", [
+    ("-1", "--exit-reach must be >= 0 m, got -1"),
+    ("nan", "--exit-reach must be >= 0 m, got nan"),
+])
+def test_a_bad_exit_reach_is_a_one_line_error(tmp_path, reach, message):
+    map_yaml = write_map(tmp_path / "rooms.yaml", rooms(), RES)
+    res = _plan_cli(map_yaml, (1.5, 5.0), (18.0, 5.0), tmp_path / "out.yaml", "--exit-reach",
+                    reach)
+    assert res.returncode == 2 and res.stderr.strip() == f"vtube-plan: error: {message}"
 
 
 def test_start_equal_to_goal_is_a_one_line_error(tmp_path):
@@ -187,9 +266,8 @@ def test_a_planned_tube_is_free_and_flown_safely(tmp_path, name, image, start, g
     assert touches_blocked(out, map_yaml) == []
     scenario, passed, min_pair, min_boundary = _fly(out, tmp_path)
     tube = scenario.tube
-    # The finishing line passes through the goal; the first quadrangle holds every agent.
-    t_n = tube.forward_normals[-1]
-    assert abs(t_n @ (np.array(goal) - tube.left[-1])) < 1e-6
+    # The exit area holds the goal; the first quadrangle holds every agent.
+    assert scenario.exit_area.contains(np.array([goal]), tol=1e-6)[0]
     assert (tube.locate(scenario.positions) == 1).all()
     assert passed.all()
     assert min_pair > 2 * scenario.safety_radius

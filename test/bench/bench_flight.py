@@ -1,8 +1,10 @@
 """The whole flight on planned maps (prints figures, asserts nothing).
 
 Plans the rooms-and-doors and the slalom maps of ``test/test_plan.py`` (6 agents, r_s 0.2 m,
-r_a 0.4 m, 0.5 m/s; the planner adds the exit area) and the office floor of
-``bench_plan.py`` (8 agents, room A to room D), flies each plan in the batch simulator in
+r_a 0.4 m, 0.5 m/s; the planner adds the exit area), the office floor of ``bench_plan.py``
+(8 agents, room A to room D), and the corridor closed 2 m past the goal and the depot floor
+with an object 1 m beside it of ``test_plan.py`` (8 agents, r_s 0.3 m, r_a 0.6 m, 1 m/s),
+flies each plan in the batch simulator in
 the ideal loop and in the campaign's harshest loop (dt 5 ms), and prints, over the whole
 flight (from the first pose to the last, after arrival too): min pair distance / 2 r_s,
 min clearance to the map's occupied and unknown cells / r_s (the planner's conservative
@@ -23,7 +25,7 @@ HERE = Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE), str(HERE.parent)]
 
 from bench_plan import office  # noqa: E402
-from test_plan import RES, rooms, slalom  # noqa: E402
+from test_plan import RES, corridor, depot, rooms, slalom  # noqa: E402
 
 from vtube_analysis.occupancy import read_map, write_map  # noqa: E402
 from vtube_analysis.planner import plan  # noqa: E402
@@ -32,10 +34,13 @@ from vtube_msgs_py.scenario import scenario_from_dict  # noqa: E402
 from vtube_sim.batch import simulate  # noqa: E402
 from vtube_sim.campaign import HARSHEST, LOOPS, _told  # noqa: E402
 
+SMALL, BIG = (0.2, 0.4, 0.5), (0.3, 0.6, 1.0)  # r_s, r_a [m], v_m [m/s]
 MAPS = {
-    "rooms": (rooms, (1.5, 5.0), (18.0, 5.0), 6),
-    "slalom": (slalom, (1.5, 6.0), (21.0, 3.0), 6),
-    "office, room A to room D": (office, (3.0, 16.0), (27.0, 4.0), 8),
+    "rooms": (rooms, (1.5, 5.0), (18.0, 5.0), 6, SMALL),
+    "slalom": (slalom, (1.5, 6.0), (21.0, 3.0), 6, SMALL),
+    "office, room A to room D": (office, (3.0, 16.0), (27.0, 4.0), 8, SMALL),
+    "corridor, 2 m before its end wall": (corridor, (2.0, 6.2), (37.8, 6.2), 8, BIG),
+    "depot, 1 m beside an object": (depot, (2.0, 7.5), (24.5, 7.0), 8, BIG),
 }
 
 
@@ -44,10 +49,10 @@ def main() -> int:
           "[s from go] | ideal completion [s] | at rest / ideal completion |")
     print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
-        for name, (image, start, goal, agents) in MAPS.items():
+        for name, (image, start, goal, agents, radii) in MAPS.items():
             occ = read_map(write_map(Path(tmp) / f"{name[:6]}.yaml", image(), RES))
-            scenario = scenario_from_dict(plan(occ, start, goal, agents, 0.2, 0.4,
-                                               0.5).scenario, name)
+            scenario = scenario_from_dict(plan(occ, start, goal, agents, *radii).scenario,
+                                          name)
             ideal_completion = None
             for loop_name in ("ideal", HARSHEST):
                 loop = LOOPS[loop_name]

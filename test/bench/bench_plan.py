@@ -32,6 +32,7 @@ AGENTS, R_S, R_A, V_M = 8, 0.2, 0.4, 0.5
 ROUTES = {
     "room A to room D": ((3.0, 16.0), (27.0, 4.0)),
     "along the corridor": ((1.5, 10.0), (26.0, 10.0)),
+    "to the corridor's end, 1.5 m from the map's edge": ((1.5, 10.0), (28.5, 10.0)),
     "room B to room C": ((12.0, 16.5), (12.0, 3.0)),
 }
 

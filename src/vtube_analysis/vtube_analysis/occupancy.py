@@ -84,6 +84,27 @@ OPTIONAL = {"mode"}
 MODES = ("trinary", "scale")
 
 
+def quad_is_free(occ: OccupancyMap, quad: np.ndarray) -> bool:
+    """Whether no blocked cell (nor the map's outside) overlaps the convex quadrangle
+    ``(4, 2)`` [m] (counter-clockwise): every cell whose centre lies within half a cell
+    diagonal of it is checked, a superset of the cells it overlaps."""
+    local = occ.to_local(quad) / occ.resolution
+    pad = math.sqrt(0.5)
+    lo = np.floor(local.min(axis=0) - pad).astype(int)
+    hi = np.ceil(local.max(axis=0) + pad).astype(int)
+    if lo.min() < 0 or hi[0] > occ.shape[1] or hi[1] > occ.shape[0]:
+        return False
+    xs, ys = np.meshgrid(np.arange(lo[0], hi[0]) + 0.5, np.arange(lo[1], hi[1]) + 0.5)
+    centres = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    edges = np.roll(local, -1, axis=0) - local
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    outside = ((centres[:, None, :] - local[None]) * normals[None]).sum(axis=2).max(axis=1)
+    near = outside <= pad
+    cells = occ.blocked[lo[1]:hi[1], lo[0]:hi[0]].ravel()
+    return not (cells & near).any()
+
+
 def _number(path, key, value, low, high, low_open=False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
             value) or value < low or value > high or (low_open and value == low):

@@ -27,9 +27,11 @@ Room: pure maths (numpy, scipy; no ROS). The steps, each a function below:
    the goal; N agents stand on a grid ``SPACING`` times ``2 r_s`` apart in the first
    quadrangle, the back row ``r_a`` ahead of the start line (the entry is a wall whose
    barrier starts at ``r_a``).
-6. ``plan_exit``: an exit area past the goal, obstacle-free, with a parking slot for every
-   agent: the smallest quadrangle on the finishing line, deeper or wider on either side on
-   a grid of ``2 r_a``, that holds them.
+6. ``plan_end``: the tube's end and its exit area around the goal, obstacle-free, with a
+   parking slot for every agent, where the agents end up nearest the goal; the tube may
+   end up to ``--exit-reach`` before the goal, the area then holding it
+   (``vtube_analysis.exit_plan``). Without room there, the error names the nearest goal on
+   the way that has room.
 
 The result is checked as any scenario is (``scenario_from_dict``: the tube, Assumption 1)
 and against Theorem 2 (iii) (``Tube.check_clearance``).
@@ -50,8 +52,8 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from vtube_analysis.occupancy import MapError, OccupancyMap, read_map
-from vtube_msgs_py.exit_area import ExitArea, make_exit_area
+from vtube_analysis.exit_plan import REACH, Ending, exit_around
+from vtube_analysis.occupancy import MapError, OccupancyMap, quad_is_free, read_map
 from vtube_msgs_py.scenario import Scenario, ScenarioError, scenario_from_dict
 from vtube_msgs_py.tube import Tube, TubeError
 
@@ -252,27 +254,6 @@ def build_tube(occ: OccupancyMap, clearance: np.ndarray, points: np.ndarray, nee
     raise PlanError("cannot make every quadrangle convex and free of obstacles")
 
 
-def quad_is_free(occ: OccupancyMap, quad: np.ndarray) -> bool:
-    """Whether no blocked cell (nor the map's outside) overlaps the convex quadrangle
-    ``(4, 2)`` [m] (counter-clockwise): every cell whose centre lies within half a cell
-    diagonal of it is checked, a superset of the cells it overlaps."""
-    local = occ.to_local(quad) / occ.resolution
-    pad = math.sqrt(0.5)
-    lo = np.floor(local.min(axis=0) - pad).astype(int)
-    hi = np.ceil(local.max(axis=0) + pad).astype(int)
-    if lo.min() < 0 or hi[0] > occ.shape[1] or hi[1] > occ.shape[0]:
-        return False
-    xs, ys = np.meshgrid(np.arange(lo[0], hi[0]) + 0.5, np.arange(lo[1], hi[1]) + 0.5)
-    centres = np.stack([xs.ravel(), ys.ravel()], axis=1)
-    edges = np.roll(local, -1, axis=0) - local
-    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    outside = ((centres[:, None, :] - local[None]) * normals[None]).sum(axis=2).max(axis=1)
-    near = outside <= pad
-    cells = occ.blocked[lo[1]:hi[1], lo[0]:hi[0]].ravel()
-    return not (cells & near).any()
-
-
 def _convex(quad: np.ndarray) -> bool:
     e = np.roll(quad, -1, axis=0) - quad
     cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
@@ -385,6 +366,18 @@ def plan_tube(occ: OccupancyMap, start, goal, safety_radius: float,
                         f"the tube needs 2 r_a = {2 * need:g} m")
     path = _cells_to_world(occ, cells)
     path[0], path[-1] = start, goal
+    return tube_along(occ, clearance, path, safety_radius, need)
+
+
+def tube_along(occ: OccupancyMap, clearance: np.ndarray, path: np.ndarray,
+               safety_radius: float, avoidance_radius: float) -> PlannedTube:
+    """The tube along a grid path ``(K, 2)`` [m] (steps 3 and 4), its ends the path's.
+
+    Raises:
+        PlanError: a quadrangle that cannot be made convex and free; a tube that fails the
+            project's checks.
+    """
+    need = avoidance_radius
     keep = simplify(occ, clearance, path, need)
     for _ in range(MAX_REFINE):
         points = path[keep]
@@ -402,31 +395,37 @@ def plan_tube(occ: OccupancyMap, start, goal, safety_radius: float,
 
 
 def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
-         avoidance_radius: float, max_speed: float, frame_id: str = "map") -> Plan:
-    """Plan a tube from ``start`` to ``goal`` [m] and place ``n_agents`` agents in it.
+         avoidance_radius: float, max_speed: float, frame_id: str = "map",
+         reach: float = REACH) -> Plan:
+    """Plan a tube from ``start`` to ``goal`` [m], its end and exit area around the goal
+    (the tube ending up to ``reach`` [m] before it), and place ``n_agents`` agents in it.
 
     Raises:
-        PlanError: as :func:`plan_tube`; too many agents for the first quadrangle; a tube
-            that fails the project's checks.
+        PlanError: as :func:`plan_tube` and :func:`plan_end`; too many agents for the first
+            quadrangle; a tube that fails the project's checks.
     """
     t0 = time.perf_counter()
     if n_agents < 1 or not max_speed > 0:
         raise PlanError(f"--agents must be >= 1 and --max-speed > 0, got {n_agents} and "
                         f"{max_speed:g}")
     tube = plan_tube(occ, start, goal, safety_radius, avoidance_radius)
+    ending = plan_end(occ, tube, goal, n_agents, safety_radius, avoidance_radius, reach,
+                      frame_id)
     points, headings, widths = tube.waypoints, tube.headings, tube.half_widths
     length0 = float(np.linalg.norm(points[1] - points[0]))
+    if len(points) == 2:  # one quadrangle: the agents stand in what is left of it
+        length0 -= ending.cut
+        widths = np.array([widths[0], 0.5 * float(ending.tube.section_widths[-1])])
     turn = abs(math.remainder(headings[1] - headings[0], 2 * math.pi))
     positions = place_agents(points[0], headings[0], (widths[0], widths[1] * math.cos(turn)),
                              length0, n_agents, safety_radius, avoidance_radius)
-    left, right = np.array(_rounded(tube.left)), np.array(_rounded(tube.right))
-    area = plan_exit(occ, Tube(left, right, frame_id), n_agents, avoidance_radius).polygon
+    left, right = ending.tube.left, ending.tube.right
     scenario = {
         "tube": {"frame_id": frame_id, "left": _rounded(left), "right": _rounded(right)},
         "agents": {"safety_radius": float(safety_radius),
                    "avoidance_radius": float(avoidance_radius),
                    "max_speed": float(max_speed), "positions": _rounded(positions)},
-        "exit": {"polygon": _rounded(area)},
+        "exit": {"polygon": _rounded(ending.polygon)},
         # Long enough to pass, park and come to rest.
         "sim": {"duration": float(math.ceil(3.0 * tube.length / max_speed + 60.0))},
     }
@@ -434,47 +433,54 @@ def plan(occ: OccupancyMap, start, goal, n_agents: int, safety_radius: float,
     return Plan(scenario, tube.path, points, widths, tube.length, time.perf_counter() - t0)
 
 
-#: Reaches of the exit area tried, in units of r_a: depths (each side) and widenings.
-EXIT_DEPTHS, EXIT_WIDENINGS = range(2, 25, 2), range(0, 17, 2)
-#: Most exit areas checked, smallest first, before the planner gives up.
-EXIT_TRIES = 400
-
-
-def exit_polygon(tube: Tube, reach) -> np.ndarray:
-    """An exit area on the finishing line, counter-clockwise from ``p_fl,N``: the
-    quadrangle ``p_fl, p_fr, p_fr + d_r t + a_r u, p_fl + d_l t - a_l u`` for ``reach =
-    (d_l, d_r, a_l, a_r)`` [m] (``t`` forward, ``u`` to the right)."""
-    fl, fr = tube.left[-1], tube.right[-1]
-    t = tube.forward_normals[-1]
-    u = np.array([t[1], -t[0]])
-    d_l, d_r, a_l, a_r = reach
-    return np.array([fl, fr, fr + d_r * t + a_r * u, fl + d_l * t - a_l * u])
-
-
-def plan_exit(occ: OccupancyMap, tube: Tube, n_agents: int,
-              avoidance_radius: float) -> ExitArea:
-    """The smallest exit area past the finishing line, of the quadrangles
-    :func:`exit_polygon` makes (depths and widenings on a grid of ``2 r_a``), that is free of
-    blocked cells, clear of the tube and holds a slot for every agent (the default grid,
-    ``2 r_a`` apart, ``r_a`` inside).
+def plan_end(occ: OccupancyMap, planned: PlannedTube, goal, n_agents: int,
+             safety_radius: float, avoidance_radius: float, reach: float = REACH,
+             frame_id: str = "map") -> Ending:
+    """The end of a tube planned to ``goal`` and its exit area around the goal
+    (:func:`vtube_analysis.exit_plan.exit_around`, on the tube's vertices as a scenario
+    writes them).
 
     Raises:
-        PlanError: none of the ``EXIT_TRIES`` smallest fits.
+        PlanError: no area holds ``n_agents`` slots there; it names the nearest goal on the
+            way that has room, if one has (tried every ``reach`` back along the path).
     """
-    r_a = avoidance_radius
-    width = float(tube.section_widths[-1])
-    reaches = sorted(((dl + dr) * (width + (al + ar) * r_a / 2), dl, dr, al, ar)
-                     for dl in EXIT_DEPTHS for dr in EXIT_DEPTHS
-                     for al in EXIT_WIDENINGS for ar in EXIT_WIDENINGS)
-    for _, *reach in reaches[:EXIT_TRIES]:
-        poly = exit_polygon(tube, np.array(reach, dtype=float) * r_a)
+    tube = Tube(np.array(_rounded(planned.left)), np.array(_rounded(planned.right)), frame_id)
+    ending = exit_around(occ, tube, goal, n_agents, safety_radius, avoidance_radius, reach)
+    if ending is not None:
+        return ending
+    x, y = goal
+    what = (f"no room for {n_agents} agents around the goal ({x:g}, {y:g}) (the tube may end "
+            f"up to {reach:g} m before it)")
+    nearer = _nearest_goal_with_room(occ, planned, n_agents, safety_radius,
+                                     avoidance_radius, reach)
+    if nearer is None:
+        raise PlanError(f"{what}, nor at any goal on the way: fly fewer agents")
+    raise PlanError(f"{what}; the nearest goal with room on the way: ({nearer[0]:.1f}, "
+                    f"{nearer[1]:.1f})")
+
+
+def _nearest_goal_with_room(occ, planned: PlannedTube, n_agents, safety_radius,
+                            avoidance_radius, reach):
+    """The first point of the grid path, every ``reach`` [m] back from its end, to which
+    a tube and an exit area for ``n_agents`` are planned (its own tube: the path up to
+    it); None if there is none."""
+    clearance = clearance_map(occ)
+    path = planned.path
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    for back in np.arange(reach, along[-1], reach):
+        k = int(np.searchsorted(along, along[-1] - back, side="right"))
+        if k < 2 or along[k - 1] < 2 * avoidance_radius:
+            break
+        sub = path[:k]
         try:
-            area = make_exit_area(tube, poly, avoidance_radius=r_a)
-        except TubeError:
-            continue  # not convex, or over the tube
-        if len(area.slots) >= n_agents and quad_is_free(occ, poly):
-            return area
-    raise PlanError(f"no room past the goal for {n_agents} agents: move --goal or fly fewer")
+            shorter = tube_along(occ, clearance, sub, safety_radius, avoidance_radius)
+            tube = Tube(np.array(_rounded(shorter.left)), np.array(_rounded(shorter.right)))
+            if exit_around(occ, tube, sub[-1], n_agents, safety_radius, avoidance_radius,
+                           reach) is not None:
+                return sub[-1]
+        except (PlanError, TubeError):
+            continue
+    return None
 
 
 def _refine(keep: list[int], quadrangles: list[int]) -> list[int]:
@@ -547,13 +553,18 @@ def main(argv=None) -> int:
     parser.add_argument("--avoidance-radius", type=float, required=True, help="r_a [m]")
     parser.add_argument("--max-speed", type=float, required=True, help="v_m [m/s]")
     parser.add_argument("--frame-id", default="map", help="the tube's frame (default map)")
+    parser.add_argument("--exit-reach", type=float, default=REACH, metavar="M",
+                        help="how far before the goal the tube may end, its exit area then "
+                             f"holding the goal [m] (default {REACH:g})")
     parser.add_argument("--out", type=Path, help="scenario file to write (default: stdout)")
     parser.add_argument("--png", type=Path, help="figure to write")
     args = parser.parse_args(argv)
     try:
         occ = read_map(args.map)
+        if not args.exit_reach >= 0:
+            raise PlanError(f"--exit-reach must be >= 0 m, got {args.exit_reach:g}")
         result = plan(occ, args.start, args.goal, args.agents, args.safety_radius,
-                      args.avoidance_radius, args.max_speed, args.frame_id)
+                      args.avoidance_radius, args.max_speed, args.frame_id, args.exit_reach)
     except (MapError, PlanError) as exc:
         print(f"vtube-plan: error: {exc}", file=sys.stderr)
         return 2

@@ -13,7 +13,7 @@ that exits cannot keep a latched sample). Reports on ``/diagnostics`` at 1 Hz.
 With ``map_topic`` set (e.g. ``/map`` from nav2's ``map_server``) it plans the tube instead
 of reading a file: on each ``nav_msgs/OccupancyGrid`` it runs ``vtube-plan``'s planner from
 ``plan_start`` to ``plan_goal`` for ``safety_radius`` and ``avoidance_radius`` and publishes
-the result in the map's frame, with an exit area past the goal for ``plan_agents`` agents
+the result in the map's frame, with an exit area around the goal for ``plan_agents`` agents
 (0: none); a map it cannot plan on keeps the previous tube (if any) and is reported
 (ERROR) on ``/diagnostics``. ``~/reload`` plans again on the last map.
 """
@@ -31,7 +31,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from vtube_analysis.occupancy import OccupancyMap
-from vtube_analysis.planner import PlanError, plan_exit, plan_tube
+from vtube_analysis.planner import PlanError, plan_end, plan_tube
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_string, encode_string
 from vtube_msgs_py.conversions import (
@@ -71,10 +71,11 @@ class TubeServerParams(Settings):
                                  "/map) instead of reading tube_file")
     plan_start: tuple = setting((0.0, 0.0), "map planning: [x, y] where the swarm starts, "
                                             "in the map frame [m]")
-    plan_goal: tuple = setting((0.0, 0.0), "map planning: [x, y] the finishing line passes "
-                                           "through [m]")
-    plan_agents: int = setting(0, "map planning: also plan an exit area past the goal with a "
-                                  "parking slot for this many agents (0: none, they fly on)",
+    plan_goal: tuple = setting((0.0, 0.0), "map planning: [x, y] where the swarm ends up: "
+                                           "the tube's end, or its exit area's [m]")
+    plan_agents: int = setting(0, "map planning: also plan an exit area around the goal with "
+                                  "a parking slot for this many agents (0: none, they fly "
+                                  "on; the tube then ends at the goal)",
                                "", 0, 10000)
 
     def check(self):
@@ -149,7 +150,9 @@ class TubeServer(TickingNode):
         tube.check_clearance(p.safety_radius, p.avoidance_radius)
         if not p.plan_agents:
             return tube, None
-        return tube, plan_exit(self.map, tube, p.plan_agents, p.avoidance_radius)
+        ending = plan_end(self.map, planned, p.plan_goal, p.plan_agents, p.safety_radius,
+                          p.avoidance_radius, frame_id=self.map_frame)
+        return ending.tube, ending.exit_area
 
     def _on_map(self, msg) -> None:
         try:
