@@ -59,13 +59,15 @@ def office() -> np.ndarray:
     return b
 
 
-def lower_bound(scenario: dict, waypoints: np.ndarray) -> float:
-    """Farthest agent's path distance to the finishing line at v_m [s]."""
+def lower_bound(scenario, waypoints: np.ndarray) -> float:
+    """Farthest agent's path distance to the finishing line at v_m [s] (the line may lie
+    before the goal, the path's end)."""
     d1 = waypoints[1] - waypoints[0]
     d1 /= np.linalg.norm(d1)
     length = float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).sum())
-    ahead = (np.array(scenario["agents"]["positions"]) - waypoints[0]) @ d1
-    return (length - float(ahead.min())) / V_M
+    short = float(scenario.tube.forward_normals[-1] @ (waypoints[-1] - scenario.tube.left[-1]))
+    ahead = (scenario.positions - waypoints[0]) @ d1
+    return (length - short - float(ahead.min())) / V_M
 
 
 def main() -> int:
@@ -89,7 +91,7 @@ def main() -> int:
             scenario = scenario_from_dict(result.scenario, name)
             run = Path(tmp) / name.replace(" ", "_")
             summary = simulate(scenario, run, dt=0.005, progress=False)
-            bound = lower_bound(result.scenario, result.waypoints)
+            bound = lower_bound(scenario, result.waypoints)
             done = summary["completion_time"]
             print(f"| {name} | {statistics.median(times):.2f} s | "
                   f"{len(result.waypoints) - 1} | {result.half_widths.min():.2f} m | "
