@@ -44,7 +44,6 @@ REACH = 3.0
 ROWS = range(1, 13)
 #: How far the area's near edge runs on past each end of the finishing line [r_a].
 EXTENSIONS = range(0, 13)
-SYMMETRIC = False
 #: Areas validated in order of preference before giving up on the rest.
 TRIES = 50
 
@@ -90,9 +89,9 @@ def exit_around(occ: OccupancyMap, tube: Tube, goal, n_agents: int, safety_radiu
         tubes.append(ended)
     if not found:
         return None
-    rows = np.concatenate(found)  # farthest, size, depth, e_l, e_r, cut, tube
-    order = np.lexsort((rows[:, 1], -rows[:, 5], np.round(rows[:, 0], 6)))
-    for farthest, _, depth, el, er, cut, k in rows[order[:TRIES]]:
+    table = np.concatenate(found)  # farthest, size, depth, e_l, e_r, cut, tube
+    order = np.lexsort((table[:, 1], -table[:, 5], np.round(table[:, 0], 6)))
+    for farthest, _, depth, el, er, cut, k in table[order[:TRIES]]:
         ended = tubes[int(k)]
         polygon = _polygon(ended, depth, el, er)
         try:
@@ -161,8 +160,6 @@ def _candidates(occ, edges, tube: Tube, goal, n: int, r_a: float) -> np.ndarray:
         free = ((inside_l.T @ inside_r) < 0.5).ravel()
         free &= _on_map(corners, fl, u, t, depth, -el, width + er, pad)
         ok = free & (per_row * rows >= n)
-        if SYMMETRIC:
-            ok &= el == er
         if not ok.any():
             continue
         farthest = _slots_in_use(per_row[ok], -el[ok], width + er[ok], rows, width, g, n,
