@@ -95,6 +95,21 @@ def test_go_takes_effect_at_the_next_whole_second_with_the_batchs_draws():
     assert list(world.next_tick) == [go, go + 5_000_000]
 
 
+def test_a_common_phase_puts_every_process_on_one_grid_and_leaves_the_other_draws():
+    """``common_phase``: one phase for all processes, the same in the batch's schedule and
+    the launcher's (one draw of the phase stream); the start times and the world's
+    streams are the draws they were."""
+    apart = draw_schedule(LoopSettings(control_rate=50.0, start_spread=1.0), 6, 50.0, 2)
+    one = draw_schedule(LoopSettings(control_rate=50.0, start_spread=1.0, common_phase=True),
+                        6, 50.0, 2)
+    assert len(set(apart.phase.tolist())) == 3 and len(set(one.phase.tolist())) == 1
+    assert one.phase[0] == apart.phase[0] and 0.0 <= one.phase[0] < 0.02
+    np.testing.assert_array_equal(one.start, apart.start)
+    assert one.mocap.normal() == apart.mocap.normal()
+    with pytest.raises(ValueError, match="common_phase"):
+        LoopSettings.from_mapping({"common_phase": "sometimes"}, "sim")
+
+
 #: The campaign's harshest loop (50 Hz control, 120 Hz mocap 30 ms late, 5 mm of noise,
 #: 10 % of samples lost, vehicles with a 0.25 s lag, agents started over 1 s), two agents
 #: a process, and what the agents are told.

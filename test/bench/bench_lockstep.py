@@ -12,6 +12,8 @@ run's safety judged on its ground truth.
         --agents-per-process 5 --rate 0 1
     .venv/bin/python test/bench/bench_lockstep.py --wide 100 --agents-per-process 25 \\
         --rate 0 1
+    .venv/bin/python test/bench/bench_lockstep.py --wide 100 --agents-per-process 25 \\
+        --set sim.common_phase=true --no-agent-poses
 """
 
 from __future__ import annotations
@@ -81,6 +83,10 @@ def main() -> int:
     parser.add_argument("--duration", type=float)
     parser.add_argument("--no-batch", action="store_true",
                         help="fly live only (the real-time factor, not the comparison)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a scenario override for both runs (as vtube-launch --set)")
+    parser.add_argument("--no-agent-poses", action="store_true",
+                        help="the live recorder leaves the agents' pose topics out")
     args = parser.parse_args()
     scratch = tempfile.TemporaryDirectory()
     if args.wide:
@@ -92,7 +98,7 @@ def main() -> int:
     loop = {**LOOPS[args.loop], "agents_per_process": args.agents_per_process}
     told = _told(LOOPS[args.loop])
     overrides = tuple([f"sim.{k}={v}" for k, v in loop.items()]
-                      + [f"agents.{k}={v}" for k, v in told.items()])
+                      + [f"agents.{k}={v}" for k, v in told.items()] + args.set)
     scenario = apply_overrides(load_scenario(args.scenario), overrides)
     hogs = [multiprocessing.Process(target=busy, daemon=True) for _ in range(args.busy)]
     for h in hogs:
@@ -108,7 +114,8 @@ def main() -> int:
                 out = tmp / f"live-{rate:g}"
                 code, s = run(args.scenario, out, Options(
                     progress=False, overrides=overrides, duration=duration,
-                    agents_per_process=args.agents_per_process, real_time_factor=rate))
+                    agents_per_process=args.agents_per_process, real_time_factor=rate,
+                    agent_poses=not args.no_agent_poses))
                 if s is None or s.get("go_time") is None:
                     log = (out / "logs" / "sim.log")
                     print(f"rate {rate:g}: no flight (exit {code}); the sim's log ends: "
@@ -117,7 +124,9 @@ def main() -> int:
                 worst, count = (math.nan, 0) if args.no_batch else \
                     largest_difference(tmp / "batch" / "bag", out / "bag")
                 r_s = scenario.safety_radius
-                print(f"{args.scenario.stem}, {args.loop}, {scenario.n_agents} agents "
+                extra = "".join(f", {o}" for o in args.set) + \
+                    (", no agent poses" if args.no_agent_poses else "")
+                print(f"{args.scenario.stem}, {args.loop}{extra}, {scenario.n_agents} agents "
                       f"({args.agents_per_process} a process), {args.busy} busy, rate "
                       f"{rate:g}: live - batch at most {worst * 1e3:.4f} mm over {count} "
                       f"samples; real-time factor {s['real_time_factor']:.2f}; "

@@ -79,5 +79,7 @@ def draw_schedule(loop, m: int, control_rate: float | None = None,
     start_rng, phase_rng, mocap_rng, stall_rng, burst_rng = rng.spawn(5)
     start = start_rng.uniform(0.0, loop.start_spread, m) if loop.start_spread else np.zeros(m)
     host = np.arange(m) // size
-    phase = phase_rng.uniform(0.0, 1.0 / rate, host[-1] + 1)[host] if rate else np.zeros(m)
+    processes = 1 if loop.common_phase else host[-1] + 1
+    phase = np.resize(phase_rng.uniform(0.0, 1.0 / rate, processes), host[-1] + 1)[host] \
+        if rate else np.zeros(m)
     return Schedule(start, host, phase, mocap_rng, stall_rng, burst_rng)

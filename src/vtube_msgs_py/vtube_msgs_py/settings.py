@@ -310,6 +310,10 @@ class LoopSettings(Settings):
         1, "batch: agents hosted by one process, stepped together at one control phase "
         "(1: each agent its own process and phase; as vtube-launch --agents-per-process)",
         "", 1, 100000)
+    common_phase: bool = setting(
+        False, "every agent process steps at one control phase, drawn once from the seed "
+        "(false: each process its own; true lets a simulated run compute the processes' "
+        "steps at once)")
     stall_every: float = setting(
         0.0, "batch: each process stalls on average this often, computing nothing for "
         "stall_length (an overloaded host; 0: never)", "s", 0.0, 1e6)
