@@ -640,19 +640,19 @@ def test_vtube_ctl_go_status_and_errors(tmp_path):
                              text=True, timeout=60)
         assert res.returncode == 0, res.stderr
         assert "go: confirmed on /vtube/command" in res.stdout
-        found = False
+        line = ""
         for _ in range(10):
             res = subprocess.run([*ctl, "status", "--timeout", "2.5"], env=env,
                                  capture_output=True, text=True, timeout=60)
             # Polls: discovery of the agent's diagnostics and of the server's latched
-            # command by this new process can take a few seconds on a loaded machine.
-            if res.returncode == 0 and "agent_5" in res.stdout and \
-                    "swarm command: go" in res.stdout:
-                found = True
+            # command by this new process can take a few seconds on a loaded machine, and
+            # the agent's status says "no tube received yet" until the latched tube came.
+            line = next((x for x in res.stdout.splitlines() if x.startswith("agent_5")), "")
+            if res.returncode == 0 and "swarm command: go" in res.stdout and \
+                    "no own pose" in line:
                 break
-        assert found, res.stdout + res.stderr
-        line = next(x for x in res.stdout.splitlines() if x.startswith("agent_5"))
-        assert "no own pose" in line  # nobody plays mocap here: it hovers and says why
+        assert "swarm command: go" in res.stdout, res.stdout + res.stderr
+        assert "no own pose" in line, res.stdout  # nobody plays mocap: it hovers, says why
     finally:
         for p in (agent, server):
             p.send_signal(signal.SIGINT)
