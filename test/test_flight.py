@@ -520,7 +520,7 @@ def test_the_live_view_draws_the_exit_area_and_a_cross_on_each_slot():
                               "area: they fly on along t_c,N; add an exit section to park "
                               "them)"),
     ("config/lab_park.yaml", "after the finishing line: park in the exit area, 4 slots for 4 "
-                             "agents, filled deepest first"),
+                             "agents, filled farthest from the line first"),
 ])
 def test_vtube_tube_says_what_happens_after_the_finishing_line(tmp_path, path, line):
     res = subprocess.run([sys.executable, "-m", "vtube_analysis.tube_check", path, "--out",

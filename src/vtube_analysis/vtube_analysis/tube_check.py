@@ -126,7 +126,8 @@ def arrival_line(scenario: Scenario) -> str:
         return f"after the finishing line: {scenario.on_arrival} (agents.on_arrival)"
     area = scenario.exit_area
     return (f"after the finishing line: {scenario.on_arrival} in the exit area, "
-            f"{len(area.slots)} slots for {scenario.n_agents} agents, filled deepest first")
+            f"{len(area.slots)} slots for {scenario.n_agents} agents, filled farthest from the "
+            f"line first")
 
 
 def main(argv=None) -> int:
