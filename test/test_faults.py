@@ -86,3 +86,11 @@ def test_the_launcher_names_a_dead_process_once_and_an_agent_that_is_back():
         _news(sup, {child.name: ("agent_0", "agent_1")}, monitor, dead, exited, 9.0)
     assert err.getvalue().splitlines() == ["vtube-launch: agent_1 is back at t = 9.000 s"]
     assert set(dead) == {"agent_0"}
+    # Many at once from the sim: one line per reason, naming them all.
+    monitor.sim_lost = {**monitor.sim_lost, **{f"agent_{k}": "the sim declared it dead"
+                                               for k in (7, 8, 9)}}
+    with redirect_stderr(err := io.StringIO()):
+        _news(sup, {child.name: ("agent_0", "agent_1")}, monitor, dead, exited, 9.5)
+    assert err.getvalue().splitlines() == ["vtube-launch: dead: agent_7, agent_8, agent_9: "
+                                           "the sim declared it dead at t = 9.500 s; the "
+                                           "flight goes on"]

@@ -87,6 +87,8 @@ def main() -> int:
                         help="a scenario override for both runs (as vtube-launch --set)")
     parser.add_argument("--no-agent-poses", action="store_true",
                         help="the live recorder leaves the agents' pose topics out")
+    parser.add_argument("--lockstep-timeout", type=float, default=3.0,
+                        help="as vtube-launch's [s, wall]")
     args = parser.parse_args()
     scratch = tempfile.TemporaryDirectory()
     if args.wide:
@@ -115,7 +117,8 @@ def main() -> int:
                 code, s = run(args.scenario, out, Options(
                     progress=False, overrides=overrides, duration=duration,
                     agents_per_process=args.agents_per_process, real_time_factor=rate,
-                    agent_poses=not args.no_agent_poses))
+                    agent_poses=not args.no_agent_poses,
+                    lockstep_timeout=args.lockstep_timeout))
                 if s is None or s.get("go_time") is None:
                     log = (out / "logs" / "sim.log")
                     print(f"rate {rate:g}: no flight (exit {code}); the sim's log ends: "

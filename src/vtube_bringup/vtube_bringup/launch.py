@@ -431,11 +431,15 @@ def _news(sup: Supervisor, hosts: dict, monitor: Monitor, dead: dict, exited: se
         # An agent of a dead process that reports again (restarted by hand): back.
         del dead[name]
         print(f"vtube-launch: {name} is back {at}", file=sys.stderr, flush=True)
+    # The sim's news, one line per reason (a host that stalls loses all its agents at once).
+    lost: dict[str, list[str]] = {}
     for name, what in monitor.sim_lost.items():
         if name not in dead:
             dead[name] = f"{what} {at}"
-            print(f"vtube-launch: dead: {name}: {what} {at}; the flight goes on",
-                  file=sys.stderr, flush=True)
+            lost.setdefault(what, []).append(name)
+    for what, names in lost.items():
+        print(f"vtube-launch: dead: {', '.join(names)}: {what} {at}; the flight goes on",
+              file=sys.stderr, flush=True)
     for name in [n for n, what in dead.items() if what.startswith("the sim hears")]:
         if name not in monitor.sim_lost:
             del dead[name]
