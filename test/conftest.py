@@ -19,7 +19,11 @@ if _worker.startswith("gw") and _worker[2:].isdigit():
     _size = 100 // _n
     os.environ["VTUBE_DOMAIN_IDS"] = f"{1 + _k * _size}-{(_k + 1) * _size}"
 os.environ["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
-os.environ.setdefault("ROS_DOMAIN_ID", str(pick_domain_id()))
+# Always picked, never inherited: pytest-xdist's controller imports this file first and its
+# workers inherit its environment, so with a default here both workers' in-process nodes
+# shared the controller's domain and heard each other (one test's tube or commands in
+# another's flight).
+os.environ["ROS_DOMAIN_ID"] = str(pick_domain_id())
 
 
 @pytest.fixture(scope="session", autouse=True)

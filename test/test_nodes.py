@@ -412,11 +412,8 @@ def test_a_tube_too_narrow_for_the_agent_is_refused_through_dds(harness):
                             pose=(1.0, 0.0))
     narrow = Tube([[0, 0.25], [10, 0.25]], [[0, -0.25], [10, -0.25]])  # half-width < r_s
     harness.tube_pub.publish(tube_to_polygon(narrow))
-    # Polled for up to 20 s: the status comes with the 1 Hz diagnostics, and on a loaded
-    # machine (the other test worker beside it) 5 s of wall time held too few of them.
     assert harness.wait_for(lambda: any("refused a tube too narrow" in s.message
-                                        for s in harness.diags), timeout=20.0,
-                            pose=(1.0, 1.0))
+                                        for s in harness.diags), timeout=5.0, pose=(1.0, 1.0))
     # Still flying in the last good tube: at (1, 1) the narrow one would be outside.
     assert harness.wait_for(lambda: harness.last_cmd()[0] > 0.9, pose=(1.0, 1.0))
 
