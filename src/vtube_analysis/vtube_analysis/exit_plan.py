@@ -35,7 +35,7 @@ import numpy as np
 from scipy import ndimage
 
 from vtube_analysis.occupancy import OccupancyMap, quad_is_free
-from vtube_msgs_py.exit_area import ExitArea, make_exit_area
+from vtube_msgs_py.exit_area import ExitArea, distance_from_line, make_exit_area
 from vtube_msgs_py.tube import Tube, TubeError
 
 #: How far before the goal the tube may end [m] (the default of ``vtube-plan --exit-reach``).
@@ -196,9 +196,8 @@ def _slots_in_use(per_row, lo, hi, rows, width, g, n, r_a) -> np.ndarray:
     real = j[None, :] < per_row[:, None]
     across = np.repeat(across[:, None, :], rows, axis=1)  # (C, rows, cols)
     depth = np.broadcast_to((r_a * (2 * np.arange(rows) + 1))[None, :, None], across.shape)
-    beyond = np.maximum(np.maximum(-across, across - width), 0.0)
-    far = np.where(beyond > 0.0, np.hypot(depth, beyond), depth)
-    far = np.where(real[:, None, :], np.round(far, 9), -np.inf).reshape(len(lo), -1)
+    far = np.where(real[:, None, :], np.round(distance_from_line(depth, across, width), 9),
+                   -np.inf).reshape(len(lo), -1)
     across, depth = across.reshape(len(lo), -1), depth.reshape(len(lo), -1)
     # Farthest first, then left to right: a stable sort by the second key, then the first.
     order = np.argsort(across, axis=1, kind="stable")

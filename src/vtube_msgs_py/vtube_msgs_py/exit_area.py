@@ -172,9 +172,16 @@ def fill_order(slots: np.ndarray, finish: np.ndarray) -> np.ndarray:
     u = rot90_cw(t)
     depth = (slots - finish[0]) @ t
     lateral = (slots - finish[0]) @ u
-    beyond = np.maximum(np.maximum(-lateral, lateral - (finish[1] - finish[0]) @ u), 0.0)
-    far = np.where(beyond > 0.0, np.hypot(depth, beyond), depth)
+    far = distance_from_line(depth, lateral, float((finish[1] - finish[0]) @ u))
     return slots[np.lexsort((lateral, -np.round(far, 9)))]
+
+
+def distance_from_line(depth, lateral, width: float) -> np.ndarray:
+    """How far points are from a finishing line ``width`` [m] long, the key of
+    :func:`fill_order`: each point's ``depth`` past it and ``lateral`` offset from its left
+    end towards its right [m] (any shape); in front of the line, the depth itself."""
+    beyond = np.maximum(np.maximum(-lateral, lateral - width), 0.0)
+    return np.where(beyond > 0.0, np.hypot(depth, beyond), depth)
 
 
 def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | None = None,
