@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist
+from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Transform, Twist
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from vtube_msgs_py import cdr
 from vtube_msgs_py.conversions import (
@@ -146,3 +147,39 @@ def test_twist_stamped_clock_and_counts_match_rclpy(frame):
         == values
     assert list(cdr.decode_uint64_array(serialize_message(UInt64MultiArray(data=values)))) \
         == values
+
+
+@pytest.mark.parametrize("names", [[], ["a"], ["agent_0", "cf12", "abc"], ["x" * 7] * 5])
+@pytest.mark.parametrize("frame", ["world", ""])
+def test_named_velocities_match_rclpy(names, frame):
+    rng = np.random.default_rng(len(names))
+    v = rng.normal(size=(len(names), 2))
+    ours = cdr.encode_named_velocities(7, 123, frame, names, v)
+    msg = deserialize_message(ours, MultiDOFJointTrajectory)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == \
+        (7, 123, frame)
+    assert list(msg.joint_names) == names and len(msg.points) == 1
+    point = msg.points[0]
+    assert [t.rotation.w for t in point.transforms] == [1.0] * len(names)
+    np.testing.assert_array_equal(
+        np.reshape([[t.linear.x, t.linear.y] for t in point.velocities], (-1, 2)), v)
+    built = MultiDOFJointTrajectory(joint_names=names, points=[MultiDOFJointTrajectoryPoint(
+        transforms=[Transform() for _ in names],
+        velocities=[Twist() for _ in names])])
+    built.header.frame_id, built.header.stamp.sec, built.header.stamp.nanosec = frame, 7, 123
+    for twist, (x, y) in zip(built.points[0].velocities, v, strict=True):
+        twist.linear.x, twist.linear.y = float(x), float(y)
+    assert len(ours) == len(serialize_message(built))
+    sec, nanosec, got_frame, got_names, got_v = cdr.decode_named_velocities(
+        serialize_message(built))
+    assert (sec, nanosec, got_frame, got_names) == (7, 123, frame, names)
+    np.testing.assert_array_equal(got_v, v.reshape(-1, 2))
+
+
+def test_garbage_named_velocities_are_rejected():
+    good = cdr.encode_named_velocities(1, 2, "w", ["a", "b"], [[1, 2], [3, 4]])
+    for bad in (good[:40], good[:-60], b"\x00\x01\x00\x00" + b"\xff" * 40):
+        with pytest.raises(ValueError, match="MultiDOFJointTrajectory|CDR"):
+            cdr.decode_named_velocities(bad)
+    with pytest.raises(ValueError, match="2 names for 1 velocities"):
+        cdr.encode_named_velocities(1, 2, "w", ["a", "b"], [[1, 2]])

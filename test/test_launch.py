@@ -129,8 +129,11 @@ def test_bag_holds_every_vtube_topic(lab_run):
     assert topics["/vtube/tube"] >= 1 and topics["/vtube/tube_markers"] >= 1
     assert topics["/vtube/exit"] >= 1 and topics["/vtube/exit_slots"] >= 1
     assert topics["/vtube/poses"] > 500 and topics["/diagnostics"] > 10
-    for name in LAB.names:
-        assert topics[f"/{name}/pose"] > 500 and topics[f"/{name}/cmd_vel"] > 200
+    # On the sim clock the agents' own poses are the sim's one message a frame, and each
+    # process sends its commands of an instant in one message: no topic per agent.
+    assert topics["/vtube/bodies"] > 500
+    assert topics["/vtube/sim_commands"] > 200 * LAB.n_agents
+    assert not any(topic.endswith(("/pose", "/cmd_vel")) for topic in topics), topics
 
 
 def _read_stderr(proc) -> tuple[list, threading.Thread]:
@@ -291,9 +294,9 @@ def test_lab_scenario_in_a_real_loop_through_dds_is_safe(tmp_path):
                          timeout=300)
     assert res.returncode == 0, res.stderr
     counts = _topic_counts(out / "bag")
-    assert not any(pose_topic(name) in counts for name in LAB.names), counts
+    assert "/vtube/bodies" not in counts, counts
     assert counts["/vtube/poses"] > 500 and counts["/vtube/ground_truth"] > 500
-    assert all(counts[f"/{name}/cmd_vel"] > 200 for name in LAB.names)
+    assert counts["/vtube/sim_commands"] > 200 * LAB.n_agents
     traj, passed, min_pair, min_boundary = judge_bag(out / "bag")
     assert traj.source == "ground truth"
     assert passed.all()

@@ -18,9 +18,11 @@ service bridge or crazyswarm2's).
 On simulated time (``use_sim_time:=true``) the process is in lockstep with the sim: its time
 and the messages of each instant come from the sim's counted instants
 (``node_support.LockstepClock``, ``/vtube/sim_instant``), its control instants are
-``control_phase`` plus whole periods, each command is stamped with its instant
-(``TwistStamped``; the sim waits for it, ``vtube_sim.lockstep``), a command is sent again when
-the sim repeats an instant already answered, and the flight starts at the go instant the
+``control_phase`` plus whole periods, its agents' own poses come in the sim's one message a
+frame (``/vtube/bodies``, keyed by the order of ``/vtube/agent_names``), their commands of an
+instant leave in one message stamped with it (``/vtube/sim_commands``, keyed by name; the
+sim waits for it, ``vtube_sim.lockstep``), that message is sent again when the sim repeats
+an instant already answered, and the flight starts at the go instant the
 sim's instants carry: the agents forget what they saw before (``reset_flight``) and their
 time counts from there, as the batch simulator's agents do from its time 0 (docs/clock.md).
 
@@ -45,6 +47,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist, TwistStamped
 from std_msgs.msg import Empty, String
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from vtube_agent.agent_core import WARN, AgentCore, Step, warm_up
 from vtube_agent.flight_log import FlightLog
@@ -54,9 +57,11 @@ from vtube_agent.neighbours import source_class
 from vtube_agent.stats import percentiles
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import (
+    decode_pose_array,
     decode_pose_stamped,
     decode_string,
     encode_diagnostic_array,
+    encode_named_velocities,
     encode_twist,
     encode_twist_stamped,
 )
@@ -65,12 +70,15 @@ from vtube_msgs_py.node_support import TickingNode, declare_settings, freeze_hea
 from vtube_msgs_py.schedule import Grid, ns
 from vtube_msgs_py.settings import AgentSettings, Settings, setting
 from vtube_msgs_py.topics import (
+    AGENT_NAMES_TOPIC,
+    BODIES_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
     EXIT_SLOTS_TOPIC,
     EXIT_TOPIC,
     GO,
     HEARTBEAT_TOPIC,
+    SIM_COMMANDS_TOPIC,
     TUBE_TOPIC,
     cmd_topic,
     land_topic,
@@ -100,15 +108,17 @@ class AgentNodeParams(Settings):
                                    "are go + control_phase + k / control_rate", "s", 0.0,
                                    1.0)
     cmd_stamped: bool = setting(False, "publish geometry_msgs/TwistStamped stamped with the "
-                                "step's instant (always on simulated time) instead of Twist, "
-                                "in the tube's frame (cmd_mode world) or body_frame_id (body)")
+                                "step's instant instead of Twist, in the tube's frame "
+                                "(cmd_mode world) or body_frame_id (body); on simulated time "
+                                "the host sends every command on /vtube/sim_commands")
     body_frame_id: str = setting("base_link", "cmd_mode body: the frame of a stamped "
                                  "command")
     pose_topic: str = setting("", "own pose topic, relative to the node's namespace or "
                               "absolute; default pose in a namespace, else /<name>/pose (e.g. "
-                              "/vrpn_mocap/<body>/pose)")
+                              "/vrpn_mocap/<body>/pose); on simulated time the own pose is "
+                              "the agent's row of /vtube/bodies")
     cmd_topic: str = setting("", "command topic; default cmd_vel in a namespace, else "
-                             "/<name>/cmd_vel")
+                             "/<name>/cmd_vel; on simulated time /vtube/sim_commands")
     land_topic: str = setting("", "land request topic (std_msgs/Empty, on_arrival land); "
                               "default land in a namespace, else /<name>/land")
     tube_topic: str = setting(TUBE_TOPIC, "tube topic (PolygonStamped, latched)")
@@ -170,12 +180,12 @@ class AgentNode(TickingNode):
                               own_key=self.pose_topic)
         self.agent_name = name
         self.params, self.source_class, self.source_settings = p, source, source_settings
-        #: Commands stamped with their instant: on simulated time the sim waits for them.
-        self.stamped = p.cmd_stamped or self.sim_clock is not None
-        self.cmd_pub = self.create_publisher(TwistStamped if self.stamped else Twist,
-                                             self._own_topic(p.cmd_topic, "cmd_vel",
-                                                             cmd_topic(name)), qos.CMD_QOS)
-        self.last_command: tuple[int, bytes] | None = None  # (instant [ns], bytes) sent last
+        #: On simulated time the host sends its agents' commands in one message
+        #: (``SIM_COMMANDS_TOPIC``): no command topic of its own.
+        self.stamped = p.cmd_stamped
+        self.cmd_pub = None if self.sim_clock is not None else self.create_publisher(
+            TwistStamped if self.stamped else Twist,
+            self._own_topic(p.cmd_topic, "cmd_vel", cmd_topic(name)), qos.CMD_QOS)
         self.go_announced = False  # simulated time: the sim said when go takes effect
         self.land_pub = self.create_publisher(Empty, self._own_topic(p.land_topic, "land",
                                                                      land_topic(name)),
@@ -196,20 +206,20 @@ class AgentNode(TickingNode):
             host(self, [self])
 
     def publish_step(self, step: Step, now: float) -> None:
-        """Publish a control step computed at ``now`` and keep its statistics."""
+        """Publish a control step computed at ``now`` and keep its statistics (on
+        simulated time the host publishes the commands of all its agents)."""
         if self.last_tick is not None:
             self.periods.append(now - self.last_tick)
         self.last_tick = now
-        if self.stamped:
-            t_ns = self.stamp_ns()
-            frame = self.params.body_frame_id if self.core.settings.cmd_mode == "body" else \
-                self.core.frame_id or ""
-            data = encode_twist_stamped(*divmod(t_ns, 1_000_000_000), frame, step.output[0],
-                                        step.output[1])
-            self.last_command = (t_ns, data)
-        else:
-            data = encode_twist(step.output[0], step.output[1])
-        self.cmd_pub.publish(data)
+        if self.cmd_pub is not None:
+            if self.stamped:
+                frame = self.params.body_frame_id if self.core.settings.cmd_mode == "body" \
+                    else self.core.frame_id or ""
+                data = encode_twist_stamped(*divmod(self.stamp_ns(), 1_000_000_000), frame,
+                                            step.output[0], step.output[1])
+            else:
+                data = encode_twist(step.output[0], step.output[1])
+            self.cmd_pub.publish(data)
         sent = self.now()
         if self.sim_clock is None:
             self.core.sent(sent)  # the vehicle acts on it from now, not from the tick
@@ -285,8 +295,6 @@ class AgentNode(TickingNode):
 
     # Poses arrive raw (CDR bytes) and are decoded with numpy: see vtube_msgs_py.cdr.
     def _on_own_pose(self, data: bytes) -> None:
-        if self.flying_from is not None and self.sim_clock.now_ns < self.flying_from:
-            return  # on simulated time, before its start after go (as the batch's agents)
         received = self.now()
         try:
             sec, nanosec, frame, position, yaw = decode_pose_stamped(data)
@@ -294,6 +302,12 @@ class AgentNode(TickingNode):
             self.core.reject(f"own pose: {exc}", received)
             return
         self.core.on_own_pose(position, yaw, frame, self.age(sec, nanosec), received)
+
+    def _on_body(self, sec: int, nanosec: int, frame: str, position) -> None:
+        """On simulated time: this agent's row of the sim's frame of every body."""
+        if self.flying_from is not None and self.sim_clock.now_ns < self.flying_from:
+            return  # before its start after go (as the batch's agents)
+        self.core.on_own_pose(position, 0.0, frame, self.age(sec, nanosec), self.now())
 
     def diagnostic_status(self) -> tuple[int, str, str, str, dict]:
         """This agent's ``DiagnosticStatus`` as ``(level, name, message, hardware_id,
@@ -370,11 +384,11 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
                    lambda data: [n.core.on_heartbeat(node.now()) for n in nodes],
                    qos.HEARTBEAT_QOS, raw=True)
     # Own poses after the tube: a pose taken before the tube's frame is known is believed.
-    for n in nodes:
-        # On simulated time every pose counts (the batch's agents get each one).
-        n.subscribe(PoseStamped, n.pose_topic, n._on_own_pose,
-                    qos.SIM_POSE_QOS if n.sim_clock is not None else qos.OWN_POSE_QOS,
-                    raw=True)
+    if node.sim_clock is None:
+        for n in nodes:
+            n.subscribe(PoseStamped, n.pose_topic, n._on_own_pose, qos.OWN_POSE_QOS, raw=True)
+    else:
+        _bodies(node, nodes)
     own = first.pose_topic if len(nodes) == 1 else None  # alone: never its own topic
     node.source = first.source_class(node, group, first.source_settings, own)
     rate = first.params.control_rate
@@ -415,13 +429,27 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, rate: 
     ``start_delay``."""
     clock = node.sim_clock
     started = []
+    commands_pub = node.create_publisher(MultiDOFJointTrajectory, SIM_COMMANDS_TOPIC,
+                                         qos.SIM_COMMANDS_QOS)
+    sent: list = [None]  # (instant [ns], bytes) of the last commands
 
     def step(now: float) -> None:
         which = [k for k, n in enumerate(nodes)
                  if n.flying_from is None or clock.now_ns >= n.flying_from]
-        if which:
-            for k, result in zip(which, group.step(now, which), strict=True):
-                nodes[k].publish_step(result, now)
+        if not which:
+            return
+        steps = group.step(now, which)
+        for k, result in zip(which, steps, strict=True):
+            nodes[k].publish_step(result, now)
+        t_ns = node.stamp_ns()
+        data = encode_named_velocities(
+            *divmod(t_ns, 1_000_000_000), first_frame(), [nodes[k].agent_name for k in which],
+            [result.output for result in steps])
+        commands_pub.publish(data)
+        sent[0] = (t_ns, data)
+
+    def first_frame() -> str:
+        return nodes[0].core.frame_id or ""
 
     job = node.every(1.0 / rate, step, grid=Grid.of(rate, phase))
 
@@ -440,11 +468,40 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, rate: 
                 for n in nodes:
                     n.core.command_at = 0.0
                     n.flying_from = go_ns + n.start_ns
-        for n in nodes:
-            if n.last_command is not None and n.last_command[0] == t_ns:
-                n.cmd_pub.publish(n.last_command[1])
+        if sent[0] is not None and sent[0][0] == t_ns:
+            commands_pub.publish(sent[0][1])
 
     clock.listeners.append(on_instant)
+
+
+def _bodies(node: AgentNode, nodes: list[AgentNode]) -> None:
+    """On simulated time: each agent's own pose from the sim's frame of every body
+    (``BODIES_TOPIC``, in the order of the latched ``AGENT_NAMES_TOPIC``), one decode a
+    frame for the host; a body the frame does not see (NaN) brings its agent nothing."""
+    rows: list = []  # (row in the frame, node), once the names are known
+
+    def on_names(data: bytes) -> None:
+        names = decode_string(data).split(",")
+        index = {name: i for i, name in enumerate(names)}
+        rows[:] = [(index[n.agent_name], n) for n in nodes if n.agent_name in index]
+        for n in nodes:
+            if n.agent_name not in index:
+                n.core.reject(f"the sim has no body {n.agent_name!r} (it has "
+                              f"{', '.join(names)})", node.now())
+
+    def on_frame(data: bytes) -> None:
+        try:
+            sec, nanosec, frame, positions = decode_pose_array(data)
+        except ValueError as exc:
+            for n in nodes:
+                n.core.reject(f"own pose: {exc}", node.now())
+            return
+        for i, n in rows:
+            if i < len(positions) and not math.isnan(positions[i, 0]):
+                n._on_body(sec, nanosec, frame, positions[i])
+
+    node.subscribe(String, AGENT_NAMES_TOPIC, on_names, qos.LATCHED_QOS, raw=True)
+    node.subscribe(PoseArray, BODIES_TOPIC, on_frame, qos.SIM_POSE_QOS, raw=True)
 
 
 def _ms(values, qs) -> list[str]:

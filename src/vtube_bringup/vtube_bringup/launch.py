@@ -190,7 +190,7 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path,
     recorder = Process("recorder", ros_command(
         "vtube_bringup.recorder", "vtube_recorder",
         {"out": str(out / "bag"), "agents": list(scenario.names),
-         "agent_poses": opts.agent_poses, "cmd_stamped": opts.sim_clock, **clock}, ex),
+         "agent_poses": opts.agent_poses, **clock}, ex),
         critical=True)
     sim_params = {"scenario_file": str(scenario_path),
                   **{k: v for k, v in scenario.sim.as_dict().items()
@@ -507,9 +507,9 @@ def main(argv=None) -> int:
                              f"and tube server (default {AGENT_NICE}: a saturated computer "
                              "slows its agents, not the world or the record; 0: all equal)")
     parser.add_argument("--no-agent-poses", action="store_true",
-                        help="leave each agent's /<name>/pose out of the bag (the sim's "
-                             "ground truth and /vtube/poses hold the flight; at 100 agents "
-                             "they are most of the recorder's messages)")
+                        help="leave each agent's /<name>/pose (on the sim clock "
+                             "/vtube/bodies) out of the bag (the sim's ground truth and "
+                             "/vtube/poses hold the flight)")
     parser.add_argument("--flight-log", action="store_true",
                         help="every agent writes what it believed at each step (own "
                              "estimate, guard horizon, smallest gap, command) to "

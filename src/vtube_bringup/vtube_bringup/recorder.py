@@ -2,8 +2,9 @@
 
 Room: node and I/O. Subscribes (raw, no deserialisation) to the tube, the markers, the
 aggregated poses, the ground truth and its names, the swarm command and heartbeat,
-``/diagnostics``, ``/<name>/pose`` and ``/<name>/cmd_vel`` of the named agents, and every
-other topic that discovery finds matching ``patterns``. Each message is written with its
+``/diagnostics``, ``/<name>/pose`` and ``/<name>/cmd_vel`` of the named agents (on simulated
+time the sim's ``/vtube/bodies`` and the processes' ``/vtube/sim_commands`` in their place),
+and every other topic that discovery finds matching ``patterns``. Each message is written with its
 receive time. Every ``flush_period`` the MCAP chunk being filled is closed and synced, so a
 crash of this process (SIGKILL, out of memory, power) loses at most that much; on SIGINT or
 SIGTERM the bag is closed, so it is complete. A full disk stops the recording with an
@@ -28,6 +29,7 @@ from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
 from vtube_msgs_py.settings import Settings, setting
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
+    BODIES_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
     EXIT_SLOTS_TOPIC,
@@ -37,6 +39,7 @@ from vtube_msgs_py.topics import (
     HEARTBEAT_TOPIC,
     MARKERS_TOPIC,
     POSES_TOPIC,
+    SIM_COMMANDS_TOPIC,
     SIM_INSTANT_TOPIC,
     SIM_TOPICS_TOPIC,
     TUBE_TOPIC,
@@ -58,11 +61,10 @@ class RecorderParams(Settings):
                             "the start")
     patterns: tuple = setting((AGENT_POSES, "/*/cmd_vel", "/*/land", "/vtube/*", "/diagnostics"),
                               "globs of further topics to record when discovery finds them")
-    agent_poses: bool = setting(True, "record each agent's /<name>/pose (false: in a sim run "
-                                "the ground truth and /vtube/poses hold the flight, and "
-                                "most of the recorder's messages are left out)")
-    cmd_stamped: bool = setting(False, "the agents' cmd_vel are geometry_msgs/TwistStamped "
-                                "(as on simulated time)")
+    agent_poses: bool = setting(True, "record each agent's /<name>/pose, on simulated time "
+                                "/vtube/bodies (false: in a sim run the ground truth and "
+                                "/vtube/poses hold the flight)")
+    cmd_stamped: bool = setting(False, "the agents' cmd_vel are geometry_msgs/TwistStamped")
     discovery_period: float = setting(0.5, "how often to look for new topics", "s", 0.05, 60.0)
     flush_period: float = setting(1.0, "how often the bag is written through to disk: a crash "
                                   "loses at most this much", "s", 0.05, 60.0)
@@ -110,7 +112,7 @@ def _profiles(topic: str):
     if topic == HEARTBEAT_TOPIC:  # best effort, as the operator publishes it
         return (QoSProfile(depth=RECORD_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT),
                 qos_metadata(latched=False, reliable=False, depth=1))
-    if topic.endswith("/pose") or topic in (POSES_TOPIC, GROUND_TRUTH_TOPIC):
+    if topic.endswith("/pose") or topic in (POSES_TOPIC, GROUND_TRUTH_TOPIC, BODIES_TOPIC):
         return (QoSProfile(depth=RECORD_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT),
                 qos_metadata(latched=False, reliable=False, depth=5))
     return QoSProfile(depth=RECORD_DEPTH), qos_metadata(latched=False)
@@ -133,7 +135,11 @@ class Recorder(TickingNode):
         self.subs = {}
         self.counts = {}
         topics = dict(KNOWN)
-        for name in filter(None, p.agents):
+        if self.sim_clock is not None:  # the sim's one message a frame and a process's
+            topics[SIM_COMMANDS_TOPIC] = "trajectory_msgs/msg/MultiDOFJointTrajectory"
+            if p.agent_poses:
+                topics[BODIES_TOPIC] = "geometry_msgs/msg/PoseArray"
+        for name in filter(None, p.agents) if self.sim_clock is None else ():
             if p.agent_poses:
                 topics[pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
             topics[cmd_topic(name)] = "geometry_msgs/msg/TwistStamped" if p.cmd_stamped \
@@ -199,7 +205,8 @@ class Recorder(TickingNode):
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subs or len(types) != 1 or topic in NOT_RECORDED:
                 continue
-            if not self.agent_poses and fnmatch.fnmatchcase(topic, AGENT_POSES):
+            if not self.agent_poses and (topic == BODIES_TOPIC or
+                                         fnmatch.fnmatchcase(topic, AGENT_POSES)):
                 continue
             if any(fnmatch.fnmatchcase(topic, pat) for pat in self.patterns):
                 self._record(topic, types[0])

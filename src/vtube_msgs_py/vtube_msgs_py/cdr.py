@@ -230,3 +230,81 @@ def encode_polygon_stamped(sec: int, nanosec: int, frame_id: str, points) -> byt
     xyz[:, :2] = points
     out += xyz.tobytes()
     return bytes(out)
+
+
+def encode_named_velocities(sec: int, nanosec: int, frame_id: str, names,
+                            velocities) -> bytes:
+    """``trajectory_msgs/MultiDOFJointTrajectory`` bytes of one instant's planar velocities
+    ``(K, 2)`` [m/s] of the bodies ``names`` (``joint_names``): one point, identity
+    transforms, the velocities as twists (z and angular zero), no accelerations,
+    ``time_from_start`` zero; stamped ``sec.nanosec``."""
+    velocities = np.asarray(velocities, dtype=float).reshape(-1, 2)
+    k = len(velocities)
+    if len(names) != k:
+        raise ValueError(f"named velocities: {len(names)} names for {k} velocities")
+    out = _encode_header(sec, nanosec, frame_id)
+    _pad(out, 4)
+    out += struct.pack("<I", k)
+    for name in names:
+        _put_string(out, name)
+    _pad(out, 4)
+    out += struct.pack("<II", 1, k)  # one point; its k transforms
+    if k:
+        _pad(out, 8)
+        transforms = np.zeros((k, 7), "<f8")
+        transforms[:, 6] = 1.0
+        out += transforms.tobytes()
+    out += struct.pack("<I", k)  # aligned: 7 doubles a transform
+    if k:
+        _pad(out, 8)
+        twists = np.zeros((k, 6), "<f8")
+        twists[:, :2] = velocities
+        out += twists.tobytes()
+    out += struct.pack("<IiI", 0, 0, 0)  # no accelerations; time_from_start 0
+    return bytes(out)
+
+
+def decode_named_velocities(data) -> tuple[int, int, str, list[str], np.ndarray]:
+    """``(sec, nanosec, frame_id, names, velocities (K, 2) [m/s])`` of the first point of
+    ``trajectory_msgs/MultiDOFJointTrajectory`` bytes (see
+    :func:`encode_named_velocities`)."""
+    endian, sec, nanosec, frame, offset = _decode_header(data)
+    try:
+        offset = _align(offset, 4)
+        (k,) = struct.unpack_from(endian + "I", data, offset)
+        offset += 4
+        names = []
+        for _ in range(k):
+            offset = _align(offset, 4)
+            (length,) = struct.unpack_from(endian + "I", data, offset)
+            if length == 0 or offset + 4 + length > len(data):
+                raise ValueError(f"bad joint name length {length}")
+            names.append(bytes(data[offset + 4:offset + 3 + length]).decode("utf-8",
+                                                                             "replace"))
+            offset += 4 + length
+        offset = _align(offset, 4)
+        (points,) = struct.unpack_from(endian + "I", data, offset)
+        if points == 0:
+            raise ValueError("no point")
+        (transforms,) = struct.unpack_from(endian + "I", data, offset + 4)
+        offset += 8
+        if transforms:
+            offset = _align(offset, 8) + 56 * transforms
+        offset = _align(offset, 4)
+        (count,) = struct.unpack_from(endian + "I", data, offset)
+        offset += 4
+        if count != k:
+            raise ValueError(f"{count} velocities for {k} joint names")
+        if k:
+            offset = _align(offset, 8)
+            if offset + 48 * k > len(data):
+                raise ValueError(f"{k} velocities do not fit in {len(data)} bytes")
+            twists = np.frombuffer(data, endian + "f8", count=6 * k, offset=offset)
+            velocities = twists.reshape(k, 6)[:, :2].astype(float)
+        else:
+            velocities = np.zeros((0, 2))
+    except struct.error as exc:
+        raise ValueError(f"MultiDOFJointTrajectory: {len(data)} bytes is too short") from exc
+    except ValueError as exc:
+        raise ValueError(f"MultiDOFJointTrajectory: {exc}") from exc
+    return sec, nanosec, frame, names, velocities

@@ -79,6 +79,15 @@ SIM_CMD_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
+#: One process's commands of one instant on simulated time (``SIM_COMMANDS_TOPIC``), both
+#: ends: the sim waits for each, so every one must arrive (reliable); a process sends an
+#: instant's again when the sim repeats it.
+SIM_COMMANDS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
 #: /diagnostics, the ROS default (reliable, keep last 10), as diagnostic_aggregator expects.
 DIAGNOSTICS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,

@@ -16,6 +16,16 @@ EXIT_SLOTS_TOPIC = "/vtube/exit_slots"
 MARKERS_TOPIC = "/vtube/tube_markers"
 #: Every agent's pose as the agents see them, ``geometry_msgs/PoseArray`` (no IDs).
 POSES_TOPIC = "/vtube/poses"
+#: On simulated time, every body of one motion capture frame, ``geometry_msgs/PoseArray``,
+#: in the order of :data:`AGENT_NAMES_TOPIC`, NaN where the frame does not see the body: the
+#: agents' own poses, one message a frame (as a mocap system's frame carries every rigid
+#: body), where the lab has a ``/<name>/pose`` topic per body.
+BODIES_TOPIC = "/vtube/bodies"
+#: On simulated time, one agent process's commands of one control instant,
+#: ``trajectory_msgs/MultiDOFJointTrajectory``: stamped with the instant, the agents named
+#: in ``joint_names``, one point whose ``velocities`` are their commands (the tube's frame):
+#: one message a process and instant, where the lab has a ``/<name>/cmd_vel`` per vehicle.
+SIM_COMMANDS_TOPIC = "/vtube/sim_commands"
 #: The simulator's true positions, ``geometry_msgs/PoseArray``, every agent, in the order
 #: of :data:`AGENT_NAMES_TOPIC` (what a run is judged on).
 GROUND_TRUTH_TOPIC = "/vtube/ground_truth"

@@ -23,11 +23,15 @@ Two clocks (``clock``):
   at once, in one line and on ``/diagnostics`` (``silent``), and again when it is back.
 * ``sim``: the sim owns simulated time. Its world (``vtube_sim.lockstep``) steps from one
   instant to the next; at each it publishes the frames that arrive, then ``/clock``; at an
-  agent's control instant it waits until that agent's command stamped with the instant
-  (``TwistStamped``) has arrived, so the flight does not depend on how fast anyone
-  computes. An agent silent for ``lockstep_timeout`` (``startup_timeout`` before its first
-  command) is declared dead in one line and on ``/diagnostics``; its vehicle then acts as
-  its failsafe says (``cmd_timeout``) and the run goes on. ``real_time_factor`` paces
+  agent's control instant it waits until that agent's command stamped with the instant has
+  arrived, so the flight does not depend on how fast anyone computes. On this clock the
+  agents' own poses are one message a frame, ``/vtube/bodies`` (every body, NaN where the
+  frame does not see it), and each agent process sends its agents' commands of an instant
+  in one message, ``/vtube/sim_commands``, instead of a topic per agent each way: at 100
+  agents those topics were most of the messages the machine moved. An agent silent for
+  ``lockstep_timeout`` (``startup_timeout`` before its first command) is declared dead in
+  one line and on ``/diagnostics``; its vehicle then acts as its failsafe says
+  (``cmd_timeout``) and the run goes on. ``real_time_factor`` paces
   simulated time against the wall (0: as fast as the agents answer). When the sim sees go
   it announces on ``/vtube/go_time`` (latched) the instant it takes effect.
 """
@@ -45,9 +49,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist, TwistStamped
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String, UInt64MultiArray
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import (
+    decode_named_velocities,
     decode_string,
     decode_twist,
     decode_twist_stamped,
@@ -71,6 +77,7 @@ from vtube_msgs_py.schedule import ns
 from vtube_msgs_py.settings import LoopSettings, Settings, setting
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
+    BODIES_TOPIC,
     CLOCK_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
@@ -78,6 +85,7 @@ from vtube_msgs_py.topics import (
     GO_TIME_TOPIC,
     GROUND_TRUTH_TOPIC,
     POSES_TOPIC,
+    SIM_COMMANDS_TOPIC,
     SIM_INSTANT_TOPIC,
     SIM_TOPICS_TOPIC,
     cmd_topic,
@@ -139,8 +147,8 @@ class SimParams(Settings):
                                     "scenario's order, or one for all", "s")
     start_delays: tuple = setting((0.0,), "clock sim: when each agent starts after go, in "
                                   "the scenario's order, or one for all", "s")
-    cmd_stamped: bool = setting(False, "commands are geometry_msgs/TwistStamped (always on "
-                                "the sim clock, where the stamp names the control instant)")
+    cmd_stamped: bool = setting(False, "clock wall: commands are geometry_msgs/TwistStamped "
+                                "(on the sim clock they come on /vtube/sim_commands)")
 
 
 class SimNode(TickingNode):
@@ -172,26 +180,29 @@ class SimNode(TickingNode):
         self.physics_step = 1.0 / p.physics_rate
         self.mocap = make_mocap(loop)
         self.clock_offset = time.time() - time.monotonic()
-        # On the sim clock every frame must reach the agents (they count them): reliable.
-        pose_qos = qos.SIM_POSE_QOS if p.clock == "sim" else qos.POSE_QOS
-        self.pose_pubs = [self.create_publisher(PoseStamped, pose_topic(n), pose_qos)
-                          for n in self.names]
+        self.lockstep = p.clock == "sim"
+        # On the sim clock every frame must reach the agents (they count them): reliable;
+        # their own poses are one message a frame, not a topic per agent.
+        pose_qos = qos.SIM_POSE_QOS if self.lockstep else qos.POSE_QOS
+        self.pose_pubs = [] if self.lockstep else [
+            self.create_publisher(PoseStamped, pose_topic(n), pose_qos) for n in self.names]
+        self.bodies_pub = self.create_publisher(PoseArray, BODIES_TOPIC, pose_qos) \
+            if self.lockstep else None
         self.array_pub = self.create_publisher(PoseArray, POSES_TOPIC, pose_qos)
         self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, qos.POSE_QOS)
         self.names_pub = self.create_publisher(String, AGENT_NAMES_TOPIC, qos.LATCHED_QOS)
         self.names_pub.publish(encode_string(",".join(self.names)))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                               qos.DIAGNOSTICS_QOS)
-        self.lockstep = p.clock == "sim"
-        stamped = p.cmd_stamped or self.lockstep
-        for i, name in enumerate(self.names):
-            self.subscribe(TwistStamped if stamped else Twist, cmd_topic(name),
-                           lambda data, arrival, i=i: self._on_cmd(i, data, arrival, stamped),
-                           qos.SIM_CMD_QOS, raw=True, with_info=True)
         self.every(1.0, self._publish_diagnostics)
         if self.lockstep:
             self._start_lockstep(p, loop, scenario, mocap_rate)
             return
+        for i, name in enumerate(self.names):
+            self.subscribe(TwistStamped if p.cmd_stamped else Twist, cmd_topic(name),
+                           lambda data, arrival, i=i: self._on_cmd(i, data, arrival,
+                                                                    p.cmd_stamped),
+                           qos.SIM_CMD_QOS, raw=True, with_info=True)
         self.last_physics = time.monotonic()
         # The scenario's faults count from go (the swarm command), on the wall.
         self.links = Links.of(scenario) if scenario.faults else None
@@ -228,13 +239,17 @@ class SimNode(TickingNode):
         # The agents' instants, with how many messages each counted topic has had.
         self.instant_pub = self.create_publisher(UInt64MultiArray, SIM_INSTANT_TOPIC,
                                                  qos.CLOCK_QOS)
-        counted = [POSES_TOPIC, *(pose_topic(n) for n in self.names)]
+        counted = [POSES_TOPIC, BODIES_TOPIC]
         self.topics_pub = self.create_publisher(String, SIM_TOPICS_TOPIC, qos.LATCHED_QOS)
         self.topics_pub.publish(encode_string(",".join(counted)))
         self.counts = np.zeros(len(counted), dtype=np.int64)
         self.go_pub = self.create_publisher(Clock, GO_TIME_TOPIC, qos.LATCHED_QOS)
         self.subscribe(String, COMMAND_TOPIC, self._on_swarm_command, qos.LATCHED_QOS,
                        raw=True)
+        self.index = {name: i for i, name in enumerate(self.names)}
+        self.strangers: set[str] = set()  # names in commands that are no agent of the sim
+        self.subscribe(MultiDOFJointTrajectory, SIM_COMMANDS_TOPIC, self._on_commands,
+                       qos.SIM_COMMANDS_QOS, raw=True)
         self.started_wall = time.monotonic()
         self.heard = np.full(m, -math.inf)  # [wall] each agent's last awaited command
         self.waiting_since: float | None = None  # [wall] the instant's wait began
@@ -347,22 +362,34 @@ class SimNode(TickingNode):
             turn_executor(executor)
             self.run_due(wall)
 
-    def _on_cmd(self, i: int, data: bytes, arrival: Arrival, stamped: bool = False) -> None:
-        stamp_ns = None
+    def _on_commands(self, data: bytes) -> None:
+        """On the sim clock: one agent process's commands of one instant."""
         try:
-            if stamped:
-                sec, nanosec, _, v = decode_twist_stamped(data)
-                stamp_ns = sec * 1_000_000_000 + nanosec
-            else:
-                v = decode_twist(data)
+            sec, nanosec, _, names, velocities = decode_named_velocities(data)
+        except ValueError:
+            self.rejected += 1
+            return
+        stamp_ns = sec * 1_000_000_000 + nanosec
+        for name, v in zip(names, velocities, strict=True):
+            i = self.index.get(name)
+            if i is None:
+                if name not in self.strangers:
+                    self.strangers.add(name)
+                    self.get_logger().error(f"{SIM_COMMANDS_TOPIC}: {name!r} is none of the "
+                                            f"scenario's agents: its commands are ignored")
+                continue
+            if not np.all(np.isfinite(v)):
+                self.rejected += 1
+            elif self.world.answer(i, stamp_ns, v):
+                self.heard[i] = time.monotonic()
+
+    def _on_cmd(self, i: int, data: bytes, arrival: Arrival, stamped: bool = False) -> None:
+        try:
+            v = decode_twist_stamped(data)[3] if stamped else decode_twist(data)
         except ValueError:
             v = np.full(2, np.nan)
         if not np.all(np.isfinite(v)):
             self.rejected += 1
-            return
-        if self.lockstep:
-            if self.world.answer(i, stamp_ns, v):
-                self.heard[i] = time.monotonic()
             return
         # A command acts from when it arrived, not from when this loop got to it: if the
         # loop stalls, the vehicles still followed each command in its turn. It cannot have
@@ -430,20 +457,24 @@ class SimNode(TickingNode):
             self._publish_frame(frame, self._stamp)
 
     def _publish_frame(self, frame, stamp) -> None:
-        """Each visible ``/<name>/pose`` of a frame, then ``/vtube/poses``, stamped
+        """Each visible ``/<name>/pose`` of a frame (on the sim clock ``/vtube/bodies``),
+        then ``/vtube/poses``, stamped
         ``stamp(frame.stamp)``. Published as CDR bytes built with numpy
         (vtube_msgs_py.cdr): far cheaper than building and serialising 21 message objects
         120 times a second."""
         sec, nanosec = stamp(frame.stamp)
-        visible = np.flatnonzero(frame.visible)
-        for i in visible:
-            self.pose_pubs[i].publish(encode_pose_stamped(
-                sec, nanosec, self.frame_id, frame.positions[i, 0], frame.positions[i, 1]))
+        if self.lockstep:  # every body in one message, NaN where the frame misses it
+            bodies = np.where(frame.visible[:, None], frame.positions, np.nan)
+            self.bodies_pub.publish(encode_pose_array(sec, nanosec, self.frame_id, bodies))
+        else:
+            for i in np.flatnonzero(frame.visible):
+                self.pose_pubs[i].publish(encode_pose_stamped(
+                    sec, nanosec, self.frame_id, frame.positions[i, 0],
+                    frame.positions[i, 1]))
         self.array_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
                                                  frame.positions[frame.visible]))
         if self.lockstep:
-            self.counts[0] += 1
-            self.counts[1 + visible] += 1
+            self.counts += 1
 
     def _publish_diagnostics(self, now: float) -> None:
         if self.lockstep:
