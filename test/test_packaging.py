@@ -28,7 +28,7 @@ THIRD_PARTY = {
 }
 #: ROS packages: in package.xml only (pip cannot install them; requirements.txt does).
 ROS = {"rclpy", "rcl_interfaces", "builtin_interfaces", "rosgraph_msgs", "std_msgs", "std_srvs",
-       "geometry_msgs", "diagnostic_msgs", "visualization_msgs", "nav_msgs"}
+       "geometry_msgs", "diagnostic_msgs", "visualization_msgs", "nav_msgs", "trajectory_msgs"}
 #: Which packages may import which (the layers: imports only point down).
 MAY_IMPORT = {
     "vtube_msgs_py": set(),

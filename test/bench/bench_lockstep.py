@@ -38,6 +38,14 @@ from vtube_sim.batch import simulate
 from vtube_sim.campaign import LOOPS, _told
 
 
+def fresh_run(path: Path, out: Path, opts: Options):
+    """``vtube_bringup.launch.run`` in a process of its own: the launcher is one run a
+    process (its rclpy context, its signal handlers), and a second run in the same process
+    ended before go."""
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(run, (path, out, opts))
+
+
 def go_time(bag: Path) -> float:
     """The go instant the sim announced, from a live bag [s]."""
     with AnyReader([bag], default_typestore=typestore()) as reader:
@@ -114,7 +122,7 @@ def main() -> int:
                          tmp / "batch", progress=False, figures=False)
             for rate in args.rate:
                 out = tmp / f"live-{rate:g}"
-                code, s = run(args.scenario, out, Options(
+                code, s = fresh_run(args.scenario, out, Options(
                     progress=False, overrides=overrides, duration=duration,
                     agents_per_process=args.agents_per_process, real_time_factor=rate,
                     agent_poses=not args.no_agent_poses,
