@@ -10,7 +10,7 @@ DEMO_OUT ?= runs/demo
 DEMO_FLAGS ?= --agents-per-process 5
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: setup demo test lint bench bench-graph bench-flight campaign clean
+.PHONY: setup demo test quick lint bench bench-graph bench-flight campaign clean
 
 setup: $(STAMP)
 
@@ -32,6 +32,11 @@ demo: setup
 # sim clock, which fly the same however loaded the machine is.
 test: setup
 	$(PY) -m pytest -q -n 2 --dist loadgroup
+
+# A developer's loop: every test not marked live (ROS 2 nodes talking DDS) or slow (over
+# about 10 s). `make test` runs them all.
+quick: setup
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not live and not slow"
 
 lint: setup
 	$(VENV)/bin/ruff check src test

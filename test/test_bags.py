@@ -96,6 +96,7 @@ def test_report_reads_an_unclosed_bag_and_says_so(tmp_path):
     assert res.returncode == 2 and "already exists" in res.stderr, "never overwrites"
 
 
+@pytest.mark.live
 def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
@@ -129,6 +130,7 @@ def test_a_recorder_killed_mid_flight_leaves_a_bag_that_is_judged(tmp_path):
     assert min_pair > 2 * LAB.safety_radius and min_boundary > LAB.safety_radius
 
 
+@pytest.mark.live
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("mount") is None,
                     reason="mounting a small tmpfs needs root")
 def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(tmp_path):

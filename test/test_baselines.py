@@ -66,6 +66,7 @@ def test_nominal_velocity_follows_the_quadrangle():
 
 
 @pytest.mark.parametrize("controller", ["cbf", "orca"])
+@pytest.mark.slow
 def test_baselines_pass_the_lab_scenario_safely(tmp_path, controller):
     lab = load_scenario("config/paper_lab.yaml")
     s = simulate(lab, tmp_path, law=controller, progress=False)

@@ -172,6 +172,7 @@ def _recorded(bag):
 
 @pytest.mark.parametrize("name, hosting, duration", [("lab_park", 1, None),
                                                      ("slow_crowd", 3, 6.0)])
+@pytest.mark.slow
 def test_a_batched_real_loop_is_the_loop_stepped_as_it_comes(tmp_path, name, hosting,
                                                              duration):
     """The real loop computes every step between two deliveries in one call and plays the
@@ -201,6 +202,7 @@ def _still_samples(bag, until: float) -> int:
     return int(still[window].sum())
 
 
+@pytest.mark.slow
 def test_a_stalled_process_slows_its_agents_and_the_failsafe_stops_its_vehicles(tmp_path):
     """An overloaded host, on purpose: each of two processes that compute the agents stalls
     for 0.6 s, on average every 2 s. The vehicles hold each command until their failsafe

@@ -3,6 +3,8 @@ side by side, bad input."""
 
 import json
 
+import pytest
+
 from vtube_sim.campaign import main
 
 
@@ -26,6 +28,7 @@ def test_bad_hosting_is_one_line(tmp_path, capsys):
                                  "got 0"]
 
 
+@pytest.mark.slow
 def test_laws_side_by_side(tmp_path, capsys):
     out = tmp_path / "camp"
     code = main(["--scenarios", "paper_lab", "--loops", "ideal", "50 Hz", "--mismatch",
@@ -49,6 +52,7 @@ def test_an_unknown_law_is_one_line(tmp_path, capsys):
     assert code == 2 and len(err) == 1 and "'fastest'" in err[0] and "controller.law" in err[0]
 
 
+@pytest.mark.slow
 def test_bench_flies_the_laws_in_the_ideal_and_the_harshest_loop(tmp_path, capsys):
     from vtube_sim.bench import main as bench
 
@@ -63,6 +67,7 @@ def test_bench_flies_the_laws_in_the_ideal_and_the_harshest_loop(tmp_path, capsy
         assert r["compute_per_agent_step_median"] > 0
 
 
+@pytest.mark.slow
 def test_the_bench_flies_each_scenario_from_several_starts_and_averages_them(tmp_path,
                                                                              capsys):
     from vtube_sim.bench import main as bench

@@ -8,6 +8,7 @@ from contextlib import redirect_stderr
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 import yaml
 
 from vtube_msgs_py.scenario import faults_from_list, load_scenario
@@ -34,6 +35,7 @@ def _fly(tmp_path, name, **agents):
     return simulate(load_scenario(path), tmp_path / name, progress=False, figures=False)
 
 
+@pytest.mark.slow
 def test_the_living_go_round_a_dead_row_and_the_run_ends_when_they_rest(tmp_path):
     s = _fly(tmp_path, "detour")
     assert s["flight_pair_violation_samples"] == s["flight_boundary_violation_samples"] == 0

@@ -305,6 +305,7 @@ def packed():
 
 
 @pytest.mark.parametrize("loop", [None, HARSHEST], ids=["ideal", "harshest"])
+@pytest.mark.slow
 def test_a_packed_start_never_backs_out_through_the_start_line(tmp_path, loop):
     sc, summary, j = _fly(tmp_path, packed(), loop)
     # The entry is a wall at r_s. In the ideal loop nobody even steps back from where it
@@ -318,6 +319,7 @@ def test_a_packed_start_never_backs_out_through_the_start_line(tmp_path, loop):
     assert j["parked"] == sc.n_agents and j["final_speed"] < 0.05
 
 
+@pytest.mark.slow
 def test_harshest_loop_parks_without_contact(tmp_path):
     sc, summary, j = _fly(tmp_path, scenario(12), HARSHEST)
     assert j["min_pair"] > 2 * R_S

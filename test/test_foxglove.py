@@ -8,6 +8,7 @@ import struct
 import threading
 import time
 
+import pytest
 import rclpy
 import websockets
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -73,6 +74,7 @@ def _status(name, state, pose_topic, radius):
         values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
 
 
+@pytest.mark.live
 def test_live_view_through_a_websocket_client():
     rclpy.init()
     node = rclpy.create_node("fox_harness")

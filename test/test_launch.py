@@ -24,6 +24,8 @@ from vtube_bringup.launch import AGENT_NICE
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.topics import TUBE_TOPIC, pose_topic
 
+pytestmark = pytest.mark.live
+
 LAB = load_scenario("config/paper_lab.yaml")
 LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
 
@@ -253,6 +255,7 @@ def test_recorder_bag_is_readable_after_sigterm(tmp_path):
     np.testing.assert_allclose(traj.positions["agent_0"][0], LAB.positions[0])
 
 
+@pytest.mark.slow
 def test_colcon_builds_a_ros2_workspace(tmp_path):
     colcon = shutil.which("colcon", path=os.path.dirname(sys.executable))
     assert colcon, "colcon-common-extensions is part of the README's set-up"

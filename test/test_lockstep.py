@@ -118,6 +118,7 @@ HARSH = {"control_rate": 50.0, "mocap_rate": 120.0, "latency": 0.03, "response_t
 TOLD = {"latency_bound": 0.03, "response_time": 0.25}
 
 
+@pytest.mark.live
 def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
     """The lab's four agents in the harshest loop, one of them with its link down for a
     second (a scenario's fault), live through DDS as fast as lockstep allows: at every
@@ -149,6 +150,7 @@ def test_a_live_flight_on_the_sim_clock_is_the_batchs_flight(tmp_path):
     assert batch["judged_on"] == live["judged_on"] == "ground truth"
 
 
+@pytest.mark.live
 def test_on_the_sim_clock_a_killed_agent_is_declared_dead_and_the_run_goes_on(tmp_path):
     """An agent process killed in flight: the launcher names it at once, the sim waits for
     it no longer than the lockstep timeout and says so in one line, its vehicle stops (its

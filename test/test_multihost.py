@@ -21,6 +21,7 @@ from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.topics import HEARTBEAT_TOPIC
 
 pytestmark = [
+    pytest.mark.live,
     pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                        reason="building network namespaces needs root and iproute2"),
     # The private networks these tests build are one at a time (one test worker).

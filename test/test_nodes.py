@@ -34,6 +34,8 @@ from vtube_msgs_py.topics import (
 from vtube_msgs_py.tube import Tube
 from vtube_tube_server.node import TubeServer
 
+pytestmark = pytest.mark.live
+
 STRAIGHT = Tube([[0, 2], [10, 2]], [[0, -2], [10, -2]])
 TURNED = Tube([[0, 2], [2, 6]], [[0, -2], [6, 4]])
 

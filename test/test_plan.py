@@ -164,6 +164,7 @@ HARSHEST = LOOPS[campaign.HARSHEST]
     ("corridor", corridor(), (2.0, 6.2), (37.8, 6.2), BIG),
     ("depot", depot(), (2.0, 7.5), (24.5, 7.0), BIG),
 ])
+@pytest.mark.slow
 def test_the_whole_planned_flight_is_safe_and_ends_at_rest(tmp_path, name, image, start,
                                                            goal, radii, loop):
     """From the first pose to rest: no pair inside 2 r_s, nobody within r_s of an occupied
@@ -257,6 +258,7 @@ def test_start_equal_to_goal_is_a_one_line_error(tmp_path):
     ("rooms", rooms(), (1.5, 5.0), (18.0, 5.0)),
     ("slalom", slalom(), (1.5, 6.0), (21.0, 3.0)),
 ])
+@pytest.mark.slow
 def test_a_planned_tube_is_free_and_flown_safely(tmp_path, name, image, start, goal):
     map_yaml = write_map(tmp_path / f"{name}.yaml", image, RES)
     out = tmp_path / f"{name}_scenario.yaml"

@@ -33,6 +33,7 @@ def test_lab_scenario_is_safe_and_complete_in_every_loop(tmp_path, name):
     assert summary["pair_violation_samples"] == 0 == summary["boundary_violation_samples"]
 
 
+@pytest.mark.slow
 def test_paper_scenario_is_safe_and_complete_in_the_harshest_loop(tmp_path):
     summary, (traj, passed, min_pair, min_boundary) = _fly(PAPER, LOOPS[HARSH], tmp_path)
     assert passed.all()
@@ -41,6 +42,7 @@ def test_paper_scenario_is_safe_and_complete_in_the_harshest_loop(tmp_path):
     assert summary["completion_time"] < 1.3 * 42.53
 
 
+@pytest.mark.slow
 def test_the_same_loop_without_compensation_is_not_safe(tmp_path):
     """The reason for the compensation: agents told nothing and unguarded, in the harsh
     loop, come inside r_s of the zigzag's legs (judged the same way)."""
@@ -51,6 +53,7 @@ def test_the_same_loop_without_compensation_is_not_safe(tmp_path):
     assert min_boundary < zigzag.safety_radius
 
 
+@pytest.mark.slow
 def test_poses_that_come_late_make_neighbours_uncertain_not_a_collision(tmp_path):
     """What a starved computer sees: poses 0.3 s old when taken, honestly stamped, agents
     told nothing (latency_bound 0). Carried on their lines, neighbours were believed where
@@ -69,15 +72,17 @@ def test_poses_that_come_late_make_neighbours_uncertain_not_a_collision(tmp_path
     assert moved > 1.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("told", [True, False])
 def test_a_command_latency_told_is_planned_for_and_untold_comes_inside(tmp_path, told):
     """The harshest loop, and the vehicles act on each command 0.3 s after it is sent (a
     slow link). Agents told it plan each command for the moment it acts: the whole flight
     into the exit area stays apart and inside, and all park. Told nothing, they believed
-    each command acted at once, and came inside (0.973 x 2 r_s and 0.896 r_s here): the
-    reason for the setting."""
+    each command acted at once, and came inside within the first 6 s (0.985 x 2 r_s, 2.2 s
+    after the start): the reason for the setting. (The first 6 s are flown untold; the
+    whole flight, 50 s, came to 0.961 x 2 r_s.)"""
     park = load_scenario("config/paper_sim_park.yaml")
-    loop = {**LOOPS[HARSH], "command_latency": 0.3}
+    loop = {**LOOPS[HARSH], "command_latency": 0.3, **({} if told else {"duration": 6.0})}
     agent = replace(park.agent, latency_bound=loop["latency"],
                     response_time=loop["response_time"],
                     command_latency=loop["command_latency"] if told else 0.0)

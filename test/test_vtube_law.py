@@ -191,6 +191,7 @@ def slow_agent_runs(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_every_fast_agent_gets_past_a_slow_one_within_twice_its_free_flight(
         slow_agent_runs):
     scenario, traj, min_pair, min_boundary = slow_agent_runs["vtube"]
@@ -260,6 +261,7 @@ def test_four_crossing_into_a_junction_pass_without_circling(tmp_path):
     assert min_pair > 2 * R_S and min_boundary > R_S
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", scenario_files(Path("config")), ids=lambda p: p.stem)
 def test_every_scenario_flown_with_vtube_is_safe_judged_from_the_bag(tmp_path, path):
     scenario = load_scenario(path)
@@ -276,6 +278,7 @@ def test_every_scenario_flown_with_vtube_is_safe_judged_from_the_bag(tmp_path, p
     assert min_pair > 2 * r_s and min_walls > r_s
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["lab_park", "slow_crowd"])
 def test_the_harshest_loop_flown_with_vtube_is_safe_judged_from_the_bag(tmp_path, name):
     loop = LOOPS[HARSHEST]

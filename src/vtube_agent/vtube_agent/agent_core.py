@@ -456,8 +456,7 @@ class AgentCore:
         tube, flight = self.law.tube, self.flight
         # Planned for the moment the vehicle will act on this command.
         own = self.own.estimate(now + s.command_latency)
-        eps_0 = getattr(self.law.settings, "eps_0", 0.0)
-        q, violation = tube.locate_one(own.position, eps_0)
+        q, violation = tube.locate_one(own.position, self.law.arrival_tolerance)
         self.arrived = self.arrived or q > tube.n_quads
         info = {"pose_age": age, "quadrangle": q}
         if self.arrived and not flight.parks:
@@ -671,7 +670,7 @@ def neighbour_masks(cores: list[AgentCore], own_positions: np.ndarray, position:
     if first.flight.parks:  # agents that park stay everyone's neighbours
         near |= first.flight.parking.parkers(flat).reshape(rows, n)
     else:
-        eps_0 = getattr(first.law.settings, "eps_0", 0.0)
+        eps_0 = first.law.arrival_tolerance
         near &= (first.law.tube.locate(flat, eps_0) <= first.law.tube.n_quads).reshape(rows, n)
     return mask & near
 

@@ -101,7 +101,7 @@ class AgentNodeParams(Settings):
     safety_radius: float = setting(0.5, "r_s", "m", 1e-3, 100.0)
     avoidance_radius: float = setting(0.8, "r_a, > r_s", "m", 1e-3, 100.0)
     max_speed: float = setting(1.0, "v_m of this agent", "m/s", 1e-3, 100.0)
-    law: str = setting("modified", "control law (modified, panel; cbf, orca with "
+    law: str = setting("modified", "control law (modified, panel, vtube; cbf, orca with "
                        "vtube_baselines)")
     control_rate: float = setting(50.0, "control rate", "Hz", 1.0, 1000.0)
     control_phase: float = setting(0.0, "on simulated time: the process's control instants "

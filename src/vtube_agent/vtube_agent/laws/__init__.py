@@ -89,9 +89,15 @@ class Law:
         None: in halves, the reciprocal form."""
         return None
 
+    @property
+    def arrival_tolerance(self) -> float:
+        """How far before the finishing line an agent counts as arrived [m] (Assumption 2's
+        ``eps_0``; 0 for laws without one)."""
+        return 0.0
+
     def commands(self, positions, max_speeds, rows: int | None = None, arrived=None,
-                 velocities=None, dt: float | None = None,
-                 keep_arrived: bool = False) -> Commands:
+                 velocities=None, dt: float | None = None, keep_arrived: bool = False,
+                 candidates=None, bias=None) -> Commands:
         """Commands of agents ``0..rows-1`` (default: all).
 
         Args:

@@ -225,6 +225,11 @@ class _PaperLaw(Law):
                                s.eps_m, s.eps_s, s.eps_t])
         self.reach = self.avoidance_radius + self.safety_radius
 
+    @property
+    def arrival_tolerance(self) -> float:
+        """``eps_0`` [m]."""
+        return self.settings.eps_0
+
     def locate(self, positions) -> tuple[np.ndarray, np.ndarray]:
         """``(quadrangle (M,), trapezoid index (M,))`` of each position."""
         return self._locate(as_points("positions", positions))
