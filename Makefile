@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.vtube-installed
-PACKAGES := src/vtube_msgs_py src/vtube_agent src/vtube_tube_server src/vtube_sim \
+PACKAGES := src/vtube_msgs_py src/vtube_agent src/vtube_planning src/vtube_tube_server src/vtube_sim \
 	src/vtube_analysis src/vtube_baselines src/vtube_bringup
 DEMO_OUT ?= runs/demo
 # Five agent nodes per process: on 2 cores, 20 agent processes saturate the CPU and the run

@@ -268,9 +268,10 @@ def test_colcon_builds_a_ros2_workspace(tmp_path):
     expected = {
         "vtube_msgs_py": [],
         "vtube_agent": ["vtube-agent", "vtube-agent-container"],
+        "vtube_planning": [],
         "vtube_tube_server": ["vtube-tube-server"],
         "vtube_sim": ["vtube-sim", "vtube-batch", "vtube-bench"],
-        "vtube_analysis": ["vtube-report"],
+        "vtube_analysis": ["vtube-report", "vtube-plan"],
         "vtube_baselines": [],
         "vtube_bringup": ["vtube-launch", "vtube-record"],
     }

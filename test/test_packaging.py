@@ -33,8 +33,9 @@ ROS = {"rclpy", "rcl_interfaces", "builtin_interfaces", "rosgraph_msgs", "std_ms
 MAY_IMPORT = {
     "vtube_msgs_py": set(),
     "vtube_agent": {"vtube_msgs_py"},
-    "vtube_tube_server": {"vtube_msgs_py", "vtube_analysis"},
-    "vtube_analysis": {"vtube_msgs_py"},
+    "vtube_planning": {"vtube_msgs_py"},
+    "vtube_tube_server": {"vtube_msgs_py", "vtube_planning"},
+    "vtube_analysis": {"vtube_msgs_py", "vtube_planning"},
     "vtube_baselines": {"vtube_msgs_py", "vtube_agent"},
     "vtube_sim": {"vtube_msgs_py", "vtube_agent", "vtube_analysis"},
     "vtube_bringup": {"vtube_msgs_py", "vtube_agent", "vtube_analysis"},

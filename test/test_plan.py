@@ -14,15 +14,15 @@ import yaml
 from judge import judge_bag, judge_flight
 from PIL import Image
 
-from vtube_analysis.occupancy import read_map, write_map
-from vtube_analysis.planner import PlanError, plan
 from vtube_msgs_py.scenario import load_scenario
+from vtube_planning.occupancy import read_map, write_map
+from vtube_planning.planner import PlanError, plan
 from vtube_sim import campaign
 from vtube_sim.batch import simulate
 from vtube_sim.campaign import LOOPS, _told
 
 RES = 0.05
-PLAN = [sys.executable, "-m", "vtube_analysis.planner"]
+PLAN = [sys.executable, "-m", "vtube_analysis.plan_cli"]
 RADII = ["--agents", "6", "--safety-radius", "0.2", "--avoidance-radius", "0.4",
          "--max-speed", "0.5"]
 

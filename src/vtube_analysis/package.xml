@@ -8,10 +8,10 @@
   <license>Apache-2.0</license>
 
   <exec_depend>vtube_msgs_py</exec_depend>
+  <exec_depend>vtube_planning</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- rosbags and mcap have no rosdep keys; they are installed from PyPI (requirements.txt). -->
 

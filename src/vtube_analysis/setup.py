@@ -13,18 +13,18 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "rosbags", "mcap",
-                      "matplotlib", "pillow", "vtube_msgs_py"],
+                      "matplotlib", "vtube_msgs_py", "vtube_planning"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",
-    description="vtube analysis: rosbag2 I/O, run metrics, reports, figures, tube planning",
+    description="vtube analysis: rosbag2 I/O, run metrics, reports, figures, vtube-plan",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "vtube-report = vtube_analysis.report:main",
             "vtube-tube = vtube_analysis.tube_check:main",
             "vtube-bag = vtube_analysis.bag_tool:main",
-            "vtube-plan = vtube_analysis.planner:main",
+            "vtube-plan = vtube_analysis.plan_cli:main",
         ],
     },
 )

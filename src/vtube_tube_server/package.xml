@@ -8,7 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>vtube_msgs_py</exec_depend>
-  <exec_depend>vtube_analysis</exec_depend>
+  <exec_depend>vtube_planning</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>

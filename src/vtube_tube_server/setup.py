@@ -12,7 +12,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
     ],
-    install_requires=["setuptools", "vtube_msgs_py", "vtube_analysis"],
+    install_requires=["setuptools", "vtube_msgs_py", "vtube_planning"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",

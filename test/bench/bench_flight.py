@@ -27,10 +27,10 @@ sys.path[:0] = [str(HERE), str(HERE.parent)]
 from bench_plan import office  # noqa: E402
 from test_plan import RES, corridor, depot, rooms, slalom  # noqa: E402
 
-from vtube_analysis.occupancy import read_map, write_map  # noqa: E402
-from vtube_analysis.planner import plan  # noqa: E402
 from vtube_analysis.report import write_report  # noqa: E402
 from vtube_msgs_py.scenario import scenario_from_dict  # noqa: E402
+from vtube_planning.occupancy import read_map, write_map  # noqa: E402
+from vtube_planning.planner import plan  # noqa: E402
 from vtube_sim.batch import simulate  # noqa: E402
 from vtube_sim.campaign import HARSHEST, LOOPS, _told  # noqa: E402
 

@@ -2,7 +2,7 @@
 
 The map is an office floor 30 m x 20 m at 0.05 m: four rooms off a corridor, doors of
 1.2 to 2 m, furniture blocks. For each start/goal pair it prints the planning time of
-``vtube_analysis.planner.plan`` (map read excluded; median of ``--repeat`` after a warm-up
+``vtube_planning.planner.plan`` (map read excluded; median of ``--repeat`` after a warm-up
 call, which also compiles the tube's numba kernels, about 1.5 s, once per process), the number of
 quadrangles and the narrowest half-width, and then flies the planned scenario in the batch
 simulator (ideal loop, dt 5 ms) and prints its passing time (every agent past the finishing
@@ -22,9 +22,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from vtube_analysis.occupancy import read_map, write_map
-from vtube_analysis.planner import draw, plan
+from vtube_analysis.plan_cli import draw
 from vtube_msgs_py.scenario import scenario_from_dict
+from vtube_planning.occupancy import read_map, write_map
+from vtube_planning.planner import plan
 from vtube_sim.batch import simulate
 
 RES = 0.05

@@ -256,10 +256,10 @@ def never_arrived(metrics: RunMetrics, safety_radius: float,
 
 def map_clearance(occupancy, metrics: RunMetrics) -> float:
     """Smallest distance of any agent, at any time, to an occupied or unknown cell of a map
-    (``vtube_analysis.occupancy.OccupancyMap``) or the map's edge [m], by the planner's
+    (``vtube_planning.occupancy.OccupancyMap``) or the map's edge [m], by the planner's
     conservative clearance (a cell's diagonal less than the exact distance); 0 off the
     map."""
-    from vtube_analysis.planner import clearance_map
+    from vtube_planning.planner import clearance_map
 
     pts = metrics.positions[~np.isnan(metrics.positions[..., 0])]
     if not len(pts):

@@ -23,8 +23,8 @@ from vtube_analysis.metrics import (
     map_clearance,
     summarize,
 )
-from vtube_analysis.occupancy import MapError, read_map
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from vtube_planning.occupancy import MapError, read_map
 
 
 def plot_snapshots(path, traj: Trajectories, metrics: RunMetrics,

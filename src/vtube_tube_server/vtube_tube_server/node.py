@@ -30,8 +30,6 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from vtube_analysis.occupancy import OccupancyMap
-from vtube_analysis.planner import PlanError, plan_end, plan_tube
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import decode_string, encode_string
 from vtube_msgs_py.conversions import (
@@ -56,6 +54,8 @@ from vtube_msgs_py.topics import (
     TUBE_TOPIC,
 )
 from vtube_msgs_py.tube import Tube, TubeError
+from vtube_planning.occupancy import OccupancyMap
+from vtube_planning.planner import PlanError, plan_end, plan_tube
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
-"""``vtube-plan MAP.yaml --start X Y --goal X Y --agents N ...``: plan a connected quadrangle
-tube through an occupancy map and write a scenario that ``vtube-batch`` and ``vtube-launch``
-run as it is.
+"""Plan a connected quadrangle tube through an occupancy map: a scenario that
+``vtube-batch`` and ``vtube-launch`` run as it is (:func:`plan`; the command line is
+``vtube-plan``, ``vtube_analysis.plan_cli``, which also draws it; the tube server plans on a
+map with :func:`plan_tube` and :func:`plan_end`).
 
 Room: pure maths (numpy, scipy; no ROS). The steps, each a function below:
 
@@ -30,7 +31,7 @@ Room: pure maths (numpy, scipy; no ROS). The steps, each a function below:
 6. ``plan_end``: the tube's end and its exit area around the goal, obstacle-free, with a
    parking slot for every agent, where the agents end up nearest the goal; the tube may
    end up to ``--exit-reach`` before the goal, the area then holding it
-   (``vtube_analysis.exit_plan``). Without room there, the error names the nearest goal on
+   (``vtube_planning.exit_plan``). Without room there, the error names the nearest goal on
    the way that has room.
 
 The result is checked as any scenario is (``scenario_from_dict``: the tube, Assumption 1)
@@ -39,23 +40,19 @@ and against Theorem 2 (iii) (``Tube.check_clearance``).
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import yaml
 from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from vtube_analysis.exit_plan import REACH, Ending, exit_around
-from vtube_analysis.occupancy import MapError, OccupancyMap, quad_is_free, read_map
 from vtube_msgs_py.scenario import Scenario, ScenarioError, scenario_from_dict
 from vtube_msgs_py.tube import Tube, TubeError
+from vtube_planning.exit_plan import REACH, Ending, exit_around
+from vtube_planning.occupancy import OccupancyMap, quad_is_free
 
 #: Extra cost per metre at the needed clearance (relative to a metre in open space).
 NARROW_PENALTY = 2.0
@@ -437,7 +434,7 @@ def plan_end(occ: OccupancyMap, planned: PlannedTube, goal, n_agents: int,
              safety_radius: float, avoidance_radius: float, reach: float = REACH,
              frame_id: str = "map") -> Ending:
     """The end of a tube planned to ``goal`` and its exit area around the goal
-    (:func:`vtube_analysis.exit_plan.exit_around`, on the tube's vertices as a scenario
+    (:func:`vtube_planning.exit_plan.exit_around`, on the tube's vertices as a scenario
     writes them).
 
     Raises:
@@ -514,83 +511,3 @@ def _validate(scenario: dict) -> Scenario:
     except (ScenarioError, TubeError) as exc:
         raise PlanError(f"the planned tube fails the project's checks: {exc}") from None
     return checked
-
-
-def draw(path: Path, occ: OccupancyMap, result: Plan) -> None:
-    """The map, the grid path, the tube with its trapezoids, the start grid and the goal."""
-    from matplotlib.figure import Figure
-    from matplotlib.transforms import Affine2D
-
-    from vtube_analysis.tube_check import draw_tube, save_map_figure
-
-    scenario = scenario_from_dict(result.scenario, "<planned>")
-    w, h = occ.extent()
-    fig = Figure(figsize=(10, max(3.0, 10 * h / w) + 0.8))
-    ax = fig.add_subplot()
-    image = ax.imshow(np.where(occ.blocked, 0.25, 1.0), cmap="gray", vmin=0, vmax=1,
-                      origin="lower", extent=(0, w, 0, h), interpolation="nearest")
-    image.set_transform(Affine2D().rotate(occ.origin[2]).translate(*occ.origin[:2])
-                        + ax.transData)
-    draw_tube(ax, scenario)
-    ax.plot(*result.path.T, color="tab:green", lw=0.8, label="grid path")
-    ax.plot(*result.waypoints.T, "o-", color="tab:purple", ms=3, lw=1.0, label="waypoints")
-    goal = result.waypoints[-1]
-    ax.plot(*goal, "*", color="tab:red", ms=12, label="goal")
-    corners = occ.to_world(np.array([[0, 0], [w, 0], [w, h], [0, h]]))
-    ax.set_xlim(corners[:, 0].min(), corners[:, 0].max())
-    ax.set_ylim(corners[:, 1].min(), corners[:, 1].max())
-    save_map_figure(fig, ax, path, f"{Path(occ.source).name}: {scenario.tube.n_quads} "
-                    f"quadrangles, {scenario.n_agents} agents, path {result.length:.1f} m")
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="vtube-plan", description=__doc__.split("\n")[0])
-    parser.add_argument("map", type=Path, help="map_server YAML file")
-    parser.add_argument("--start", type=float, nargs=2, required=True, metavar=("X", "Y"))
-    parser.add_argument("--goal", type=float, nargs=2, required=True, metavar=("X", "Y"))
-    parser.add_argument("--agents", type=int, required=True)
-    parser.add_argument("--safety-radius", type=float, required=True, help="r_s [m]")
-    parser.add_argument("--avoidance-radius", type=float, required=True, help="r_a [m]")
-    parser.add_argument("--max-speed", type=float, required=True, help="v_m [m/s]")
-    parser.add_argument("--frame-id", default="map", help="the tube's frame (default map)")
-    parser.add_argument("--exit-reach", type=float, default=REACH, metavar="M",
-                        help="how far before the goal the tube may end, its exit area then "
-                             f"holding the goal [m] (default {REACH:g})")
-    parser.add_argument("--out", type=Path, help="scenario file to write (default: stdout)")
-    parser.add_argument("--png", type=Path, help="figure to write")
-    args = parser.parse_args(argv)
-    try:
-        occ = read_map(args.map)
-        if not args.exit_reach >= 0:
-            raise PlanError(f"--exit-reach must be >= 0 m, got {args.exit_reach:g}")
-        result = plan(occ, args.start, args.goal, args.agents, args.safety_radius,
-                      args.avoidance_radius, args.max_speed, args.frame_id, args.exit_reach)
-    except (MapError, PlanError) as exc:
-        print(f"vtube-plan: error: {exc}", file=sys.stderr)
-        return 2
-    text = (f"# vtube-plan {args.map} --start {args.start[0]:g} {args.start[1]:g} --goal "
-            f"{args.goal[0]:g} {args.goal[1]:g} --agents {args.agents} --safety-radius "
-            f"{args.safety_radius:g} --avoidance-radius {args.avoidance_radius:g} "
-            f"--max-speed {args.max_speed:g}\n"
-            + yaml.safe_dump(result.scenario, sort_keys=False, default_flow_style=None))
-    try:
-        if args.out:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(text)
-        else:
-            sys.stdout.write(text)
-        if args.png:
-            args.png.parent.mkdir(parents=True, exist_ok=True)
-            draw(args.png, occ, result)
-    except OSError as exc:
-        print(f"vtube-plan: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
-        return 2
-    n_quads = len(result.waypoints) - 1
-    print(f"vtube-plan: {n_quads} quadrangles, path {result.length:.2f} m, half-widths "
-          f"{result.half_widths.min():.2f}..{result.half_widths.max():.2f} m, planned in "
-          f"{result.seconds:.2f} s" + (f" -> {args.out}" if args.out else ""), file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,7 +1,7 @@
 """The exit area around the goal: where a planned swarm ends up (pure maths: numpy, scipy;
 no ROS).
 
-Room: layer 2 of the planner (``vtube_analysis.planner`` calls it with a tube planned to the
+Room: layer 2 of the planner (``vtube_planning.planner`` calls it with a tube planned to the
 goal; the tube server does the same on a live map). Given that tube, :func:`exit_around`
 finds the tube's end and its exit area together:
 
@@ -34,9 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from vtube_analysis.occupancy import OccupancyMap, quad_is_free
 from vtube_msgs_py.exit_area import ExitArea, distance_from_line, make_exit_area
 from vtube_msgs_py.tube import Tube, TubeError
+from vtube_planning.occupancy import OccupancyMap, quad_is_free
 
 #: How far before the goal the tube may end [m] (the default of ``vtube-plan --exit-reach``).
 REACH = 3.0
