@@ -7,10 +7,11 @@ import pytest
 
 from vtube_agent import flight_log
 from vtube_agent.agent_core import ERROR, OK, PERIOD_WINDOW, REJECT_MEMORY, WARN, AgentCore
-from vtube_agent.estimation import NeighbourTracker, OwnModel
 from vtube_agent.flight_log import FlightLog
 from vtube_agent.guard import Guard
 from vtube_agent.laws import make_law, velocity_command
+from vtube_agent.own_model import OwnModel
+from vtube_agent.tracker import NeighbourTracker
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.settings import AgentSettings
 from vtube_msgs_py.tube import Tube

@@ -71,7 +71,7 @@ def test_a_lagging_vehicle_rounds_a_convex_corner_no_nearer_than_r_s(response_ti
     each command held 20 ms and the vehicle integrated exactly 20 times a period: it never
     comes within r_s of a leg. The lead point's constraint alone let the vehicle cut the
     corner (by 5 mm at T = 0.1 s, 25 mm at 0.25 s; the crowd, with vtube's law, 0.5 mm)."""
-    from vtube_agent.estimation import lag_xy
+    from vtube_agent.vehicle_model import lag_xy
     from vtube_msgs_py.tube import segment_distance
 
     legs = np.array([[[-5.0, 2.3], [0.0, 0.0]], [[0.0, 0.0], [5.0, 0.0]]])

@@ -11,7 +11,7 @@ from judge import read_commands
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from vtube_agent.estimation import lag_step
+from vtube_agent.vehicle_model import lag_step
 from vtube_analysis.bag import read_trajectories
 from vtube_msgs_py.scenario import load_scenario
 from vtube_msgs_py.settings import LoopSettings
@@ -43,7 +43,7 @@ def test_no_lag_is_forward_euler_bit_for_bit():
 
 @pytest.mark.parametrize("lag", [0.0, 0.1, 0.25])
 def test_the_agents_lag_step_matches_the_worlds_first_order_vehicle(lag):
-    """The agents' model of their vehicle (vtube_agent.estimation.lag_step) and the world's
+    """The agents' model of their vehicle (vtube_agent.vehicle_model.lag_step) and the world's
     vehicle (vtube_sim.vehicle) are separate code: over random commands and steps they
     give the same trajectory to 1e-12."""
     rng = np.random.default_rng(7)

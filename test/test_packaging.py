@@ -105,7 +105,7 @@ def test_the_analysis_and_the_maths_never_import_rclpy():
     for module in ("tube", "scenario", "settings", "cdr", "topics"):
         text = (SRC / "vtube_msgs_py/vtube_msgs_py" / f"{module}.py").read_text()
         assert not {n for n in ROS if f"import {n}" in text or f"from {n}" in text}, module
-    for module in ("barrier", "estimation", "guard", "neighbourhood", "agent_core",
-                   "laws/__init__", "laws/paper"):
+    for module in ("barrier", "vehicle_model", "own_model", "tracker", "guard",
+                   "neighbourhood", "agent_core", "laws/__init__", "laws/paper"):
         text = (SRC / "vtube_agent/vtube_agent" / f"{module}.py").read_text()
         assert "rclpy" not in text.split('"""', 2)[-1], module

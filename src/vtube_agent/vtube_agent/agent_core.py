@@ -5,11 +5,11 @@ node's neighbour source and callbacks hand decoded inputs to :class:`AgentCore` 
 receive time and measured age; its control job calls :meth:`AgentCore.step`. Keeping this
 free of rclpy makes every failsafe testable with plain numbers.
 
-A step: estimate the own state now and every neighbour's (``vtube_agent.estimation``),
-locate the own position, apply the failsafes, run the law on the **lead points**
-(``p + T v``, the single integrators the paper's guarantee is for), guard the command for
-one control period (``vtube_agent.guard``), and remember it (the own model needs every
-command sent).
+A step: estimate the own state now and every neighbour's (``vtube_agent.own_model``,
+``vtube_agent.tracker``), locate the own position, apply the failsafes, run the law on the
+**lead points** (``p + T v``, the single integrators the paper's guarantee is for), guard
+the command for one control period (``vtube_agent.guard``), and remember it (the own model
+needs every command sent).
 
 Failsafes (each reported in the returned :class:`Step`):
 
@@ -40,11 +40,12 @@ import numpy as np
 
 from vtube_agent.arrays import per_row
 from vtube_agent.detour import HeldUp, detour, held_up_note, way_round
-from vtube_agent.estimation import NeighbourTracker, OwnEstimate, OwnModel
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.guard import Guard, smallest_gaps
 from vtube_agent.laws import Law, law_class
+from vtube_agent.own_model import OwnEstimate, OwnModel
 from vtube_agent.stats import percentiles
+from vtube_agent.tracker import NeighbourTracker
 from vtube_msgs_py.exit_area import (
     REST_SPEED,
     ExitArea,

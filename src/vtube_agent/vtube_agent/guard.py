@@ -65,7 +65,7 @@ def _corner_limit(nx, ny, gap, lx, ly, horizon, gain):
 
     Why it holds: the lead point ``z`` moves with the command, so ``n.z`` grows by at most
     the limit times the horizon and stays at most ``n.p + gap``; ``n.p`` has an extremum
-    only where ``n.v = 0``, where it equals ``n.z`` (vtube_agent.estimation), so ``p`` stays
+    only where ``n.v = 0``, where it equals ``n.z`` (vtube_agent.vehicle_model), so ``p`` stays
     in the half-plane too. Every point of the leg lies beyond the line through ``C`` normal
     to ``n`` (``C`` is its nearest to ``p``), so the leg stays ``r_s + e`` away."""
     return gain * max(gap - (nx * lx + ny * ly), 0.0) / horizon
@@ -239,7 +239,7 @@ class Guard:
         Args:
             commands: ``(rows, 2)`` [m/s], e.g. a law's output.
             lead: Where each agent is heading to be controlled ``(M, 2)`` [m]: its position,
-                or its lead point when the vehicle lags (see ``vtube_agent.estimation``).
+                or its lead point when the vehicle lags (see ``vtube_agent.vehicle_model``).
             now: Current position estimates ``(M, 2)`` [m] (default: ``lead``).
             horizon: ``H``, the time until this agent's next command [s]: one for every
                 row, or ``(rows,)``.

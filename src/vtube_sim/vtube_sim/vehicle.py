@@ -4,9 +4,10 @@ ROS).
 
 Room: layer 1 simulation models, the **world**: shared by the batch simulator and the sim
 node, and written here from the physics, not borrowed from the agents. What an agent
-believes about its vehicle is ``vtube_agent.estimation`` (``lag_step``, ``OwnModel``); the
-two are separate code, checked against each other (``test/test_loop_model.py``), so a
-mistake in the agents' model shows as a mismatch instead of being made twice.
+believes about its vehicle is ``vtube_agent.vehicle_model`` (``lag_step``) and
+``vtube_agent.own_model`` (``OwnModel``); the two are separate code, checked against each
+other (``test/test_loop_model.py``), so a mistake in the agents' model shows as a mismatch
+instead of being made twice.
 
 * ``first_order``: the velocity follows the command as a first-order lag, ``dv/dt = (u - v)
   / T`` (``response_time`` T; 0: ``v = u``, the paper's single integrator).

@@ -1,277 +1,34 @@
-"""What an agent believes about its own vehicle and its neighbours, from late, noisy and
-sometimes missing poses (pure maths, no ROS).
+"""What an agent believes about its neighbours: tracks of anonymous positions (no IDs),
+from late, noisy and sometimes missing frames (pure maths, no ROS).
 
-Room: layer 1. Three pieces:
+Room: layer 1, what the agents believe. :class:`NeighbourTracker`: each frame is associated
+with tracks by nearest neighbour within a gate; each track's velocity is the least-squares
+slope of its last ``TRACK_WINDOW`` seconds (:class:`TrackFit`); its position is carried to
+each instant asked for, with its uncertainty, grown by how far a late neighbour may have
+flown off its line (``vtube_agent.vehicle_model.off_line``). One tracker serves every agent
+of a host (``vtube_agent.hosting``).
 
-* :func:`lag_xy` (and :func:`lag_step` on arrays): the vehicle model agents assume, the
-  one :class:`OwnModel` integrates, a first-order velocity lag
-  ``dv/dt = (u - v) / T`` integrated exactly over a held command (``T = 0``: ``v = u``).
-  The simulated world's vehicles are separate code (``vtube_sim.vehicle``), checked
-  against it (``test/test_loop_model.py``).
-* :class:`OwnModel`: the agent knows every command it sent, so it knows its own velocity
-  through the lag model and its displacement since any pose was captured. Its position now
-  is the recent poses' mean offset from the model's displacement, carried to now; a pose
-  far from that prediction is suspect (a swapped body, a glitch) and is not believed until
-  it has stayed put for ``jump_confirm`` seconds. (The model only carries poses over the
-  latency and smooths their noise: a vehicle that does not follow its commands is tracked
-  by its poses within ``OWN_WINDOW``.)
-* :class:`NeighbourTracker`: neighbours are anonymous positions (no IDs). Each frame is
-  associated with tracks by nearest neighbour within a gate; each track's velocity is the
-  least-squares slope of its last ``window`` seconds; its position is carried to now.
-
-The **lead point** ``z = p + T v`` is what the controller steers. For the lag model
-``dz/dt = v + T (u - v) / T = u``: the lead point is exactly a single integrator driven by
-the command, the system the paper's guarantees are for. And the real position follows it
-safely: along any direction ``e``, ``e.p`` has an extremum only where ``e.v = 0``, and there
-``e.p = e.z``; so a leg that the lead point never comes within ``r_s`` of, the vehicle never
-does either (the README gives the argument for pairs).
-
-All times are the agent's own monotonic clock [s]; positions ``(.., 2)`` [m], tube frame.
+All times are the agent's own clock [s]; positions ``(.., 2)`` [m], tube frame.
 """
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from vtube_agent.arrays import per_row
+from vtube_agent.vehicle_model import UNCERTAINTY_SIGMAS, off_line
 
-#: Own poses whose offsets are averaged [s].
-OWN_WINDOW = 0.1
-#: How long the command log reaches back [s] (must cover the oldest pose still used).
-COMMAND_MEMORY = 5.0
 #: Samples kept per neighbour track.
 TRACK_CAPACITY = 32
 #: Neighbour samples fitted for velocity [s].
 TRACK_WINDOW = 0.1
 #: A fitted velocity needs this many samples spanning at least this long [s].
 TRACK_MIN_SAMPLES, TRACK_MIN_SPAN = 3, 0.015
-#: Estimation uncertainties are this many standard deviations.
-UNCERTAINTY_SIGMAS = 3.0
-
-
-def off_line(s, response_time: float):
-    """How far a vehicle can depart from the line it flew, per m/s of change in its
-    velocity, ``s`` [s] after the change began (``s`` a float or an array): the first-order
-    lag's ``s - T (1 - exp(-s / T))`` [m per m/s]; ``T`` = ``response_time`` [s], 0: ``s``
-    (the velocity changes at once). Quadratic for ``s`` well below ``T``, then linear."""
-    if response_time <= 0.0:
-        return s
-    return s + response_time * np.expm1(-np.asarray(s) / response_time)
-
-
-def lag_xy(px, py, vx, vy, ux, uy, dt: float, response_time: float):
-    """Exact first-order lag over ``dt`` [s] with the command ``(ux, uy)`` held, component
-    by component: the new ``(px, py, vx, vy)`` [m, m/s]. Plain arithmetic, so it takes
-    floats (the own model, at every pose and step) or arrays alike. ``response_time`` ``T``
-    [s]; 0: ``v = u``."""
-    if response_time <= 0.0:
-        return px + dt * ux, py + dt * uy, ux, uy
-    decay = math.exp(-dt / response_time)
-    k = response_time * (1.0 - decay)
-    lx, ly = vx - ux, vy - uy
-    return px + dt * ux + k * lx, py + dt * uy + k * ly, ux + decay * lx, uy + decay * ly
-
-
-def lag_step(position, velocity, command, dt: float, response_time: float):
-    """:func:`lag_xy` on ``(.., 2)`` arrays: returns the new ``(position, velocity)``
-    [m, m/s]."""
-    p, v, u = (np.asarray(a, dtype=float) for a in (position, velocity, command))
-    px, py, vx, vy = lag_xy(p[..., 0], p[..., 1], v[..., 0], v[..., 1], u[..., 0],
-                            u[..., 1], dt, response_time)
-    return np.stack([px, py], axis=-1), np.stack([vx, vy], axis=-1)
-
-
-@dataclass
-class OwnEstimate:
-    """The agent's own state now.
-
-    Attributes:
-        position: ``(2,)`` [m].
-        velocity: ``(2,)`` [m/s] (from the model of its own commands).
-        lead: ``position + T velocity`` [m].
-        uncertainty: [m] (from the poses' scatter).
-        age: Time since the newest believed pose was captured [s].
-    """
-
-    position: np.ndarray
-    velocity: np.ndarray
-    lead: np.ndarray
-    uncertainty: float
-    age: float
-
-
-class OwnModel:
-    """Own commands through the lag model, corrected by own poses.
-
-    Args:
-        response_time: ``T`` told to the agent [s].
-        jump_threshold: A pose farther than this from the prediction is suspect [m].
-        jump_confirm: A suspect pose that stays put this long is believed [s].
-        command_timeout: The vehicle stops following a command this old (its failsafe), and
-            so does the model [s].
-        pose_timeout: A pose after a gap longer than this is believed as it is: there is no
-            recent pose to doubt it against [s].
-    """
-
-    def __init__(self, response_time: float, jump_threshold: float, jump_confirm: float,
-                 command_timeout: float = math.inf, pose_timeout: float = math.inf):
-        self.response_time = float(response_time)
-        self.jump_threshold = float(jump_threshold)
-        self.jump_confirm = float(jump_confirm)
-        self.command_timeout = float(command_timeout)
-        self.pose_timeout = float(pose_timeout)
-        # Command segments: start time, then (Phi_x, Phi_y, v_x, v_y, u_x, u_y) there, on
-        # plain floats (this runs for every agent at every pose and step).
-        self._t: list[float] = []
-        self._seg: list[tuple[float, float, float, float, float, float]] = []
-        self._last = None  # (t, _displacement(t)) of the last instant asked for
-        self._poses: list[tuple[float, float, float]] = []  # (capture, offset x, offset y)
-        self._stats = None  # (mean offset, spread, newest capture) of _poses
-        self._suspect: list[tuple[float, float, float]] = []
-        self.jumps = 0  # poses believed after a jump
-        self.suspect_since: float | None = None
-        self.residual = 0.0  # distance of the newest pose from the model's prediction [m]
-
-    # ------------------------------------------------------------------------ model
-    def _displacement(self, t: float) -> tuple[float, float, float, float]:
-        # A step asks for one instant up to three times (the pose, the estimate, the
-        # command); the command log changes only in command() and sent(), which clear this.
-        if self._last is not None and self._last[0] == t:
-            return self._last[1]
-        self._last = (t, out := self._integrate(t))
-        return out
-
-    def _integrate(self, t: float) -> tuple[float, float, float, float]:
-        k = bisect.bisect_right(self._t, t) - 1
-        if k < 0:
-            return 0.0, 0.0, 0.0, 0.0
-        px, py, vx, vy, ux, uy = self._seg[k]
-        held = t - self._t[k]
-        if held <= self.command_timeout:
-            return lag_xy(px, py, vx, vy, ux, uy, held, self.response_time)
-        # The command went stale: the vehicle's failsafe commands zero from then on.
-        px, py, vx, vy = lag_xy(px, py, vx, vy, ux, uy, self.command_timeout,
-                                self.response_time)
-        return lag_xy(px, py, vx, vy, 0.0, 0.0, held - self.command_timeout,
-                      self.response_time)
-
-    def displacement(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(Phi(t), v(t))``: displacement since the first command and velocity [m, m/s]."""
-        px, py, vx, vy = self._displacement(t)
-        return np.array([px, py]), np.array([vx, vy])
-
-    def command(self, t: float, u) -> None:
-        """The agent sent command ``u`` ``(2,)`` [m/s] at ``t``; it holds until the next."""
-        px, py, vx, vy = self._displacement(t)
-        if self._t and t <= self._t[-1]:
-            self._t.pop()
-            self._seg.pop()
-        self._t.append(t)
-        self._seg.append((px, py, vx, vy, float(u[0]), float(u[1])))
-        self._last = None
-        keep_from = t - COMMAND_MEMORY
-        while len(self._t) > 2 and self._t[1] <= keep_from:
-            self._t.pop(0)
-            self._seg.pop(0)
-
-    def sent(self, t: float) -> None:
-        """The newest command left at ``t`` [s], later than the instant it was computed
-        for (a loaded host computes, then publishes): the vehicle followed the previous
-        command until then."""
-        if not self._t or t <= self._t[-1]:
-            return
-        self._t.pop()
-        self._last = None
-        self.command(t, self._seg.pop()[4:])
-
-    # ------------------------------------------------------------------------ poses
-    def pose(self, capture: float, position) -> str:
-        """A pose captured at ``capture``. Returns ``"ok"``, ``"suspect"`` or ``"jump"``
-        (a suspect position believed after ``jump_confirm``)."""
-        px, py = self._displacement(capture)[:2]
-        offset = (float(position[0]) - px, float(position[1]) - py)
-        if self._poses and capture - self._poses[-1][0] > self.pose_timeout:
-            self._poses.clear()  # back after a gap: nothing recent to doubt it against
-        if self._poses:
-            # Against the newest believed pose carried by the model: a vehicle that does not
-            # follow its commands drifts from the model slowly, a swapped body jumps.
-            _, rx, ry = self._poses[-1]
-            self.residual = math.hypot(offset[0] - rx, offset[1] - ry)
-            if self.residual > self.jump_threshold:
-                return self._on_suspect(capture, offset)
-        self._suspect.clear()
-        self.suspect_since = None
-        self._poses.append((capture, *offset))
-        self._trim(capture)
-        return "ok"
-
-    def _on_suspect(self, capture: float, offset: tuple[float, float]) -> str:
-        if self._suspect and math.hypot(offset[0] - self._suspect[-1][1],
-                                        offset[1] - self._suspect[-1][2]) > \
-                self.jump_threshold:
-            self._suspect.clear()  # not even consistent with itself: start over
-        if not self._suspect:
-            self.suspect_since = capture
-        self._suspect.append((capture, *offset))
-        if capture - self._suspect[0][0] >= self.jump_confirm:
-            self._poses = list(self._suspect)
-            self._stats = None
-            self._suspect.clear()
-            self.suspect_since = None
-            self.jumps += 1
-            self._trim(capture)
-            return "jump"
-        return "suspect"
-
-    def _trim(self, newest: float) -> None:
-        while len(self._poses) > 1 and self._poses[0][0] < newest - OWN_WINDOW:
-            self._poses.pop(0)
-        self._stats = None
-
-    def _offset_stats(self) -> tuple[float, float, float, float]:
-        """Mean offset x, y, its scatter (root of the summed variances) [m], newest
-        capture [s]."""
-        if self._stats is None:
-            # Plain loops (every agent, every pose and step): the sums in order, as sum().
-            poses = self._poses
-            n = len(poses)
-            sx = sy = 0.0
-            newest = -math.inf
-            for capture, ox, oy in poses:
-                sx += ox
-                sy += oy
-                if capture > newest:
-                    newest = capture
-            mx, my = sx / n, sy / n
-            var = 0.0
-            for _, ox, oy in poses:
-                var += (ox - mx) ** 2 + (oy - my) ** 2
-            self._stats = (mx, my, math.sqrt(var / n) if n > 1 else 0.0, newest)
-        return self._stats
-
-    @property
-    def has_pose(self) -> bool:
-        return bool(self._poses)
-
-    @property
-    def last_capture(self) -> float:
-        """Capture time of the newest believed pose [s] (-inf before the first)."""
-        return self._offset_stats()[3] if self._poses else -math.inf
-
-    def estimate(self, t: float) -> OwnEstimate:
-        """The own state at ``t``; needs :attr:`has_pose`."""
-        mx, my, spread, newest = self._offset_stats()
-        px, py, vx, vy = self._displacement(t)
-        x, y = mx + px, my + py
-        tau = self.response_time
-        return OwnEstimate(position=np.array([x, y]), velocity=np.array([vx, vy]),
-                           lead=np.array([x + tau * vx, y + tau * vy]),
-                           uncertainty=UNCERTAINTY_SIGMAS * spread, age=t - newest)
 
 
 @dataclass
@@ -315,6 +72,28 @@ class TrackViews:
     fresh: np.ndarray
 
 
+class TrackFit(NamedTuple):
+    """Per track, the least-squares line of its recent samples (``n`` tracks).
+
+    Attributes:
+        t_mean: ``(n,)`` the samples' mean time [s].
+        p_mean: ``(n, 2)`` their mean position [m].
+        velocity: ``(n, 2)`` the line's slope [m/s] (zero below ``TRACK_MIN_SAMPLES``).
+        sigma: ``(n,)`` the residuals' standard deviation [m].
+        sxx: ``(n,)`` the sum of squared time offsets from ``t_mean`` [s^2].
+        samples: ``(n,)`` how many samples the line fits.
+        last: ``(n,)`` the newest sample's time [s].
+    """
+
+    t_mean: np.ndarray
+    p_mean: np.ndarray
+    velocity: np.ndarray
+    sigma: np.ndarray
+    sxx: np.ndarray
+    samples: np.ndarray
+    last: np.ndarray
+
+
 class NeighbourTracker:
     """Tracks of anonymous (or keyed) neighbour positions.
 
@@ -354,17 +133,17 @@ class NeighbourTracker:
         return len(self.keys)
 
     # ----------------------------------------------------------------------- fitting
-    def fit(self):
-        """Per track: ``(t_mean, p_mean (n, 2), velocity (n, 2), sigma (n,), sxx (n,),
-        samples (n,), last (n,))``: the least-squares line of its recent samples."""
+    def fit(self) -> TrackFit:
+        """Per track, the least-squares line of its recent samples."""
         if self._fit is None:
-            self._fit = _fit_tracks(self.times, self.pos, TRACK_WINDOW, TRACK_MIN_SAMPLES,
-                                    TRACK_MIN_SPAN)
+            self._fit = TrackFit(*_fit_tracks(self.times, self.pos, TRACK_WINDOW,
+                                              TRACK_MIN_SAMPLES, TRACK_MIN_SPAN))
         return self._fit
 
     def predict(self, t: float) -> np.ndarray:
         """Every track's position at ``t`` ``(n, 2)`` [m]."""
-        t_mean, p_mean, velocity = self.fit()[:3]
+        fit = self.fit()
+        t_mean, p_mean, velocity = fit.t_mean, fit.p_mean, fit.velocity
         return p_mean + velocity * (t - t_mean)[:, None]
 
     # ---------------------------------------------------------------------- updates
@@ -432,11 +211,12 @@ class NeighbourTracker:
         ``stale_speed``: the fastest a late neighbour may fly, per row ``(R,)`` or one for
         all [m/s] (agents of one host may be told different ones); default the tracker's
         :attr:`stale_speed`."""
-        t_mean, p_mean, velocity, sigma, sxx, n, last = self.fit()
+        fit = self.fit()
+        velocity, last = fit.velocity, fit.last
         times = np.ascontiguousarray(times, dtype=float)
         position, lead, uncertainty, fresh, any_late = _carry(
-            times, t_mean, p_mean, velocity, sigma, sxx, n, last, self.response_time,
-            self.latency_bound, self.timeout, UNCERTAINTY_SIGMAS)
+            times, fit.t_mean, fit.p_mean, velocity, fit.sigma, fit.sxx, fit.samples, last,
+            self.response_time, self.latency_bound, self.timeout, UNCERTAINTY_SIGMAS)
         if any_late:  # (else exactly the line's uncertainty)
             late = times[:, None] - last[None] - self.latency_bound
             stale = per_row(self.stale_speed if stale_speed is None else stale_speed,
