@@ -77,8 +77,8 @@ PERIOD_QUANTILE, PERIOD_WINDOW = 99.0, 250
 #: cores came within 0.977 x 2 r_s; with the 99th percentile, passing stalls of a loaded
 #: machine slowed agents to a crawl.)
 OVERLOAD_SLACK, OVERLOAD_QUANTILE = 2.0, 90.0
-#: Laws, flights and guards shared by agents flying the same tube (stateless laws only).
-_SHARED: dict = {}
+#: The most laws, flights and guards a host keeps for the tubes its agents flew (a live
+#: tube server may send many); past it the host builds them again.
 SHARED_LIMIT = 64
 
 
@@ -207,6 +207,10 @@ class AgentCore:
                              f"{tracker_key(tracker)} against {self.tracker_settings()}")
         self.tracker = tracker if tracker is not None else self.make_tracker()
         self.own_key = own_key
+        #: Laws, flights and guards by tube, shared with the agents of its host
+        #: (``AgentGroup``, stateless laws only): alone, its own.
+        self.shared: dict = {}
+        self.tube_key: tuple | None = None  # the tube it flies, as ``shared`` keys it
         self.guard: Guard | None = None
         self.frame_id: str | None = None
         self.tube_refusal: str | None = None
@@ -260,9 +264,9 @@ class AgentCore:
             # and are stepped in one call (step_cores).
             key = (self.law_class, tube, self.safety_radius, self.avoidance_radius,
                    self.law_settings, self.settings.on_arrival, _exit_key(exit_area))
-            if key in _SHARED:
-                self.law, self.flight, self.guard, self.exit_missing = _SHARED[key]
-                self.frame_id, self.tube_refusal = tube.frame_id, None
+            if key in self.shared:
+                self.law, self.flight, self.guard, self.exit_missing = self.shared[key]
+                self.frame_id, self.tube_refusal, self.tube_key = tube.frame_id, None, key
                 return True
         try:
             law = self.law_class(tube, self.safety_radius, self.avoidance_radius,
@@ -282,11 +286,25 @@ class AgentCore:
         self.frame_id = tube.frame_id
         self.guard = Guard(boundary_segments(tube, exit_area), self.safety_radius,
                            split=law.guard_split())
-        if key is not None:
-            if len(_SHARED) >= SHARED_LIMIT:
-                _SHARED.clear()
-            _SHARED[key] = (self.law, self.flight, self.guard, self.exit_missing)
+        self.tube_key = key
+        self._keep()
         return True
+
+    def join(self, shared: dict) -> None:
+        """Share laws, flights and guards with a host (``AgentGroup``) from now on: its
+        ``shared``, and, for the tube it already flies, the host's objects if it has them."""
+        self.shared = shared
+        if self.tube_key is not None and self.tube_key in shared:
+            self.law, self.flight, self.guard, self.exit_missing = shared[self.tube_key]
+        else:
+            self._keep()
+
+    def _keep(self) -> None:
+        """Keep this tube's law, flight and guard in ``shared`` for the host's agents."""
+        if self.tube_key is not None:
+            if len(self.shared) >= SHARED_LIMIT:
+                self.shared.clear()
+            self.shared[self.tube_key] = (self.law, self.flight, self.guard, self.exit_missing)
 
     def on_command(self, command: str, now: float) -> None:
         """The swarm command (``go`` or ``hold``) arrived at ``now`` [s]."""

@@ -7,6 +7,8 @@ batch simulator's real-loop agents. An :class:`AgentGroup` holds the
 * **one tracker** of every pose in the frames (one per distinct tracker setting, in
   practice one), fed once per frame instead of once per agent; each agent picks its
   neighbours from it at each step (``AgentCore.neighbour_mask``);
+* **one law, flight and guard** for the agents that fly the same tube (its ``laws``, each
+  core's ``shared``; no process-global cache), built once for the host;
 * **one step** (:func:`~vtube_agent.agent_core.step_cores`): each agent's failsafes, then
   one law call and one guard call with a row per agent that flies, each row seeing only
   its own neighbours.
@@ -40,6 +42,10 @@ class AgentGroup:
             twice = sorted({n for n in names if names.count(n) > 1})
             raise ValueError(f"agent names: each once, got {', '.join(twice)} twice")
         self.cores = list(cores)
+        #: Laws, flights and guards by tube, for all its agents (``AgentCore.set_tube``).
+        self.laws: dict = {}
+        for core in self.cores:
+            core.join(self.laws)
         self._share()
 
     def _share(self) -> None:

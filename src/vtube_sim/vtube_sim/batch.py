@@ -380,11 +380,12 @@ def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
     # The tube as the agents receive it over ROS (single-precision vertices).
     tube, exit_area = as_received(scenario.tube, scenario.exit_area, scenario.safety_radius,
                                   scenario.avoidance_radius)
-    for core in cores:
-        core.set_tube(tube, exit_area)
-    # Hosted as the agent processes host them: a tracker of every pose per process.
+    # Hosted as the agent processes host them: a tracker of every pose per process, and
+    # one law, flight and guard for its agents (built once a process).
     hosts = [AgentGroup([cores[i] for i in np.flatnonzero(host == h)])
              for h in range(host[-1] + 1)]
+    for core in cores:
+        core.set_tube(tube, exit_area)
     frame_id = scenario.tube.frame_id
     links = Links.of(scenario)
     world = _Deferred(cores, make_vehicle(loop), mocap,
