@@ -50,6 +50,34 @@ def test_the_living_go_round_a_dead_row_and_the_run_ends_when_they_rest(tmp_path
     assert s["duration"] < 15.0
 
 
+@pytest.mark.slow
+def test_a_host_plans_its_held_up_agents_ways_in_turn(tmp_path, monkeypatch):
+    """A host plans at most PLANS_PER_STEP ways a step (here 1, for the three held up
+    behind the row in one process): each plans in its turn, and all still get round."""
+    from vtube_agent import agent_core
+
+    calls, most = [0], [0]
+    plan, step = agent_core.way_round, agent_core._detours
+
+    def counted_plan(*args, **kwargs):
+        calls[0] += 1
+        return plan(*args, **kwargs)
+
+    def counted_step(*args, **kwargs):
+        before = calls[0]
+        out = step(*args, **kwargs)
+        most[0] = max(most[0], calls[0] - before)
+        return out
+
+    monkeypatch.setattr(agent_core, "PLANS_PER_STEP", 1)
+    monkeypatch.setattr(agent_core, "way_round", counted_plan)
+    monkeypatch.setattr(agent_core, "_detours", counted_step)
+    s = _fly(tmp_path, "in_turn")
+    assert most[0] == 1 and calls[0] >= 3
+    assert s["flight_pair_violation_samples"] == s["flight_boundary_violation_samples"] == 0
+    assert s["parked"] == 3 and s["duration"] < 60.0
+
+
 def test_a_link_down_for_a_while_drops_the_commands_of_that_while():
     faults = faults_from_list([{"agent": "a", "at": 1.0, "for": 2.0},
                                {"agent": "b", "at": 3.0}], ("a", "b"))

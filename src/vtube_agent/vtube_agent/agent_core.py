@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vtube_agent.arrays import per_row
-from vtube_agent.detour import HeldUp, detour, held_up_note, way_round
+from vtube_agent.detour import PLANS_PER_STEP, HeldUp, detour, held_up_note, way_round
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.guard import Guard, smallest_gaps
 from vtube_agent.laws import Law, law_class
@@ -810,6 +810,7 @@ def _detours(plans: list[_Plan], times: np.ndarray, lead: np.ndarray, pair_i: np
     rows = len(plans)
     bias = None
     progress = None
+    budget = PLANS_PER_STEP  # ways this step may plan, in the plans' order
     for a, plan in enumerate(plans):
         core = plan.core
         if core.held.window <= 0.0 or core.arrived or not plan.inside:
@@ -827,15 +828,20 @@ def _detours(plans: list[_Plan], times: np.ndarray, lead: np.ndarray, pair_i: np
         side = "none"
         if steer:
             held, tube = core.held, core.law.tube
-            if held.plan_due(float(times[a])):
+            if held.plan_due(float(times[a])) and budget > 0:
+                budget -= 1
+                held.planned = float(times[a])
                 held.way = way_round(lead[a], others, tube, core.safety_radius,
                                      core.avoidance_radius, core.track_range)
-            velocity, side = detour(lead[a], others, tube, core.safety_radius,
-                                    core.avoidance_radius, plan.speed, core.law.pair_gain,
-                                    held.way)
-            if bias is None:
-                bias = np.zeros((rows, 2))
-            bias[a] = velocity
+            if held.planned == -math.inf:  # its turn to plan has not come yet
+                side = "planning"
+            else:
+                velocity, side = detour(lead[a], others, tube, core.safety_radius,
+                                        core.avoidance_radius, plan.speed,
+                                        core.law.pair_gain, held.way)
+                if bias is None:
+                    bias = np.zeros((rows, 2))
+                bias[a] = velocity
         plan.level = max(plan.level, WARN)
         note = held_up_note(core.held, float(times[a]), side, len(others))
         plan.message = f"{plan.message}; {note}"

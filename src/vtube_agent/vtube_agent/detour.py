@@ -60,6 +60,13 @@ CELL = 0.25
 REACH = 0.75
 #: A held-up agent plans its way again this often [s].
 REPLAN = 0.5
+#: The most ways one host plans in one step (``AgentCore`` steps a host's agents together):
+#: a crowd held up at once, the back rows of 300 agents waiting their turn, plans over
+#: several steps instead of stalling its host (75 agents a process took more than 3 s for
+#: one step, and the sim declared them dead). An agent whose turn has not come keeps the
+#: way it had, and without one says it is planning. A count, not a time: the same in the
+#: batch and live.
+PLANS_PER_STEP = 4
 
 
 class HeldUp:
@@ -100,11 +107,9 @@ class HeldUp:
         return self.since
 
     def plan_due(self, now: float) -> bool:
-        """Whether its way is to be planned (again) now."""
-        if now - self.planned >= REPLAN:
-            self.planned = now
-            return True
-        return False
+        """Whether its way is to be planned (again) now (the planner then sets
+        :attr:`planned`)."""
+        return now - self.planned >= REPLAN
 
 
 def _grid_graph(free: np.ndarray, cell: float) -> csr_matrix:
@@ -223,11 +228,12 @@ def detour(own: np.ndarray, others: np.ndarray, tube: Tube, safety_radius: float
 def held_up_note(held: HeldUp, now: float, side: str, blockers: int) -> str:
     """The status note of a held-up agent: how long it has made no progress (its window
     before it was judged held up, and since)."""
-    what = {"none": "no passage", "ahead": "pushing on", "back": "backing out",
+    what = {"none": "no passage", "planning": "planning its way round",
+            "ahead": "pushing on", "back": "backing out",
             "left": "going round on the left", "right": "going round on the right"}[side]
     return f"held up for {now - held.since + held.window:.1f} s ({blockers} neighbours " \
         f"near): {what}"
 
 
-__all__ = ["CELL", "DETOUR_GAIN", "PASS_MARGIN", "REACH", "REPLAN", "TURN", "HeldUp", "detour",
-           "held_up_note", "way_round"]
+__all__ = ["CELL", "DETOUR_GAIN", "PASS_MARGIN", "PLANS_PER_STEP", "REACH", "REPLAN", "TURN",
+           "HeldUp", "detour", "held_up_note", "way_round"]
