@@ -443,13 +443,10 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, rate: 
             nodes[k].publish_step(result, now)
         t_ns = node.stamp_ns()
         data = encode_named_velocities(
-            *divmod(t_ns, 1_000_000_000), first_frame(), [nodes[k].agent_name for k in which],
-            [result.output for result in steps])
+            *divmod(t_ns, 1_000_000_000), nodes[0].core.frame_id or "",
+            [nodes[k].agent_name for k in which], [result.output for result in steps])
         commands_pub.publish(data)
         sent[0] = (t_ns, data)
-
-    def first_frame() -> str:
-        return nodes[0].core.frame_id or ""
 
     job = node.every(1.0 / rate, step, grid=Grid.of(rate, phase))
 
