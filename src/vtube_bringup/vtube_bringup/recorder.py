@@ -139,11 +139,12 @@ class Recorder(TickingNode):
             topics[SIM_COMMANDS_TOPIC] = "trajectory_msgs/msg/MultiDOFJointTrajectory"
             if p.agent_poses:
                 topics[BODIES_TOPIC] = "geometry_msgs/msg/PoseArray"
-        for name in filter(None, p.agents) if self.sim_clock is None else ():
-            if p.agent_poses:
-                topics[pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
-            topics[cmd_topic(name)] = "geometry_msgs/msg/TwistStamped" if p.cmd_stamped \
-                else "geometry_msgs/msg/Twist"
+        else:
+            for name in filter(None, p.agents):
+                if p.agent_poses:
+                    topics[pose_topic(name)] = "geometry_msgs/msg/PoseStamped"
+                topics[cmd_topic(name)] = "geometry_msgs/msg/TwistStamped" if p.cmd_stamped \
+                    else "geometry_msgs/msg/Twist"
         for topic, msgtype in topics.items():
             self._record(topic, msgtype)
         self.every(p.discovery_period, self._discover)

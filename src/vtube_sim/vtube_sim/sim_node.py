@@ -458,10 +458,9 @@ class SimNode(TickingNode):
 
     def _publish_frame(self, frame, stamp) -> None:
         """Each visible ``/<name>/pose`` of a frame (on the sim clock ``/vtube/bodies``),
-        then ``/vtube/poses``, stamped
-        ``stamp(frame.stamp)``. Published as CDR bytes built with numpy
-        (vtube_msgs_py.cdr): far cheaper than building and serialising 21 message objects
-        120 times a second."""
+        then ``/vtube/poses``, stamped ``stamp(frame.stamp)``; on the sim clock both counted.
+        Published as CDR bytes built with numpy (vtube_msgs_py.cdr): far cheaper than
+        building and serialising 21 message objects 120 times a second."""
         sec, nanosec = stamp(frame.stamp)
         if self.lockstep:  # every body in one message, NaN where the frame misses it
             bodies = np.where(frame.visible[:, None], frame.positions, np.nan)
