@@ -8,7 +8,7 @@ import os
 
 import pytest
 
-from vtube_agent.agent_core import warm_up
+from vtube_agent.hosting import warm_up
 from vtube_bringup.environment import pick_domain_id
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

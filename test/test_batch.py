@@ -13,7 +13,7 @@ from judge import judge_bag
 from rosbags.highlevel import AnyReader
 
 from vtube_msgs_py.scenario import load_scenario
-from vtube_sim.batch import simulate
+from vtube_sim.batch import RealLoop, simulate
 from vtube_sim.campaign import HARSHEST, LOOPS
 
 PAPER = load_scenario("config/paper_sim.yaml")
@@ -174,14 +174,17 @@ def _recorded(bag):
                                                      ("slow_crowd", 3, 6.0)])
 @pytest.mark.slow
 def test_a_batched_real_loop_is_the_loop_stepped_as_it_comes(tmp_path, name, hosting,
-                                                             duration):
+                                                             duration, monkeypatch):
     """The real loop computes every step between two deliveries in one call and plays the
     world back: the bag is the one of stepping each agent as it comes, to the bit (the
     harshest campaign loop: noise, dropout, latency, lag, a start spread)."""
     scenario = load_scenario(f"config/{name}.yaml")
     loop = replace(scenario.sim, **LOOPS[HARSHEST], agents_per_process=hosting)
-    runs = [simulate(scenario, tmp_path / str(b), duration, loop=loop, progress=False,
-                     batched=b) for b in (True, False)]
+    runs = []
+    for b in (True, False):
+        monkeypatch.setattr(RealLoop, "batched", b)
+        runs.append(simulate(scenario, tmp_path / str(b), duration, loop=loop,
+                             progress=False))
     assert runs[0]["steps"] == runs[1]["steps"] > 100 * scenario.n_agents
     batched, alone = (_recorded(tmp_path / str(b) / "bag") for b in (True, False))
     assert len(batched) > 1000 and batched == alone

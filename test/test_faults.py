@@ -54,10 +54,10 @@ def test_the_living_go_round_a_dead_row_and_the_run_ends_when_they_rest(tmp_path
 def test_a_host_plans_its_held_up_agents_ways_in_turn(tmp_path, monkeypatch):
     """A host plans at most PLANS_PER_STEP ways a step (here 1, for the three held up
     behind the row in one process): each plans in its turn, and all still get round."""
-    from vtube_agent import agent_core
+    from vtube_agent import hosting
 
     calls, most = [0], [0]
-    plan, step = agent_core.way_round, agent_core._detours
+    plan, step = hosting.way_round, hosting._detours
 
     def counted_plan(*args, **kwargs):
         calls[0] += 1
@@ -69,9 +69,9 @@ def test_a_host_plans_its_held_up_agents_ways_in_turn(tmp_path, monkeypatch):
         most[0] = max(most[0], calls[0] - before)
         return out
 
-    monkeypatch.setattr(agent_core, "PLANS_PER_STEP", 1)
-    monkeypatch.setattr(agent_core, "way_round", counted_plan)
-    monkeypatch.setattr(agent_core, "_detours", counted_step)
+    monkeypatch.setattr(hosting, "PLANS_PER_STEP", 1)
+    monkeypatch.setattr(hosting, "way_round", counted_plan)
+    monkeypatch.setattr(hosting, "_detours", counted_step)
     s = _fly(tmp_path, "in_turn")
     assert most[0] == 1 and calls[0] >= 3
     assert s["flight_pair_violation_samples"] == s["flight_boundary_violation_samples"] == 0

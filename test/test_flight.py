@@ -12,8 +12,10 @@ from judge import judge_flight
 
 from vtube_agent.agent_core import AgentCore
 from vtube_agent.flight import Flight
+from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import make_law
 from vtube_agent.parking import Parking, assign_slots
+from vtube_agent.status import Reason
 from vtube_msgs_py.exit_area import (
     airspace_distance,
     as_received,
@@ -364,13 +366,13 @@ def _core(on_arrival="auto", area=True):
         if area else None
     core = AgentCore("a", 1.0, R_S, R_A, AgentSettings(on_arrival=on_arrival))
     core.set_tube(tube, exit_area)
-    return core, exit_area
+    return AgentGroup([core]), exit_area
 
 
-def _step_at(core, t, p, frame):
-    core.on_own_pose(p, 0.0, "world", 0.0, t)
-    core.on_pose_frame(frame, "world", 0.0, t)
-    return core.step(t)
+def _step_at(host, t, p, frame):
+    host.cores[0].on_own_pose(p, 0.0, "world", 0.0, t)
+    host.on_pose_frame(frame, "world", 0.0, t)
+    return host.step(t)[0]
 
 
 def test_an_agent_parks_then_lands_once_and_stays_landed():
@@ -391,7 +393,8 @@ def test_an_agent_parks_then_lands_once_and_stays_landed():
 def test_an_agent_told_to_park_waits_without_an_exit_area():
     core, _ = _core("park", area=False)
     step = _step_at(core, 0.0, [1.0, 0.0], [[1.0, 0.0]])
-    assert step.state == "waiting" and "needs an exit area" in step.message
+    assert step.state == "waiting" and step.reason is Reason.NO_EXIT_AREA
+    assert "needs an exit area" in step.facts["why"]
     assert not np.any(step.velocity)
 
 
@@ -412,10 +415,11 @@ def test_an_arrived_agent_without_a_free_slot_stays_and_says_so():
     area = make_exit_area(tube, rectangle(tube, 4.8), [[15.0, 0.0]], avoidance_radius=R_A)
     core = AgentCore("a", 1.0, R_S, R_A, AgentSettings())
     core.set_tube(tube, area)
+    host = AgentGroup([core])
     for k in range(30):  # another agent is parked on the only slot
-        step = _step_at(core, 0.02 * k, [12.3, 2.0], [[12.3, 2.0], [15.0, 0.0]])
-    assert step.state == "hovering" and "no free slot in the exit area (1 slots" in \
-        step.message
+        step = _step_at(host, 0.02 * k, [12.3, 2.0], [[12.3, 2.0], [15.0, 0.0]])
+    assert step.state == "hovering" and step.reason is Reason.NO_FREE_SLOT
+    assert step.facts["slots"] == 1
     assert not np.any(step.velocity)
 
 

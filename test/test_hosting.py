@@ -44,7 +44,7 @@ def test_a_hosted_agent_gets_what_it_gets_alone(exit_area, instants, told):
     hosted = cores(n, speeds, exit_area, told)
     group = AgentGroup(hosted)
     alone = [AgentGroup([c]) for c in cores(n, speeds, exit_area, told)]
-    assert len({id(c.tracker) for c in hosted}) == 1  # one tracker for the host
+    assert len({id(group.tracker(c)) for c in hosted}) == 1  # one tracker for the host
     period, steps, guarded, parking = 0.02, 0, 0, 0
     phase = rng.uniform(0.0, period, n) if instants == "own" else np.zeros(n)
     for k in range(600):
@@ -64,8 +64,9 @@ def test_a_hosted_agent_gets_what_it_gets_alone(exit_area, instants, told):
         for a, b in zip(together, each, strict=True):
             assert np.array_equal(a.velocity, b.velocity), (k, a.message, b.message)
             assert (a.state, a.neighbours, a.level) == (b.state, b.neighbours, b.level)
+            assert (a.reason, a.notes) == (b.reason, b.notes)
         if k == 311:
-            stale = group.cores[0].tracker.views([t])
+            stale = group.tracker(group.cores[0]).views([t])
             assert stale.uncertainty[0, stale.fresh[0]].min() > 0.1  # grown (1.2 m/s x)
         commands = np.array([s.velocity for s in together])
         pos = pos + period * commands
@@ -86,7 +87,7 @@ def test_keyed_neighbours_leave_out_the_agents_own_topic():
     for key, p in (("/agent_0/pose", [2.0, 0.0]), ("/agent_1/pose", [2.8, 0.0]),
                    ("/other/pose", [2.0, 1.2])):
         group.on_neighbour_pose(key, p, "world", 0.0, 0.0)
-    assert len(hosted[0].tracker) == 3
+    assert len(group.tracker(hosted[0])) == 3
     steps = group.step(0.0)
     assert [s.neighbours for s in steps] == [2, 2]
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from vtube_agent.agent_core import AgentCore
+from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import make_law, velocity_command
 from vtube_msgs_py.scenario import load_scenario
 from vtube_sim.batch import simulate
@@ -73,17 +74,18 @@ def main() -> None:
     print(f"velocity_command with 20 neighbours: {tvc * 1e6:.1f} us")
     core = AgentCore("agent_0", 3.0, 0.5, 0.8)
     core.set_tube(paper.tube)
+    host = AgentGroup([core])
     clock = [0.0]
 
     def frame():
         clock[0] += 1 / 120
         core.on_own_pose(paper.positions[0], 0.0, "world", 0.0, clock[0])
-        core.on_pose_frame(paper.positions, "world", 0.0, clock[0])
+        host.on_pose_frame(paper.positions, "world", 0.0, clock[0])
 
     tf = _per_call(frame)
-    ts = _per_call(lambda: (frame(), core.step(clock[0])))
-    print(f"AgentCore: own pose and a 20-pose frame {tf * 1e6:.1f} us, plus a step "
-          f"{(ts - tf) * 1e6:.1f} us")
+    ts = _per_call(lambda: (frame(), host.step(clock[0])))
+    print(f"AgentCore (a host of one): own pose and a 20-pose frame {tf * 1e6:.1f} us, "
+          f"plus a step {(ts - tf) * 1e6:.1f} us")
     with tempfile.TemporaryDirectory() as tmp:
         begin = time.perf_counter()
         summary = simulate(paper, Path(tmp) / "run", progress=False)

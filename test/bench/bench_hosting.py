@@ -39,8 +39,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from vtube_agent.agent_core import AgentCore, warm_up
-from vtube_agent.hosting import AgentGroup
+from vtube_agent.agent_core import AgentCore
+from vtube_agent.hosting import AgentGroup, warm_up
 from vtube_analysis.bag import read_trajectories
 from vtube_bringup.supervisor import cpu_time, stat_fields
 from vtube_msgs_py.scenario import load_scenario

@@ -5,7 +5,7 @@ Room: layer 1, beside the laws. The paper's barriers stall in local minima: behi
 stopped agents (dead, landed, hovering) the line term pulls an agent forward and the
 avoidance barrier pushes it back, an exact equilibrium it never leaves, though the tube may
 leave room beside the row; in a pocket between stopped agents and a leg, forward leads
-nowhere. The laws stay as they are; the agent (``AgentCore``) watches its own progress
+nowhere. The laws stay as they are; each agent's host (``AgentGroup.step``) watches its progress
 along the tube (:class:`HeldUp`) and, once it has made less than ``r_s`` of it in
 ``window`` seconds, adds a **detour** (:func:`detour`) to its law's sum, before the
 saturation:
@@ -60,7 +60,7 @@ CELL = 0.25
 REACH = 0.75
 #: A held-up agent plans its way again this often [s].
 REPLAN = 0.5
-#: The most ways one host plans in one step (``AgentCore`` steps a host's agents together):
+#: The most ways one host plans in one step (``AgentGroup`` steps a host's agents together):
 #: a crowd held up at once, the back rows of 300 agents waiting their turn, plans over
 #: several steps instead of stalling its host (75 agents a process took more than 3 s for
 #: one step, and the sim declared them dead). An agent whose turn has not come keeps the
@@ -225,15 +225,5 @@ def detour(own: np.ndarray, others: np.ndarray, tube: Tube, safety_radius: float
     return velocity, side
 
 
-def held_up_note(held: HeldUp, now: float, side: str, blockers: int) -> str:
-    """The status note of a held-up agent: how long it has made no progress (its window
-    before it was judged held up, and since)."""
-    what = {"none": "no passage", "planning": "planning its way round",
-            "ahead": "pushing on", "back": "backing out",
-            "left": "going round on the left", "right": "going round on the right"}[side]
-    return f"held up for {now - held.since + held.window:.1f} s ({blockers} neighbours " \
-        f"near): {what}"
-
-
 __all__ = ["CELL", "DETOUR_GAIN", "PASS_MARGIN", "PLANS_PER_STEP", "REACH", "REPLAN", "TURN",
-           "HeldUp", "detour", "held_up_note", "way_round"]
+           "HeldUp", "detour", "way_round"]

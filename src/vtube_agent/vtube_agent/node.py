@@ -49,12 +49,13 @@ from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped, Twist, Twi
 from std_msgs.msg import Empty, String
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from vtube_agent.agent_core import WARN, AgentCore, Step, warm_up
+from vtube_agent.agent_core import AgentCore
 from vtube_agent.flight_log import FlightLog
-from vtube_agent.hosting import AgentGroup
+from vtube_agent.hosting import AgentGroup, warm_up
 from vtube_agent.laws import law_class
 from vtube_agent.neighbours import source_class
 from vtube_agent.stats import percentiles
+from vtube_agent.status import WARN, Step
 from vtube_msgs_py import qos
 from vtube_msgs_py.cdr import (
     decode_pose_array,
@@ -86,7 +87,8 @@ from vtube_msgs_py.topics import (
 )
 from vtube_msgs_py.tube import TubeError
 
-#: How many control periods and latencies the diagnostics statistics cover.
+#: How many latencies, compute times and guard interventions the diagnostics statistics
+#: cover (the control periods are the agent's own, ``AgentCore.timing``).
 STATS_WINDOW = 500
 
 
@@ -190,11 +192,9 @@ class AgentNode(TickingNode):
         self.land_pub = self.create_publisher(Empty, self._own_topic(p.land_topic, "land",
                                                                      land_topic(name)),
                                               qos.CMD_QOS)
-        self.periods = deque(maxlen=STATS_WINDOW)
         self.latencies = deque(maxlen=STATS_WINDOW)
         self.compute = deque(maxlen=STATS_WINDOW)
         self.guarded = deque(maxlen=STATS_WINDOW)
-        self.last_tick = None
         self.last_step = None
         self.tube_error = None
         self.exit_error = None
@@ -208,9 +208,6 @@ class AgentNode(TickingNode):
     def publish_step(self, step: Step, now: float) -> None:
         """Publish a control step computed at ``now`` and keep its statistics (on
         simulated time the host publishes the commands of all its agents)."""
-        if self.last_tick is not None:
-            self.periods.append(now - self.last_tick)
-        self.last_tick = now
         if self.cmd_pub is not None:
             if self.stamped:
                 frame = self.params.body_frame_id if self.core.settings.cmd_mode == "body" \
@@ -318,9 +315,11 @@ class AgentNode(TickingNode):
         for error in (self.tube_error, self.exit_error):
             if error:
                 level, message = max(level, WARN), f"{message}; {error}"
-        period, latency = _ms(self.periods, (50, 99, 100)), _ms(self.latencies, (50, 99))
+        period = _ms(self.core.timing.periods, (50, 99, 100))
+        latency = _ms(self.latencies, (50, 99))
         values = {
             "state": step.state if step else "starting",
+            "reason": step.reason.name.lower() if step else "starting",
             "pose_topic": self.pose_topic,
             "safety_radius": self.core.safety_radius,
             "quadrangle": step.quadrangle if step else 0,

@@ -16,9 +16,10 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
   model's frames per process, its agents due stepped in one call), stepping at the
   control rate with a random phase per process (``agents_per_process`` agents share one),
   holding its command in between; vehicles follow their commands through the vehicle
-  model, integrated exactly between events. Every step between two deliveries of the
-  motion capture is computed in one call, each agent at its own instant, and the world
-  played back with its commands (:class:`_Deferred`): the run of stepping each as it comes,
+  model, integrated exactly between events (:class:`RealLoop`, one method per source of
+  events). Every step between two deliveries of the motion capture is computed in one
+  call per host, each agent at its own instant, and the world played back with its
+  commands (:class:`_Deferred`, its events typed): the run of stepping each as it comes,
   to the bit, about twice as fast. Deterministic for a seed. The world can also be worse
   than the agents are told: processes that stall (``stall_every``), a link that is late
   now and then (``link_burst_share``), vehicles that stop on a stale command
@@ -27,8 +28,7 @@ Room: simulation and I/O; the maths is in ``vtube_agent``, the metrics in
 
 A run ends ``FINISH_MARGIN`` after every agent has arrived, is dead (a fault took its link
 for good) or has made less than ``r_s`` of progress in ``REST_END`` (held up for good), or
-at ``duration``; the
-summary's ``never_arrived`` says who did not arrive and why.
+at ``duration``; the summary's ``never_arrived`` says who did not arrive and why.
 
 Bags hold ``/vtube/tube``, go at time 0 (``/vtube/go_time``) and, at 100 Hz, the ground
 truth (``/vtube/ground_truth`` with ``/vtube/agent_names``, as a live bag), every agent's
@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from vtube_agent.agent_core import AgentCore, step_cores
+from vtube_agent.agent_core import AgentCore
 from vtube_agent.flight import LAND, Flight
 from vtube_agent.hosting import AgentGroup
 from vtube_agent.laws import available_laws, law_for
@@ -58,7 +58,7 @@ from vtube_analysis.bag import BagError, BagWriter, qos_metadata
 from vtube_analysis.metrics import FINISH_MARGIN, REST_END, passed, settled_along
 from vtube_analysis.report import summary_line, write_report
 from vtube_msgs_py import cdr
-from vtube_msgs_py.exit_area import as_received
+from vtube_msgs_py.exit_area import PARK, as_received, resolve_on_arrival
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.schedule import NEVER, Grid, draw_schedule, ns
 from vtube_msgs_py.settings import LoopSettings
@@ -231,38 +231,99 @@ class _Pending:
     spent: float = 0.0
 
 
+# The world's events between two deliveries, each played back in order (``_Deferred``).
+@dataclass(slots=True)
+class _Move:
+    """The vehicles move for ``dt`` [s] under their commands."""
+
+    dt: float
+
+    def play(self, world: _Deferred) -> bool:
+        world.state = world.vehicle.step(world.state, world.commands, self.dt)
+        return False
+
+
+@dataclass(slots=True)
+class _Capture:
+    """A frame scheduled now gets the true positions."""
+
+    frame: object
+
+    def play(self, world: _Deferred) -> bool:
+        world.mocap.fill(self.frame, world.state.position)
+        return False
+
+
+@dataclass(slots=True)
+class _Apply:
+    """The vehicles ``up`` (a mask of ``step.due``) act on a step's commands from now."""
+
+    step: _Pending
+    up: np.ndarray
+
+    def play(self, world: _Deferred) -> bool:
+        step = self.step
+        world.commands[step.due[self.up]] = np.asarray(step.velocities)[self.up]
+        world.run.step_times.extend([step.spent] * len(step.due))
+        return False
+
+
+@dataclass(slots=True)
+class _Expire:
+    """The vehicles ``which`` stop: their commands are too old (their failsafe)."""
+
+    which: np.ndarray
+
+    def play(self, world: _Deferred) -> bool:
+        world.commands[self.which] = 0.0
+        return False
+
+
+@dataclass(slots=True)
+class _Record:
+    """A recording instant ``t`` [s]; whether the run is over."""
+
+    t: float
+
+    def play(self, world: _Deferred) -> bool:
+        world.rec.write(self.t, world.state.position, world.commands)
+        return world.run.record(self.t, world.state.position, world.state.velocity)
+
+
 class _Deferred:
     """The real loop's world between two pose deliveries, played back once the commands
     of the agents stepped in between are known.
 
     An agent steps on what has been delivered to it, so all the steps between two
-    deliveries can be computed in one call (``step_cores``, each agent at its own instant,
-    the law and guard once per process) when the next delivery is due. Until then the
-    world's events (the vehicles' moves, captures, the commands as each step sets them,
-    records) are queued in order,
-    then played back: the run is the one of stepping each agent as it comes, to the bit
-    (``test/test_batch.py``)."""
+    deliveries can be computed in one call (``AgentGroup.step`` for each process, each agent
+    at its own instant) when the next delivery is due. Until then the world's events (the
+    vehicles' moves, captures, the commands as each step sets them, records) are queued
+    in order, then played back: the run is the one of stepping each agent as it comes, to
+    the bit (``test/test_batch.py``, with ``batched`` False)."""
 
-    MOVE, CAPTURE, APPLY, RECORD, EXPIRE = range(5)
-
-    def __init__(self, cores: list[AgentCore], vehicle, mocap, state: VehicleState,
-                 commands: np.ndarray, rec: Recording, run: _Run, batched: bool = True):
-        self.cores, self.vehicle, self.mocap = cores, vehicle, mocap
+    def __init__(self, hosts: list[AgentGroup], host: np.ndarray, vehicle, mocap,
+                 state: VehicleState, commands: np.ndarray, rec: Recording, run: _Run,
+                 batched: bool = True):
+        self.hosts, self.host, self.vehicle, self.mocap = hosts, host, vehicle, mocap
+        # Each agent's index among its host's.
+        self.local = np.zeros(len(host), np.int64)
+        for h in range(len(hosts)):
+            self.local[host == h] = np.arange(int((host == h).sum()))
         self.state, self.commands, self.rec, self.run = state, commands, rec, run
         self.batched = batched
-        self.events: list[tuple] = []
-        self.waiting: list[_Pending] = []  # not computed yet (their APPLY events hold them)
+        self.events: list = []
+        self.waiting: list[_Pending] = []  # not computed yet (their _Apply events hold them)
         self.waits = np.zeros(len(commands), bool)  # agents among them
 
     def move(self, dt: float) -> None:
-        self.events.append((self.MOVE, dt))
+        self.events.append(_Move(dt))
 
     def capture(self, frame) -> None:
         """A frame scheduled now: it gets the true positions when played back."""
-        self.events.append((self.CAPTURE, frame))
+        self.events.append(_Capture(frame))
 
     def record(self, t: float) -> None:
-        self.events.append((self.RECORD, t))
+        self.events.append(_Record(t))
 
     def step(self, t: float, due: np.ndarray, up: np.ndarray | None = None) -> _Pending:
         """Agents ``due`` step at ``t``: computed with the others before the next delivery
@@ -283,12 +344,12 @@ class _Deferred:
     def apply(self, step: _Pending, up: np.ndarray) -> None:
         """The vehicles ``up`` (a mask of ``step.due``: those whose link is up) act on a
         step's commands from now on."""
-        self.events.append((self.APPLY, (step, up)))
+        self.events.append(_Apply(step, up))
 
     def expire(self, which: np.ndarray) -> None:
         """The vehicles ``which`` stop from now on: their commands are too old (their
         failsafe)."""
-        self.events.append((self.EXPIRE, which))
+        self.events.append(_Expire(which))
 
     def compute(self) -> None:
         """Every waiting step, in one call."""
@@ -297,9 +358,16 @@ class _Deferred:
         which = np.concatenate([step.due for step in self.waiting])
         times = np.concatenate([np.full(len(step.due), step.t) for step in self.waiting])
         begin = time.perf_counter()
-        # One call: the law and the guard run once per host (step_cores batches by
-        # tracker, and each host has its own), as the agent processes run them.
-        results = step_cores([self.cores[k] for k in which], times)
+        # One call a host: the law and the guard run once per host, as the agent processes
+        # run them (each host's agents in the order they were stepped).
+        results: list = [None] * len(which)
+        hosts = self.host[which]
+        for h in np.unique(hosts):
+            rows = np.flatnonzero(hosts == h)
+            for k, result in zip(rows, self.hosts[h].step(times[rows],
+                                                          self.local[which[rows]]),
+                                 strict=True):
+                results[k] = result
         spent = (time.perf_counter() - begin) / len(which)
         k = 0
         for step in self.waiting:
@@ -313,23 +381,7 @@ class _Deferred:
         """Compute what waits and play the world back; whether every agent is done (then
         the events after that record are dropped; the loop stops at ``duration``)."""
         self.compute()
-        over = False
-        for kind, value in self.events:
-            if kind == self.MOVE:
-                self.state = self.vehicle.step(self.state, self.commands, value)
-            elif kind == self.CAPTURE:
-                self.mocap.fill(value, self.state.position)
-            elif kind == self.APPLY:
-                step, up = value
-                self.commands[step.due[up]] = np.asarray(step.velocities)[up]
-                self.run.step_times.extend([step.spent] * len(step.due))
-            elif kind == self.EXPIRE:
-                self.commands[value] = 0.0
-            else:
-                self.rec.write(value, self.state.position, self.commands)
-                if self.run.record(value, self.state.position, self.state.velocity):
-                    over = True
-                    break
+        over = any(event.play(self) for event in self.events)  # stops at the first True
         self.events.clear()
         return over
 
@@ -359,127 +411,184 @@ class _Stalls:
         return out
 
 
-def _real(scenario: Scenario, loop: LoopSettings, rec: Recording, run: _Run,
-          batched: bool = True) -> int:
-    """Every agent its own AgentCore, fed by the motion capture model, at its own rate;
-    vehicles integrated exactly between events; the steps between two deliveries computed
-    in one call (``batched``; else each as it comes, the same run). Every instant is an
-    integer number of nanoseconds, as on the sim clock (``vtube_sim.lockstep``, which flies
-    this loop live). Returns the number of agent steps."""
-    m = scenario.n_agents
-    # One control phase per process: agents a // agents_per_process share one.
-    drawn = draw_schedule(loop, m)
-    host = drawn.host
-    rate = loop.control_rate or 1.0 / loop.dt
-    frame_period = 1.0 / loop.mocap_rate if loop.mocap_rate else loop.dt
-    mocap = make_mocap(loop, drawn.mocap)
-    period = 1.0 / rate
-    cores = [AgentCore(name, float(vm), scenario.safety_radius, scenario.avoidance_radius,
-                       scenario.agent, scenario.law, scenario.controller, period)
-             for name, vm in zip(scenario.names, scenario.max_speeds, strict=True)]
-    # The tube as the agents receive it over ROS (single-precision vertices).
-    tube, exit_area = as_received(scenario.tube, scenario.exit_area, scenario.safety_radius,
-                                  scenario.avoidance_radius)
-    # Hosted as the agent processes host them: a tracker of every pose per process, and
-    # one law, flight and guard for its agents (built once a process).
-    hosts = [AgentGroup([cores[i] for i in np.flatnonzero(host == h)])
-             for h in range(host[-1] + 1)]
-    for core in cores:
-        core.set_tube(tube, exit_area)
-    frame_id = scenario.tube.frame_id
-    links = Links.of(scenario)
-    world = _Deferred(cores, make_vehicle(loop), mocap,
-                      VehicleState.at_rest(scenario.positions), np.zeros((m, 2)), rec, run,
-                      batched)
-    # A process ticks at its grid's instants; each agent from its first after its start.
-    grids = [Grid.of(rate, p) for p in drawn.phase]
-    start = np.array([ns(x) for x in drawn.start], dtype=np.int64)
-    next_tick = np.array([g.first_from(t) for g, t in zip(grids, start, strict=True)],
-                         dtype=np.int64)
-    stalls = _Stalls(loop.stall_every, loop.stall_length, host[-1] + 1, run.duration,
-                     drawn.stalls) if loop.stall_every else None
-    # The vehicles' failsafe (if any): when each one's command stops acting (NEVER: never).
-    failsafe = loop.cmd_timeout is not None
-    timeout = ns(loop.cmd_timeout) if failsafe else NEVER
-    expires = np.full(m, NEVER, dtype=np.int64)
-    # Without a failsafe a vehicle whose link goes down stops at once.
-    cuts = deque([] if failsafe else links.starts_ns())
-    duration = ns(run.duration)
-    latency = ns(loop.command_latency)
-    frames = records = 0
-    # Steps whose commands the vehicles act on only command_latency later: (when, step).
-    # (a burst on the link: later, and every command after it too, so always in order).
-    acting: deque[tuple[int, _Pending]] = deque()
-    link_free = 0
-    delayed = bool(loop.command_latency or loop.link_burst_share)
-    t = 0
-    while True:
-        t_next = min(ns(frames * frame_period), ns(records / RECORD_RATE),
-                     int(next_tick.min()), arrival_ns(mocap), duration,
-                     acting[0][0] if acting else NEVER, int(expires.min()),
-                     cuts[0][0] if cuts else NEVER)
-        if t_next > t:
-            world.move((t_next - t) * 1e-9)
-            t = t_next
-        now = t * 1e-9
-        if ns(frames * frame_period) <= t:
-            world.capture(mocap.schedule(now, m))
-            frames += 1
-        delivered = deliver_ns(mocap, t)
-        if delivered and world.play():
-            break
+class RealLoop:
+    """A real loop's run (see the module text): every agent its own AgentCore, fed by the
+    motion capture model, at its own rate, hosted per process; vehicles integrated exactly
+    between events. Every instant is an integer number of nanoseconds, as on the sim clock
+    (``vtube_sim.lockstep``, which flies this loop live). :meth:`fly` takes each instant's
+    events source by source, in this order: the vehicles move to it, a frame is captured,
+    frames are delivered, links are cut, commands expire, commands start to act, agents
+    step, a record is written.
+
+    Args:
+        scenario: The scenario (its ``law`` and ``controller`` are the run's law's).
+        loop: The loop.
+        law: The run's law (its settings go to every agent as they are).
+        rec: The recording.
+        run: The run's book-keeping.
+    """
+
+    #: Compute the steps between two deliveries in one call per host (False: each as it
+    #: comes: the same run, slower; ``test/test_batch.py`` flies both).
+    batched = True
+
+    def __init__(self, scenario: Scenario, loop: LoopSettings, law, rec: Recording,
+                 run: _Run):
+        self.scenario, self.loop, self.run = scenario, loop, run
+        m = self.m = scenario.n_agents
+        # One control phase per process: agents a // agents_per_process share one.
+        drawn = self.drawn = draw_schedule(loop, m)
+        self.host = drawn.host
+        rate = loop.control_rate or 1.0 / loop.dt
+        self.frame_period = 1.0 / loop.mocap_rate if loop.mocap_rate else loop.dt
+        self.mocap = make_mocap(loop, drawn.mocap)
+        self.cores = [AgentCore.of_scenario(scenario, i, 1.0 / rate, law) for i in range(m)]
+        # The tube as the agents receive it over ROS (single-precision vertices).
+        tube, exit_area = as_received(scenario.tube, scenario.exit_area,
+                                      scenario.safety_radius, scenario.avoidance_radius)
+        # Hosted as the agent processes host them: a tracker of every pose per process,
+        # and one law, flight and guard for its agents (built once a process).
+        self.hosts = [AgentGroup([self.cores[i] for i in np.flatnonzero(self.host == h)])
+                      for h in range(self.host[-1] + 1)]
+        for core in self.cores:
+            core.set_tube(tube, exit_area)
+        self.frame_id = scenario.tube.frame_id
+        self.links = Links.of(scenario)
+        self.world = _Deferred(self.hosts, self.host, make_vehicle(loop), self.mocap,
+                               VehicleState.at_rest(scenario.positions), np.zeros((m, 2)),
+                               rec, run, self.batched)
+        # A process ticks at its grid's instants; each agent from its first after its start.
+        self.grids = [Grid.of(rate, p) for p in drawn.phase]
+        self.start = np.array([ns(x) for x in drawn.start], dtype=np.int64)
+        self.next_tick = np.array([g.first_from(t) for g, t in
+                                   zip(self.grids, self.start, strict=True)], dtype=np.int64)
+        self.stalls = _Stalls(loop.stall_every, loop.stall_length, self.host[-1] + 1,
+                              run.duration, drawn.stalls) if loop.stall_every else None
+        # The vehicles' failsafe (if any): when each one's command stops acting (NEVER: never).
+        self.failsafe = loop.cmd_timeout is not None
+        self.timeout = ns(loop.cmd_timeout) if self.failsafe else NEVER
+        self.expires = np.full(m, NEVER, dtype=np.int64)
+        # Without a failsafe a vehicle whose link goes down stops at once.
+        self.cuts = deque([] if self.failsafe else self.links.starts_ns())
+        self.duration = ns(run.duration)
+        self.latency = ns(loop.command_latency)
+        self.frames = self.records = 0
+        # Steps whose commands the vehicles act on only command_latency later: (when, step)
+        # (a burst on the link: later, and every command after it too, so always in order).
+        self.acting: deque[tuple[int, _Pending]] = deque()
+        self.link_free = 0
+        self.delayed = bool(loop.command_latency or loop.link_burst_share)
+        self.t = 0  # now [ns]
+
+    def fly(self) -> int:
+        """The run, to its end; returns the number of agent steps."""
+        world = self.world
+        while True:
+            self._advance()
+            self._capture()
+            delivered = deliver_ns(self.mocap, self.t)
+            if delivered and world.play():
+                break
+            self._deliver(delivered)
+            self._cut_links()
+            self._expire()
+            self._act()
+            self._tick()
+            if self._record():
+                break
+        return len(self.run.step_times)
+
+    def _advance(self) -> None:
+        """To the next instant anything happens at; the vehicles move there."""
+        t_next = min(ns(self.frames * self.frame_period), ns(self.records / RECORD_RATE),
+                     int(self.next_tick.min()), arrival_ns(self.mocap), self.duration,
+                     self.acting[0][0] if self.acting else NEVER, int(self.expires.min()),
+                     self.cuts[0][0] if self.cuts else NEVER)
+        if t_next > self.t:
+            self.world.move((t_next - self.t) * 1e-9)
+            self.t = t_next
+
+    def _capture(self) -> None:
+        """A motion capture frame, if one is due."""
+        if ns(self.frames * self.frame_period) <= self.t:
+            self.world.capture(self.mocap.schedule(self.t * 1e-9, self.m))
+            self.frames += 1
+
+    def _deliver(self, delivered) -> None:
+        """Frames that arrive now: each agent started its own pose, each host the frame."""
+        t, now = self.t, self.t * 1e-9
         for frame in delivered:
             age = (t - ns(frame.stamp)) * 1e-9
             seen = frame.positions[frame.visible]
-            for i in np.flatnonzero(frame.visible & (start <= t)):
-                cores[i].on_own_pose(frame.positions[i], 0.0, frame_id, age, now)
-            for group in hosts:
-                group.on_pose_frame(seen, frame_id, age, now)
-        while cuts and cuts[0][0] <= t:
-            world.expire(np.array([cuts.popleft()[1]]))
-        if failsafe and (gone := expires <= t).any():
-            world.expire(np.flatnonzero(gone))
-            expires[gone] = NEVER
-        while acting and acting[0][0] <= t:
-            step = acting.popleft()[1]
-            up = links.up(step.due, now)
-            world.apply(step, up)
-            expires[step.due[up]] = t + timeout
-        due = np.flatnonzero(next_tick <= t)
-        if stalls is not None and len(due):
+            for i in np.flatnonzero(frame.visible & (self.start <= t)):
+                self.cores[i].on_own_pose(frame.positions[i], 0.0, self.frame_id, age, now)
+            for group in self.hosts:
+                group.on_pose_frame(seen, self.frame_id, age, now)
+
+    def _cut_links(self) -> None:
+        """Links that go down now (without a failsafe: the vehicle stops at once)."""
+        while self.cuts and self.cuts[0][0] <= self.t:
+            self.world.expire(np.array([self.cuts.popleft()[1]]))
+
+    def _expire(self) -> None:
+        """Commands older than the vehicles' failsafe stop them."""
+        if self.failsafe and (gone := self.expires <= self.t).any():
+            self.world.expire(np.flatnonzero(gone))
+            self.expires[gone] = NEVER
+
+    def _act(self) -> None:
+        """Steps whose commands reach their vehicles now (over links that are up)."""
+        while self.acting and self.acting[0][0] <= self.t:
+            step = self.acting.popleft()[1]
+            up = self.links.up(step.due, self.t * 1e-9)
+            self.world.apply(step, up)
+            self.expires[step.due[up]] = self.t + self.timeout
+
+    def _tick(self) -> None:
+        """The agents due step (not those of a stalled process); their commands act now,
+        or ``command_latency`` (and a burst) later."""
+        t, loop = self.t, self.loop
+        due = np.flatnonzero(self.next_tick <= t)
+        if self.stalls is not None and len(due):
             # A stalled process steps none of its agents until the stall is over.
-            ends = stalls.end(host[due], t)
+            ends = self.stalls.end(self.host[due], t)
             stalled = ends > t
             for i, end in zip(due[stalled], ends[stalled], strict=True):
-                next_tick[i] = grids[i].first_from(int(end))
+                self.next_tick[i] = self.grids[i].first_from(int(end))
             due = due[~stalled]
-        if len(due):
-            up = None if delayed else links.up(due, now)
-            step = world.step(now, due, up)
-            if delayed:
-                at = t + latency
-                if loop.link_burst_share and drawn.bursts.random() < loop.link_burst_share:
-                    at += ns(drawn.bursts.uniform(0.0, loop.link_burst))
-                # One link, in order: what follows a late command arrives after it.
-                link_free = max(at, link_free)
-                acting.append((link_free, step))
-            else:
-                expires[due[up]] = t + timeout
-            for i in due:
-                next_tick[i] = grids[i].first_from(t + 1)
-        if ns(records / RECORD_RATE) <= t:
-            world.record(now)
-            records += 1
-            if t >= duration:
-                world.play()
-                break
-    return len(run.step_times)
+        if not len(due):
+            return
+        now = t * 1e-9
+        up = None if self.delayed else self.links.up(due, now)
+        step = self.world.step(now, due, up)
+        if self.delayed:
+            at = t + self.latency
+            bursts = self.drawn.bursts
+            if loop.link_burst_share and bursts.random() < loop.link_burst_share:
+                at += ns(bursts.uniform(0.0, loop.link_burst))
+            # One link, in order: what follows a late command arrives after it.
+            self.link_free = max(at, self.link_free)
+            self.acting.append((self.link_free, step))
+        else:
+            self.expires[due[up]] = t + self.timeout
+        for i in due:
+            self.next_tick[i] = self.grids[i].first_from(t + 1)
+
+    def _record(self) -> bool:
+        """A record, if one is due; whether the run has reached its duration."""
+        if ns(self.records / RECORD_RATE) > self.t:
+            return False
+        self.world.record(self.t * 1e-9)
+        self.records += 1
+        if self.t >= self.duration:
+            self.world.play()
+            return True
+        return False
 
 
 def simulate(scenario: Scenario, out: Path, duration: float | None = None,
              dt: float | None = None, law: str | None = None, progress: bool = True,
-             loop: LoopSettings | None = None, batched: bool = True,
-             figures: bool = True) -> dict:
+             loop: LoopSettings | None = None, figures: bool = True) -> dict:
     """Run the scenario, write ``out/bag`` and the report; return the summary.
 
     Args:
@@ -490,8 +599,6 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
         law: Control law name (default: the scenario's).
         progress: Show a progress bar.
         loop: The loop to simulate (default: the scenario's ``sim`` section).
-        batched: A real loop computes the agents' steps between two deliveries in one
-            call (False: each as it comes; the same run, slower).
         figures: Draw the report's figures (``out/snapshots.png``, ``out/distances.png``).
 
     Raises:
@@ -505,18 +612,24 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
             raise ValueError(f"--{name}: must be finite and > 0, got {value}")
     loop = replace(loop, **changes)
     built = law_for(scenario, law)
-    flight = Flight(built, scenario.exit_area, scenario.agent.on_arrival)
-    # The agents of the real loop build the same law from the scenario.
-    scenario = replace(scenario, law=built.name, sim=loop,
-                       controller=built.settings.changed())
+    scenario = replace(scenario, law=built.name, sim=loop)
+    # The ideal loop flies one Flight for the swarm; a real loop's agents build their own
+    # (one a process), and the run judges parking with the world's Parking.
+    flight, parking = None, None
+    if loop.ideal:
+        flight = Flight(built, scenario.exit_area, scenario.agent.on_arrival)
+        parking = flight.parking
+    elif resolve_on_arrival(scenario.agent.on_arrival,
+                            scenario.exit_area is not None) in (PARK, LAND):
+        parking = Parking.for_law(built, scenario.exit_area)
     out.mkdir(parents=True, exist_ok=True)
     bag_path = out / "bag"
     epoch_ns = int(time.time()) * 1_000_000_000
-    run = _Run(scenario, loop.duration, progress, flight.parking)
+    run = _Run(scenario, loop.duration, progress, parking)
     with BagWriter(bag_path) as bag:
         rec = Recording(bag, scenario, epoch_ns)
-        steps = _ideal(scenario, flight, loop, rec, run) if loop.ideal else \
-            _real(scenario, loop, rec, run, batched)
+        steps = _ideal(scenario, flight, loop, rec, run) if flight is not None else \
+            RealLoop(scenario, loop, built, rec, run).fly()
     run.bar.close()
     per_agent = np.array(run.step_times)
     extra = {"controller": scenario.law, "dt": loop.dt, "steps": steps,

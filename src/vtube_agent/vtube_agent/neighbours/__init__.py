@@ -2,10 +2,10 @@
 registered by name (the agent parameter ``neighbours``).
 
 Room: node side (rclpy). A source subscribes to whatever carries the others' poses, decodes
-each message (its own decoder, in its own module) and hands the positions to the agent's
-:class:`~vtube_agent.agent_core.AgentCore` with their measured age and receive time:
-anonymous frames through ``on_pose_frame`` (the core associates them with tracks), keyed
-positions through ``on_neighbour_pose``. A new mocap format is one new module here: a
+each message (its own decoder, in its own module) and hands the positions to the agents'
+host (:class:`~vtube_agent.hosting.AgentGroup`) with their measured age and receive time:
+anonymous frames through ``on_pose_frame`` (its tracker associates them with tracks),
+keyed positions through ``on_neighbour_pose``. A new mocap format is one new module here: a
 :class:`NeighbourSource` subclass with its ``Settings`` (its node parameters), added to
 :data:`SOURCES`.
 """
@@ -18,12 +18,12 @@ from vtube_msgs_py.settings import Settings
 
 
 class NeighbourSource:
-    """Feeds an agent core with the other agents' positions.
+    """Feeds a host's agents with the other agents' positions.
 
     Args:
         node: The agent node (a ``TickingNode``: ``subscribe`` and ``every``).
-        core: Where the positions go: an agent's core, or the group of a host's agents
-            (``vtube_agent.hosting``), which has the same input methods.
+        core: Where the positions go: the group of the host's agents
+            (``vtube_agent.hosting.AgentGroup``), one agent's or many.
         settings: This source's settings (declared as node parameters).
         own_topic: The agent's own pose topic, never a neighbour.
     """
