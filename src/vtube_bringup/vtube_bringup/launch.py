@@ -39,7 +39,8 @@ import yaml
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from vtube_agent.agent_core import AgentCore, warm_up
+from vtube_agent.agent_core import AgentCore
+from vtube_agent.hosting import warm_up
 from vtube_agent.laws import law_for
 from vtube_analysis.bag import read_agent_diagnostics
 from vtube_analysis.metrics import FINISH_MARGIN
@@ -238,17 +239,17 @@ def validate(scenario: Scenario) -> None:
     loads) the agents' kernels once, so that they find them cached."""
     law_for(scenario)
     resolve_on_arrival(scenario.agent.on_arrival, scenario.exit_area is not None)
-    for i, name in enumerate(scenario.names):
-        AgentCore(name, float(scenario.max_speeds[i]), scenario.safety_radius,
-                  scenario.avoidance_radius, scenario.agent, scenario.law, scenario.controller)
+    for i in range(scenario.n_agents):
+        AgentCore.of_scenario(scenario, i)
     warm_up(scenario.law, scenario.controller)
 
 
-def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[int, dict | None]:
-    """Launch, supervise and report one run; returns ``(exit code, summary)``."""
-    opts = opts or Options()
-    scenario = apply_overrides(load_scenario(scenario_path), opts.overrides)
-    validate(scenario)
+def check_options(opts: Options, scenario: Scenario, out: Path) -> float:
+    """The run's options checked against their ranges; returns the run's duration [s].
+
+    Raises:
+        ValueError: an option out of range, naming it and its value, or ``out/bag`` exists.
+    """
     duration = scenario.duration if opts.duration is None else opts.duration
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"--duration: must be finite and > 0, got {duration}")
@@ -263,9 +264,18 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
     if not (np.isfinite(opts.lockstep_timeout) and opts.lockstep_timeout > 0):
         raise ValueError(f"--lockstep-timeout: must be finite and > 0, got "
                          f"{opts.lockstep_timeout}")
-    bag = out / "bag"
-    if bag.exists():
-        raise ValueError(f"{bag}: already exists; choose a new output directory")
+    if (out / "bag").exists():
+        raise ValueError(f"{out / 'bag'}: already exists; choose a new output directory")
+    return duration
+
+
+def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[int, dict | None]:
+    """Launch, supervise and report one run; returns ``(exit code, summary)``. In phases:
+    check, start, wait for go, fly, stop, report (:class:`Launch`)."""
+    opts = opts or Options()
+    scenario = apply_overrides(load_scenario(scenario_path), opts.overrides)
+    validate(scenario)
+    duration = check_options(opts, scenario, out)
     domain = pick_domain_id()
     env = ros_environment(domain)
     if opts.discovery_server is not None:
@@ -277,131 +287,199 @@ def run(scenario_path: Path, out: Path, opts: Options | None = None) -> tuple[in
     if opts.overrides:
         scenario_path = out / "scenario.yaml"  # the children read the overridden scenario
         _write_scenario(Path(scenario.source), scenario, scenario_path)
-    recorder_plan, rest = plan(scenario_path, scenario, out, opts)
-    sup = Supervisor(env, out / "logs")
-    interrupted = []
-    previous = {s: signal.signal(s, lambda *_: interrupted.append(True))
+    launch = Launch(scenario, opts, out, domain, env)
+    previous = {s: signal.signal(s, lambda *_: launch.interrupted.append(True))
                 for s in (signal.SIGINT, signal.SIGTERM)}
-    monitor, crashed, usage, factor = None, [], {}, None
-    hosts = {p.name: p.agents for p in rest if p.agents}
-    dead: dict[str, str] = {}  # agent: what the launcher knows of its death
-    exited: set[str] = set()  # the processes whose end it told
-    quiet: list[float] = []  # wall clock: since when the sim's poses stopped, if they have
     try:
+        launch.start(*plan(scenario_path, scenario, out, opts))
+        if launch.wait_for_go():
+            launch.fly(duration)
+        launch.stop()
+    finally:
+        launch.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return launch.report()
+
+
+class Launch:
+    """One run's processes and what the launcher knows of them, in phases: :meth:`start`,
+    :meth:`wait_for_go`, :meth:`fly`, :meth:`stop` (and :meth:`close`, always), then
+    :meth:`report`. The run's own clock is the monitor's (simulated time on the sim
+    clock); the start-up timeout, the watchdog and the CPU figures are on the wall."""
+
+    def __init__(self, scenario: Scenario, opts: Options, out: Path, domain: int,
+                 env: dict):
+        self.scenario, self.opts, self.out, self.domain, self.env = \
+            scenario, opts, out, domain, env
+        self.sup = Supervisor(env, out / "logs")
+        self.interrupted: list[bool] = []
+        self.monitor: Monitor | None = None
+        self.recorder = None
+        self.hosts: dict = {}  # agent process: its agents
+        self.dead: dict[str, str] = {}  # agent: what the launcher knows of its death
+        self.exited: set[str] = set()  # the processes whose end it told
+        self.quiet: list[float] = []  # wall: since when the sim's poses stopped, if they have
+        self.crashed: list = []
+        self.usage: dict = {}
+        self.factor: float | None = None
+        self.go_at: float | None = None  # the run's time of go
+        self.go_wall = 0.0
+        self.snapshot: dict = {}
+        self.snapshot_at = 0.0
+
+    # ------------------------------------------------------------------ phases
+    def start(self, recorder: Process, rest: list[Process]) -> None:
+        """The discovery server (if asked for), the recorder, the monitor, then the rest."""
+        opts, sup = self.opts, self.sup
+        self.hosts = {p.name: p.agents for p in rest if p.agents}
         if opts.discovery_server is not None:
             sup.start("discovery_server", [sys.executable, "-m", "vtube_bringup.discovery",
                                            "--address", "127.0.0.1",
                                            "--port", str(opts.discovery_server)])
-        recorder = sup.start(recorder_plan.name, recorder_plan.cmd)
+        self.recorder = sup.start(recorder.name, recorder.cmd)
         time.sleep(RECORDER_HEAD_START)
-        rclpy.init(args=[], domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-        monitor = Monitor(scenario, parameter_overrides=[
+        rclpy.init(args=[], domain_id=self.domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.monitor = Monitor(self.scenario, parameter_overrides=[
             Parameter("use_sim_time", value=opts.sim_clock)])
-        spinner = make_executor(opts.executor)
-        spinner.add_node(monitor)
+        self.spinner = make_executor(opts.executor)
+        self.spinner.add_node(self.monitor)
         for p in rest:
             sup.start(p.name, p.cmd, p.critical, p.nice)
-        # The run's own clock (simulated time on the sim clock); the start-up timeout,
-        # the watchdog and the CPU figures are on the wall.
-        clock = monitor.now
-        start = time.monotonic()
-        done_at, last_print, go_at, go_wall = None, 0.0, None, None
-        asked = False  # said go, waiting for the tube server's latched echo
-        snapshot, snapshot_at = {}, start
-        still = (clock(), start)  # (the run's time, wall) when the run's time last moved
-        tty = opts.progress and sys.stderr.isatty()
-        print(f"vtube-launch: {arrival_line(scenario)}", file=sys.stderr)
-        print(f"vtube-launch: ROS_DOMAIN_ID={domain}, {scenario.n_agents} agents, "
-              f"{opts.clock} clock, logs in {out / 'logs'}", file=sys.stderr)
+        self.started = self.snapshot_at = time.monotonic()
+        n = self.scenario.n_agents
+        print(f"vtube-launch: {arrival_line(self.scenario)}", file=sys.stderr)
+        print(f"vtube-launch: ROS_DOMAIN_ID={self.domain}, {n} agents, {opts.clock} clock, "
+              f"logs in {self.out / 'logs'}", file=sys.stderr)
         if not opts.autostart:
-            via = f" ROS_DISCOVERY_SERVER={env['ROS_DISCOVERY_SERVER']}" \
-                if "ROS_DISCOVERY_SERVER" in env else ""
+            via = f" ROS_DISCOVERY_SERVER={self.env['ROS_DISCOVERY_SERVER']}" \
+                if "ROS_DISCOVERY_SERVER" in self.env else ""
             print(f"vtube-launch: agents wait for go; to start them type:\n"
-                  f"  ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST{via} "
-                  f"vtube-ctl go", file=sys.stderr, flush=True)
-        while not interrupted:
-            step_nodes(spinner, [monitor], max_wait=0.05)
-            now, wall = clock(), time.monotonic()
+                  f"  ROS_DOMAIN_ID={self.domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST"
+                  f"{via} vtube-ctl go", file=sys.stderr, flush=True)
+
+    def wait_for_go(self) -> bool:
+        """Until go: with ``autostart``, say go once every agent is ready; whether go came
+        (not: interrupted, agents not ready within ``STARTUP_TIMEOUT``, a crash)."""
+        monitor, opts = self.monitor, self.opts
+        asked = False  # said go, waiting for the tube server's latched echo
+        while not self.interrupted:
+            step_nodes(self.spinner, [monitor], max_wait=0.05)
+            now, wall = monitor.now(), time.monotonic()
+            if opts.autostart and monitor.ready() and monitor.command != GO:
+                monitor.request(GO)
+                if not asked:
+                    print(f"vtube-launch: all {self.scenario.n_agents} agents ready after "
+                          f"{wall - self.started:.1f} s: go", file=sys.stderr)
+                asked = True
+            if monitor.command == GO:
+                self.go_at, self.go_wall = now, wall
+                return True
+            if wall - self.started > STARTUP_TIMEOUT and opts.autostart:
+                late = sorted(n for n in self.scenario.names
+                              if monitor.states.get(n) != "waiting")
+                print(f"vtube-launch: agents not ready after {STARTUP_TIMEOUT:g} s: {late}",
+                      file=sys.stderr)
+                return False
+            self._news(None)
+            if self._crashed():
+                return False
+        return False
+
+    def fly(self, duration: float) -> None:
+        """From go until every living agent is done plus ``FINISH_MARGIN``, ``duration``
+        [s] after go, simulated time standing still, a crash or an interrupt; the progress
+        line on the way."""
+        monitor, opts = self.monitor, self.opts
+        tty = opts.progress and sys.stderr.isatty()
+        done_at, last_print = None, 0.0
+        still = (monitor.now(), time.monotonic())  # when the run's time last moved
+        while not self.interrupted:
+            step_nodes(self.spinner, [monitor], max_wait=0.05)
+            now, wall = monitor.now(), time.monotonic()
             if now != still[0]:
                 still = (now, wall)
-            if go_at is None:
-                if opts.autostart and monitor.ready() and monitor.command != GO:
-                    monitor.request(GO)
-                    if not asked:
-                        print(f"vtube-launch: all {scenario.n_agents} agents ready after "
-                              f"{wall - start:.1f} s: go", file=sys.stderr)
-                    asked = True
-                if monitor.command == GO:
-                    go_at, go_wall = now, wall
-                elif wall - start > STARTUP_TIMEOUT and opts.autostart:
-                    late = sorted(n for n in scenario.names
-                                  if monitor.states.get(n) != "waiting")
-                    print(f"vtube-launch: agents not ready after {STARTUP_TIMEOUT:g} s: "
-                          f"{late}", file=sys.stderr)
-                    break
-            elif opts.sim_clock and wall - still[1] > STALL_LIMIT + opts.lockstep_timeout:
+            if opts.sim_clock and wall - still[1] > STALL_LIMIT + opts.lockstep_timeout:
                 print(f"vtube-launch: simulated time stood still at {now:.3f} s for "
                       f"{wall - still[1]:.1f} s: stopping", file=sys.stderr)
                 break
-            if go_at is not None and monitor.go_time is not None:
+            if monitor.go_time is not None:
                 # On the sim clock go takes effect a little after it was said: from then.
-                go_at = monitor.go_time
-            elapsed = now - (go_at if go_at is not None else now)
-            _news(sup, hosts, monitor, dead, exited, elapsed if go_at is not None else None)
-            if not opts.sim_clock:
-                _sim_news(monitor, quiet, elapsed if go_at is not None else None)
-            if not snapshot and go_at is not None and wall - go_wall >= STEADY_AFTER:
-                snapshot, snapshot_at = sup.cpu_seconds(), time.monotonic()
-            if done_at is None and go_at is not None and monitor.all_done(dead, go_at):
+                self.go_at = monitor.go_time
+            elapsed = now - self.go_at
+            self._news(elapsed)
+            if not self.snapshot and wall - self.go_wall >= STEADY_AFTER:
+                self.snapshot, self.snapshot_at = self.sup.cpu_seconds(), time.monotonic()
+            if done_at is None and monitor.all_done(self.dead, self.go_at):
                 done_at = elapsed
-            if go_at is not None and ((done_at is not None
-                                       and elapsed >= done_at + FINISH_MARGIN)
-                                      or elapsed >= duration):
+            if (done_at is not None and elapsed >= done_at + FINISH_MARGIN) or \
+                    elapsed >= duration or self._crashed():
                 break
-            # After go the tube server is no longer needed (the agents and the recorder have
-            # the latched tube, exit area and command): its death is news, not the end.
-            if any(c.critical and not (c.name == "tube_server" and go_at is not None)
-                   for c in sup.crashed()):
-                break
-            if opts.progress and go_at is not None and \
-                    (elapsed - last_print >= (0.5 if tty else 5.0)):
+            if opts.progress and elapsed - last_print >= (0.5 if tty else 5.0):
                 last_print = elapsed
-                print(monitor.line(elapsed, _factor(elapsed, wall - go_wall), dead),
+                print(monitor.line(elapsed, _factor(elapsed, wall - self.go_wall), self.dead),
                       end="\r" if tty else "\n", file=sys.stderr, flush=True)
+
+    def stop(self) -> None:
+        """The last progress line and the run's figures, then every child stopped, the
+        recorder last."""
         end_wall = time.monotonic()
-        flown = clock() - go_at if go_at is not None else 0.0
-        factor = _factor(flown, end_wall - go_wall) if go_at is not None else None
-        if opts.progress:
-            print(monitor.line(flown, factor, dead), file=sys.stderr)
-        crashed = sup.crashed()
-        usage = sup.usage(snapshot, time.monotonic() - snapshot_at)
-        sup.stop([c for c in sup.children if c is not recorder])
-        sup.stop([recorder])
-    finally:
-        if monitor is not None:
-            monitor.destroy_node()
+        flown = 0.0
+        if self.go_at is not None:
+            flown = self.monitor.now() - self.go_at
+            self.factor = _factor(flown, end_wall - self.go_wall)
+        if self.opts.progress:
+            print(self.monitor.line(flown, self.factor, self.dead), file=sys.stderr)
+        self.crashed = self.sup.crashed()
+        self.usage = self.sup.usage(self.snapshot, time.monotonic() - self.snapshot_at)
+        self.sup.stop([c for c in self.sup.children if c is not self.recorder])
+        self.sup.stop([self.recorder])
+
+    def close(self) -> None:
+        """Whatever happened: the monitor and ROS shut down, every child stopped."""
+        if self.monitor is not None:
+            self.monitor.destroy_node()
         rclpy.try_shutdown()
-        sup.stop(sup.children)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    crashed = crashed + [c for c in sup.crashed() if c not in crashed]
-    for c in crashed:
-        print(f"vtube-launch: {c.name} crashed with exit code {c.process.returncode}; see "
-              f"{out / 'logs' / (c.name + '.log')}", file=sys.stderr)
-    summary = None
-    if (bag / "metadata.yaml").exists():
-        summary = write_report(bag, out, scenario, extra={
-            "crashed": [c.name for c in crashed], "ros_domain_id": domain,
-            "executor": opts.executor,
-            "control_rate": opts.control_rate or scenario.sim.control_rate
-            or DEFAULT_CONTROL_RATE, "agents_per_process": opts.agents_per_process,
-            "loop": scenario.sim.changed(), "agents_told": scenario.agent.changed(),
-            "process_usage": usage, "agent_diagnostics": read_agent_diagnostics(bag),
-            "clock": opts.clock, "real_time_factor": factor}, dead=dead)
-    else:
-        print(f"vtube-launch: the recorder left no complete bag in {bag}", file=sys.stderr)
-    code = 130 if interrupted else (1 if crashed or summary is None else 0)
-    return code, summary
+        self.sup.stop(self.sup.children)
+
+    def report(self) -> tuple[int, dict | None]:
+        """The crashes named, the report of the recorded bag; ``(exit code, summary)``."""
+        out, scenario, opts = self.out, self.scenario, self.opts
+        crashed = self.crashed + [c for c in self.sup.crashed() if c not in self.crashed]
+        for c in crashed:
+            print(f"vtube-launch: {c.name} crashed with exit code {c.process.returncode}; "
+                  f"see {out / 'logs' / (c.name + '.log')}", file=sys.stderr)
+        bag = out / "bag"
+        summary = None
+        if (bag / "metadata.yaml").exists():
+            summary = write_report(bag, out, scenario, extra={
+                "crashed": [c.name for c in crashed], "ros_domain_id": self.domain,
+                "executor": opts.executor,
+                "control_rate": opts.control_rate or scenario.sim.control_rate
+                or DEFAULT_CONTROL_RATE, "agents_per_process": opts.agents_per_process,
+                "loop": scenario.sim.changed(), "agents_told": scenario.agent.changed(),
+                "process_usage": self.usage, "agent_diagnostics": read_agent_diagnostics(bag),
+                "clock": opts.clock, "real_time_factor": self.factor}, dead=self.dead)
+        else:
+            print(f"vtube-launch: the recorder left no complete bag in {bag}", file=sys.stderr)
+        code = 130 if self.interrupted else (1 if crashed or summary is None else 0)
+        return code, summary
+
+    # ------------------------------------------------------------------ helpers
+    def _crashed(self) -> bool:
+        """Whether a critical child crashed. After go the tube server is no longer needed
+        (the agents and the recorder have the latched tube, exit area and command): its
+        death is news, not the end."""
+        return any(c.critical and not (c.name == "tube_server" and self.go_at is not None)
+                   for c in self.sup.crashed())
+
+    def _news(self, elapsed: float | None) -> None:
+        """What happened since the last look, named at once (:func:`_news`; on the wall
+        clock also :func:`_sim_news`); ``elapsed`` since go [s], None before."""
+        _news(self.sup, self.hosts, self.monitor, self.dead, self.exited, elapsed)
+        if not self.opts.sim_clock:
+            _sim_news(self.monitor, self.quiet, elapsed)
 
 
 def _news(sup: Supervisor, hosts: dict, monitor: Monitor, dead: dict, exited: set,
