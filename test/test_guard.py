@@ -5,7 +5,7 @@ contact; zero is always allowed."""
 import numpy as np
 import pytest
 
-from vtube_agent.guard import Guard
+from vtube_agent.guard import Guard, _leg_limits, _pair_limit, _project
 from vtube_msgs_py.tube import Tube
 
 TUBE = Tube([[0, 3], [20, 3]], [[0, -3], [20, -3]])
@@ -89,3 +89,53 @@ def test_a_lagging_vehicle_rounds_a_convex_corner_no_nearer_than_r_s(response_ti
         assert p[0] > 1.0  # it got round the corner (at x = 0)
     assert nearest >= r_s - 1e-9
     assert nearest < r_s + 1e-3  # and it was held at the edge, not kept off it
+
+
+# ------------------------------------------------------------- the kernel's helpers
+def test_a_pairs_limit_is_its_share_of_the_smaller_gap_over_the_horizon():
+    """Lead points 1.2 m apart, vehicles 1.1 m apart, uncertainties 0.02 and 0.03 m:
+    the gap is 1.1 - 2 r_s - 0.05 = 0.05 m; half of it in 0.1 s is 0.25 m/s, along the
+    unit vector between the lead points."""
+    lead = np.array([[5.0, 0.0], [5.0 + 1.2 * 0.6, 1.2 * 0.8]])
+    now = np.array([[5.0, 0.0], [5.0 + 1.1 * 0.6, 1.1 * 0.8]])
+    lim, ux, uy = _pair_limit(lead, now, np.array([0.02, 0.03]), 0.5, 0, 1, 0.1, 0.5, 1.0)
+    assert lim == pytest.approx(0.25) and (ux, uy) == pytest.approx((0.6, 0.8))
+    # Overlapping: no approach at all; a larger share, more of the gap.
+    assert _pair_limit(lead, now, np.array([0.2, 0.2]), 0.5, 0, 1, 0.1, 0.5, 1.0)[0] == 0.0
+    assert _pair_limit(lead, now, np.array([0.02, 0.03]), 0.5, 0, 1, 0.1, 0.8,
+                       1.0)[0] == pytest.approx(0.4)
+
+
+def test_a_legs_limit_is_along_the_lead_points_normal_and_its_corner_only_at_an_end():
+    legs = np.ascontiguousarray(TUBE.leg_segments)
+    left = int(np.argmax(legs[:, :, 1].mean(axis=1)))  # the leg at y = 3
+    # Along the leg: lead point 0.8 m from it, vehicle 0.7 m: gap 0.7 - r_s - 0.05.
+    lead, now = np.array([[5.0, 2.2]]), np.array([[5.0, 2.3]])
+    lim, ux, uy, corner, corner_lim, *_ = _leg_limits(legs, left, lead, now,
+                                                      np.array([0.05]), 0.5, 0, 0.1, 1.0)
+    assert lim == pytest.approx(1.5) and (ux, uy) == pytest.approx((0.0, 1.0))
+    assert not corner and corner_lim == np.inf
+    # Beyond the leg's end (x = 20): the nearest point is the end, the corner counts.
+    lead, now = np.array([[20.5, 2.0]]), np.array([[20.4, 2.0]])
+    lim, ux, uy, corner, corner_lim, nx, ny = _leg_limits(legs, left, lead, now,
+                                                          np.zeros(1), 0.5, 0, 0.1, 1.0)
+    d_lead, d_now = np.hypot(0.5, 1.0), np.hypot(0.4, 1.0)
+    assert lim == pytest.approx((d_now - 0.5) / 0.1)
+    assert (ux, uy) == pytest.approx((-0.5 / d_lead, 1.0 / d_lead))
+    assert corner and (nx, ny) == pytest.approx((-0.4 / d_now, 1.0 / d_now))
+    # The corner's half-plane from the vehicle: its gap less the lead offset along n.
+    assert corner_lim == pytest.approx((d_now - 0.5 - 0.1 * nx) / 0.1)
+
+
+def test_the_projection_keeps_a_feasible_command_and_meets_every_constraint():
+    dirs = np.array([[1.0, 0.0], [0.0, 1.0], [np.sqrt(0.5), np.sqrt(0.5)]])
+    lims = np.array([1.0, 1.0, 1.0])
+    assert _project(dirs, lims, 3, 0.5, -2.0) == (0.5, -2.0)  # feasible: as it is
+    x, y = _project(dirs, lims, 3, 3.0, 3.0)
+    assert (dirs @ [x, y] <= lims + 1e-9).all()
+    assert np.hypot(x, y) == pytest.approx(1.0)  # on the diagonal's limit, as near as it can
+    # Constraints that cannot all be met but by zero: scaled down to it.
+    x, y = _project(np.array([[1.0, 0.0], [-1.0, 0.0]]), np.zeros(2), 2, 2.0, 0.0)
+    assert (x, y) == (0.0, 0.0)
+    # Only the first ``count`` constraints count.
+    assert _project(dirs, np.zeros(3), 0, 3.0, 3.0) == (3.0, 3.0)

@@ -82,6 +82,83 @@ def smallest_gaps(rows, r_s, lead, now, uncert, pair_i, pair_j):
     return gaps
 
 
+@njit(cache=True, inline="always")
+def _pair_limit(lead, now, uncert, r_s, a, j, horizon, share, gain):
+    """The most row ``a``'s command may have along the unit vector from its lead point to
+    ``j``'s, so that it closes at most ``share`` of their gap (:func:`_pair_gap`) over
+    ``horizon`` [s]: ``(limit [m/s], ux, uy)``."""
+    gap, dx, dy, dist = _pair_gap(lead, now, uncert, r_s, a, j)
+    # horizon / share: 2 H exactly where share is 1/2.
+    lim = gain * max(gap, 0.0) / (horizon / share)
+    dist = max(dist, 1e-9)
+    return lim, dx / dist, dy / dist
+
+
+@njit(cache=True, inline="always")
+def _to_leg(legs, leg, px, py):
+    """The offset ``(cx, cy)`` [m] from the point ``(px, py)`` to its nearest point of leg
+    ``leg`` (``legs[leg]``: its two ends), and whether that nearest point is an end."""
+    ax, ay = legs[leg, 0, 0], legs[leg, 0, 1]
+    ex, ey = legs[leg, 1, 0] - ax, legs[leg, 1, 1] - ay
+    lam = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
+    end = lam <= 0.0 or lam >= 1.0
+    lam = min(max(lam, 0.0), 1.0)
+    return ax + lam * ex - px, ay + lam * ey - py, end
+
+
+@njit(cache=True, inline="always")
+def _leg_limits(legs, leg, lead, now, uncert, r_s, a, horizon, gain):
+    """Row ``a``'s constraints from one leg, over ``horizon`` [s]: along the unit vector
+    from its lead point to the leg's nearest point, the most its command may have so that
+    it spends at most the gap ``min(d_lead, d_now) - r_s - e`` [m]; and, where either
+    point's nearest point is an end of the leg (a convex corner of the tube), along the
+    unit vector from the vehicle to it, the corner's limit (:func:`_corner_limit`).
+    Returns ``(limit, ux, uy, corner, corner_limit, nx, ny)``."""
+    cx, cy, lead_end = _to_leg(legs, leg, lead[a, 0], lead[a, 1])
+    d_lead = np.sqrt(cx * cx + cy * cy)
+    norm = max(d_lead, 1e-9)
+    ux, uy = cx / norm, cy / norm
+    cx, cy, now_end = _to_leg(legs, leg, now[a, 0], now[a, 1])
+    d_now = np.sqrt(cx * cx + cy * cy)
+    norm = max(d_now, 1e-9)
+    nx, ny = cx / norm, cy / norm
+    gap = min(d_lead, d_now) - r_s - uncert[a]
+    lim = gain * max(gap, 0.0) / horizon
+    corner = lead_end or now_end
+    corner_lim = np.inf
+    if corner:
+        # Round a leg's end the lead point's constraint does not hold the lagging vehicle:
+        # it cuts the corner (5 mm at T = 0.1 s, 25 mm at 0.25 s). The half-plane of the
+        # end as seen from the vehicle does.
+        corner_lim = _corner_limit(nx, ny, d_now - r_s - uncert[a], lead[a, 0] - now[a, 0],
+                                   lead[a, 1] - now[a, 1], horizon, gain)
+    return lim, ux, uy, corner, corner_lim, nx, ny
+
+
+@njit(cache=True, inline="always")
+def _project(dirs, lims, count, x, y):
+    """The command ``(x, y)`` [m/s] made to satisfy ``dirs[k] . u <= lims[k]`` for the
+    first ``count`` constraints: cyclic projection onto each (``PROJECTION_ROUNDS`` at
+    most, which keeps as much of the command as it can), then scaled towards zero (always
+    feasible where every limit is >= 0) until none is exceeded."""
+    for _ in range(PROJECTION_ROUNDS):
+        worst = 0.0
+        for k in range(count):
+            excess = dirs[k, 0] * x + dirs[k, 1] * y - lims[k]
+            if excess > 1e-12:
+                x -= excess * dirs[k, 0]
+                y -= excess * dirs[k, 1]
+                worst = max(worst, excess)
+        if worst < 1e-9:
+            break
+    scale = 1.0
+    for k in range(count):
+        along = dirs[k, 0] * x + dirs[k, 1] * y
+        if along > lims[k] + 1e-12:
+            scale = min(scale, lims[k] / along)
+    return scale * x, scale * y
+
+
 @njit(cache=True)
 def _guard(u, lead, now, pair_i, pair_j, share, rows, legs, inside, uncert, r_s, horizon,
            gain):
@@ -106,68 +183,22 @@ def _guard(u, lead, now, pair_i, pair_j, share, rows, legs, inside, uncert, r_s,
         c = 0
         speed = np.hypot(u[a, 0], u[a, 1])
         for p in range(start, end):
-            gap, dx, dy, dist = _pair_gap(lead, now, uncert, r_s, a, pair_j[p])
-            # horizon / share: 2 H exactly where share is 1/2.
-            lim = gain * max(gap, 0.0) / (horizon[a] / share[p])
-            if lim >= speed:
-                continue
-            dist = max(dist, 1e-9)
-            dirs[c, 0], dirs[c, 1] = dx / dist, dy / dist
-            lims[c] = lim
-            c += 1
+            lim, ux, uy = _pair_limit(lead, now, uncert, r_s, a, pair_j[p], horizon[a],
+                                      share[p], gain)
+            if lim < speed:
+                dirs[c, 0], dirs[c, 1], lims[c] = ux, uy, lim
+                c += 1
         if inside[a]:
             for leg in range(n_legs):
-                ax, ay = legs[leg, 0, 0], legs[leg, 0, 1]
-                ex, ey = legs[leg, 1, 0] - ax, legs[leg, 1, 1] - ay
-                gaps = np.empty(2)
-                ends = False  # either point's nearest point of the leg is an end
-                nx = ny = 0.0
-                for which in range(2):
-                    px = lead[a, 0] if which == 0 else now[a, 0]
-                    py = lead[a, 1] if which == 0 else now[a, 1]
-                    lam = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
-                    ends = ends or lam <= 0.0 or lam >= 1.0
-                    lam = min(max(lam, 0.0), 1.0)
-                    cx, cy = ax + lam * ex - px, ay + lam * ey - py
-                    gaps[which] = np.sqrt(cx * cx + cy * cy)
-                    norm = max(gaps[which], 1e-9)
-                    if which == 0:
-                        dirs[c, 0], dirs[c, 1] = cx / norm, cy / norm
-                    else:
-                        nx, ny = cx / norm, cy / norm
-                gap = min(gaps[0], gaps[1]) - r_s - uncert[a]
-                lims[c] = gain * max(gap, 0.0) / horizon[a]
-                if lims[c] < speed:
+                lim, ux, uy, corner, corner_lim, nx, ny = _leg_limits(
+                    legs, leg, lead, now, uncert, r_s, a, horizon[a], gain)
+                if lim < speed:
+                    dirs[c, 0], dirs[c, 1], lims[c] = ux, uy, lim
                     c += 1
-                if ends:
-                    # Round a leg's end (a convex corner of the tube) the lead point's
-                    # constraint does not hold the lagging vehicle: it cuts the corner
-                    # (5 mm at T = 0.1 s, 25 mm at 0.25 s). The half-plane of the end as
-                    # seen from the vehicle does (:func:`_corner_limit`).
-                    lim = _corner_limit(nx, ny, gaps[1] - r_s - uncert[a],
-                                        lead[a, 0] - now[a, 0], lead[a, 1] - now[a, 1],
-                                        horizon[a], gain)
-                    if lim < speed:
-                        dirs[c, 0], dirs[c, 1], lims[c] = nx, ny, lim
-                        c += 1
-        count = c
-        x, y = out[a, 0], out[a, 1]
-        for _ in range(PROJECTION_ROUNDS):
-            worst = 0.0
-            for k in range(count):
-                excess = dirs[k, 0] * x + dirs[k, 1] * y - lims[k]
-                if excess > 1e-12:
-                    x -= excess * dirs[k, 0]
-                    y -= excess * dirs[k, 1]
-                    worst = max(worst, excess)
-            if worst < 1e-9:
-                break
-        scale = 1.0
-        for k in range(count):
-            along = dirs[k, 0] * x + dirs[k, 1] * y
-            if along > lims[k] + 1e-12:
-                scale = min(scale, lims[k] / along)
-        out[a, 0], out[a, 1] = scale * x, scale * y
+                if corner and corner_lim < speed:
+                    dirs[c, 0], dirs[c, 1], lims[c] = nx, ny, corner_lim
+                    c += 1
+        out[a, 0], out[a, 1] = _project(dirs, lims, c, out[a, 0], out[a, 1])
         start = end
     return out
 
