@@ -38,8 +38,10 @@ test: setup
 quick: setup
 	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not live and not slow"
 
+# ruff over src and test; mypy over every package (configuration in pyproject.toml).
 lint: setup
 	$(VENV)/bin/ruff check src test
+	$(VENV)/bin/mypy $(foreach p,$(PACKAGES),$(p)/$(notdir $(p)))
 
 bench: setup
 	$(PY) test/bench/bench_core.py

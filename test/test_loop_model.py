@@ -97,7 +97,10 @@ def test_the_loop_chooses_the_vehicle():
     assert isinstance(second, SecondOrderLag) and second.damping == 0.5
     assert isinstance(make_vehicle(LoopSettings(response_time=0.1)), FirstOrderLag)
     with pytest.raises(ValueError, match="second_order vehicle needs one > 0"):
-        LoopSettings(vehicle="second_order")
+        make_vehicle(LoopSettings(vehicle="second_order"))
+    with pytest.raises(ValueError, match=r"sim.vehicle: must be one of \('first_order', "
+                                         r"'second_order'\), got 'third_order'"):
+        make_vehicle(LoopSettings(vehicle="third_order"))
 
 
 def test_lag_step_is_the_agents_model_too():

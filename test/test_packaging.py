@@ -38,7 +38,7 @@ MAY_IMPORT = {
     "vtube_analysis": {"vtube_msgs_py", "vtube_planning"},
     "vtube_baselines": {"vtube_msgs_py", "vtube_agent"},
     "vtube_sim": {"vtube_msgs_py", "vtube_agent", "vtube_analysis"},
-    "vtube_bringup": {"vtube_msgs_py", "vtube_agent", "vtube_analysis"},
+    "vtube_bringup": {"vtube_msgs_py", "vtube_agent", "vtube_analysis", "vtube_sim"},
 }
 
 
@@ -89,7 +89,7 @@ def test_package_xml_declares_exactly_the_imports(package):
     declared = _exec_depends(package)
     # The launcher also runs the nodes of the packages it starts (by module name).
     if package == "vtube_bringup":
-        declared -= {"vtube_tube_server", "vtube_sim"}
+        declared -= {"vtube_tube_server", "vtube_sim"} - needed
     assert declared == needed
 
 

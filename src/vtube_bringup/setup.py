@@ -13,7 +13,7 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
     ],
     install_requires=["setuptools", "numpy", "pyyaml", "rosbags", "foxglove-sdk",
-                      "vtube_msgs_py", "vtube_agent", "vtube_analysis"],
+                      "vtube_msgs_py", "vtube_agent", "vtube_analysis", "vtube_sim"],
     zip_safe=True,
     maintainer="vtube developers",
     maintainer_email="dev@vtube.local",

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -43,6 +44,7 @@ from vtube_agent.guard import Guard
 from vtube_agent.laws import Law, law_class
 from vtube_agent.loop_timing import LoopTiming
 from vtube_agent.own_model import OwnEstimate, OwnModel
+from vtube_agent.parking import Parking
 from vtube_agent.status import ERROR, OK, WARN, Note, Reason, Step
 from vtube_agent.tracker import NeighbourTracker
 from vtube_msgs_py.exit_area import REST_SPEED, ExitArea, airspace_distance, boundary_segments
@@ -68,6 +70,17 @@ def _exit_key(exit_area: ExitArea | None):
     return (exit_area.polygon.tobytes(), exit_area.slots.tobytes())
 
 
+class Flying(NamedTuple):
+    """What an agent flies a tube with: its law, its flight (the law, then parking), its
+    guard, and why it must wait (told to park or land, but no exit area yet), or None.
+    Shared by the agents of a host that fly the same tube."""
+
+    law: Law
+    flight: Flight
+    guard: Guard
+    exit_missing: str | None
+
+
 @dataclass
 class Plan:
     """An agent's step between its checks and its law: who, its own estimate now, whether
@@ -75,6 +88,7 @@ class Plan:
     facts, notes, state) and the Step's other fields."""
 
     core: AgentCore
+    flying: Flying
     own: OwnEstimate
     inside: bool
     speed: float
@@ -132,9 +146,7 @@ class AgentCore:
         self.law_settings = law_settings if isinstance(law_settings, self.law_class.Settings) \
             else self.law_class.Settings.from_mapping(law_settings or {}, "controller")
         self.control_period = float(control_period)
-        self.law: Law | None = None
-        self.flight: Flight | None = None
-        self.exit_missing: str | None = None
+        self.flying: Flying | None = None  # what it flies its tube with, once it has one
         s = self.settings
         self.track_range = TRACK_RANGE * (self.avoidance_radius + self.safety_radius)
         #: The fastest a late neighbour may fly [m/s] (``neighbour_speed``, else ``v_m``).
@@ -148,7 +160,6 @@ class AgentCore:
         #: (``AgentGroup``, stateless laws only): alone, its own.
         self.shared: dict = {}
         self.tube_key: tuple | None = None  # the tube it flies, as ``shared`` keys it
-        self.guard: Guard | None = None
         self.frame_id: str | None = None
         self.tube_refusal: Note | None = None
         # Operator gates: the swarm command and when it came, the last heartbeat.
@@ -196,7 +207,13 @@ class AgentCore:
     # --------------------------------------------------------------------- inputs
     @property
     def tube(self) -> Tube | None:
-        return None if self.law is None else self.law.tube
+        """The tube it flies, None before its first."""
+        return None if self.flying is None else self.flying.law.tube
+
+    @property
+    def flight(self) -> Flight | None:
+        """Its flight (the law, then parking), None before its first tube."""
+        return None if self.flying is None else self.flying.flight
 
     def set_tube(self, tube: Tube, exit_area: ExitArea | None = None) -> bool:
         """Use a new tube (and its exit area, or None) from now on (a live update), unless
@@ -210,7 +227,7 @@ class AgentCore:
             key = (self.law_class, tube, self.safety_radius, self.avoidance_radius,
                    self.law_settings, self.settings.on_arrival, _exit_key(exit_area))
             if key in self.shared:
-                self.law, self.flight, self.guard, self.exit_missing = self.shared[key]
+                self.flying = self.shared[key]
                 self.frame_id, self.tube_refusal, self.tube_key = tube.frame_id, None, key
                 return True
         try:
@@ -221,17 +238,16 @@ class AgentCore:
                                                        "r_a": self.avoidance_radius,
                                                        "error": str(exc)})
             return False
+        exit_missing = None
         try:
             flight = Flight(law, exit_area, self.settings.on_arrival)
-            self.exit_missing = None
         except ValueError as exc:
             flight = Flight(law, None, "fly_on")
-            self.exit_missing = str(exc)
-        self.law, self.flight, self.tube_refusal = law, flight, None
-        self.frame_id = tube.frame_id
-        self.guard = Guard(boundary_segments(tube, exit_area), self.safety_radius,
-                           split=law.guard_split())
-        self.tube_key = key
+            exit_missing = str(exc)
+        guard = Guard(boundary_segments(tube, exit_area), self.safety_radius,
+                      split=law.guard_split())
+        self.flying = Flying(law, flight, guard, exit_missing)
+        self.frame_id, self.tube_refusal, self.tube_key = tube.frame_id, None, key
         self._keep()
         return True
 
@@ -240,7 +256,7 @@ class AgentCore:
         ``shared``, and, for the tube it already flies, the host's objects if it has them."""
         self.shared = shared
         if self.tube_key is not None and self.tube_key in shared:
-            self.law, self.flight, self.guard, self.exit_missing = shared[self.tube_key]
+            self.flying = shared[self.tube_key]
         else:
             self._keep()
 
@@ -249,7 +265,7 @@ class AgentCore:
         if self.tube_key is not None:
             if len(self.shared) >= SHARED_LIMIT:
                 self.shared.clear()
-            self.shared[self.tube_key] = (self.law, self.flight, self.guard, self.exit_missing)
+            self.shared[self.tube_key] = self.flying
 
     def on_command(self, command: str, now: float) -> None:
         """The swarm command (``go`` or ``hold``) arrived at ``now`` [s]."""
@@ -368,18 +384,21 @@ class AgentCore:
         for check in self._checks:
             if (step := check(now)) is not None:
                 return step
-        return self._plan(now)
+        if self.flying is None:  # _has_inputs passed: it has a tube
+            raise RuntimeError(f"{self.name}: stepped without a tube")
+        return self._plan(now, self.flying)
 
     def _has_inputs(self, now: float) -> Step | None:
         """A tube, an own pose, not landed, and an exit area where it is needed."""
-        if self.law is None:
+        if self.flying is None:
             return self._hover(WARN, Reason.NO_TUBE, "waiting")
         if not self.own.has_pose:
             return self._hover(WARN, Reason.NO_OWN_POSE, "waiting")
         if self.landed:
             return self._hover(OK, Reason.LANDED, "landed")
-        if self.exit_missing and not self.arrived:
-            return self._hover(WARN, Reason.NO_EXIT_AREA, "waiting", {"why": self.exit_missing})
+        if self.flying.exit_missing and not self.arrived:
+            return self._hover(WARN, Reason.NO_EXIT_AREA, "waiting",
+                               {"why": self.flying.exit_missing})
         return None
 
     def _gate(self, now: float) -> Step | None:
@@ -415,19 +434,20 @@ class AgentCore:
         return self._hover(WARN, Reason.POSE_OLD, "hovering",
                            {"age": age, "timeout": s.pose_timeout}, notes, pose_age=age)
 
-    def _plan(self, now: float) -> Step | Plan:
+    def _plan(self, now: float, flying: Flying) -> Step | Plan:
         """Where the agent is, planned for the moment its vehicle will act on this command:
         flying on past the finishing line, hovering far outside, or a plan for the law."""
         s = self.settings
-        tube, flight = self.law.tube, self.flight
+        tube, flight = flying.law.tube, flying.flight
         age = now - self.own.last_capture
         own = self.own.estimate(now + s.command_latency)
-        q, violation = tube.locate_one(own.position, self.law.arrival_tolerance)
+        q, violation = tube.locate_one(own.position, flying.law.arrival_tolerance)
         self.arrived = self.arrived or q > tube.n_quads
-        info = {"pose_age": age, "quadrangle": q}
+        info: dict[str, Any] = {"pose_age": age, "quadrangle": q}
         if self.arrived and not flight.parks:
-            return self._fly_on(own, info)
-        level, reason, facts = OK, Reason.FLYING, {"quadrangle": q}
+            return self._fly_on(tube, own, info)
+        level, reason = OK, Reason.FLYING
+        facts: dict[str, Any] = {"quadrangle": q}
         exit_area = flight.exit_area if self.arrived else None
         inside = violation <= 0.0 or (exit_area is not None and bool(
             exit_area.contains(own.position[None])[0]))
@@ -442,7 +462,7 @@ class AgentCore:
                     return self._hover(ERROR, Reason.TOO_FAR_OUTSIDE, "error",
                                        {**facts, "limit": s.recover_distance}, **info)
                 level, reason = WARN, Reason.OUTSIDE
-        plan = Plan(self, own, inside, self.speed_limit(), level, reason, facts, info)
+        plan = Plan(self, flying, own, inside, self.speed_limit(), level, reason, facts, info)
         if self.own.suspect_since is not None:
             plan.note(Reason.SUSPECT, {"since": now - self.own.suspect_since,
                                        "residual": self.own.residual,
@@ -453,10 +473,9 @@ class AgentCore:
                                       "nominal_ms": self.control_period * 1e3})
         return plan
 
-    def _fly_on(self, own: OwnEstimate, info: dict) -> Step:
+    def _fly_on(self, tube: Tube, own: OwnEstimate, info: dict) -> Step:
         """Arrived where agents fly on: along the last quadrangle's normal until
         ``exit_distance`` past the finishing line, then hover."""
-        tube = self.law.tube
         info["neighbours"] = 0
         t_n = tube.forward_normals[-1]
         past = float(t_n @ (own.position - tube.left[-1]))
@@ -470,20 +489,21 @@ class AgentCore:
         none)."""
         info = plan.info
         info["guarded"] = float(np.hypot(*(nominal - velocity)))
-        if slot >= 0:
-            return self._parking(velocity, plan, slot)
-        if self.arrived and self.flight.parks:
+        parking = plan.flying.flight.parking
+        if parking is not None and slot >= 0:
+            return self._parking(velocity, plan, parking, slot)
+        if self.arrived and parking is not None:
             # More agents past the finishing line than the exit area has slots (the area
             # was made for fewer): stay, rather than fly on into whatever lies beyond.
             return self._hover(WARN, Reason.NO_FREE_SLOT, "hovering",
-                               {"slots": len(self.flight.parking.slots)}, plan.notes, **info)
+                               {"slots": len(parking.slots)}, plan.notes, **info)
         return self._flying(velocity, plan.level, plan.reason, plan.facts, plan.notes,
                             plan.state, info)
 
-    def _parking(self, velocity, plan: Plan, slot: int) -> Step:
+    def _parking(self, velocity, plan: Plan, parking: Parking, slot: int) -> Step:
         """Past the finishing line: fly to the slot; parked once near it and at rest; a
         ``land`` agent then asks its vehicle to land, once, and stays landed."""
-        parking, own, info = self.flight.parking, plan.own, plan.info
+        own, info = plan.own, plan.info
         target = parking.slots[slot]
         off = float(np.hypot(*(own.position - target)))
         info["slot"] = target.copy()
@@ -491,7 +511,7 @@ class AgentCore:
         # Parked when its estimate is, and it no longer asks to move either.
         if parking.parked(own.position[None], own.velocity[None], np.array([slot]))[0] and \
                 float(np.hypot(*velocity)) <= REST_SPEED:
-            if self.flight.on_arrival == LAND:
+            if plan.flying.flight.on_arrival == LAND:
                 self.landed = True
                 return self._hover(plan.level, Reason.LANDING, "landed", where, plan.notes,
                                    land=True, **info)
@@ -555,4 +575,4 @@ class AgentCore:
 
 
 __all__ = ["CLOCK_TOLERANCE", "ERROR", "OK", "REJECT_MEMORY", "SHARED_LIMIT", "TRACK_RANGE",
-           "WARN", "AgentCore", "Plan", "Step"]
+           "WARN", "AgentCore", "Flying", "Plan", "Step"]

@@ -59,7 +59,8 @@ class Flight:
         self.exit_area = exit_area
         self.on_arrival = resolve_on_arrival(on_arrival, exit_area is not None)
         self.parks = self.on_arrival in (PARK, LAND)
-        self.parking = Parking.for_law(law, exit_area) if self.parks else None
+        self.parking = Parking.for_law(law, exit_area) \
+            if self.parks and exit_area is not None else None
 
     @property
     def tube(self):
@@ -83,7 +84,7 @@ class Flight:
                                 **extra)
         slot = np.full(rows, -1, np.int64)
         velocity = out.velocity
-        if self.parks:
+        if self.parking is not None:
             parking = self.parking.parkers(pos)
             if arrived is not None:
                 parking |= np.asarray(arrived, dtype=bool)

@@ -28,6 +28,7 @@ import numpy as np
 from vtube_agent.agent_core import AgentCore, Plan
 from vtube_agent.arrays import per_row
 from vtube_agent.detour import PLANS_PER_STEP, detour, way_round
+from vtube_agent.flight import Flight
 from vtube_agent.guard import smallest_gaps
 from vtube_agent.status import Reason, Step
 from vtube_agent.tracker import NeighbourTracker
@@ -131,9 +132,9 @@ class AgentGroup:
         batches: dict = {}
         for k, result in enumerate(results):
             if isinstance(result, Plan):
-                core = result.core
-                batches.setdefault((id(core.flight), id(core.guard),
-                                    id(self.tracker(core))), []).append(k)
+                flying = result.flying
+                batches.setdefault((id(flying.flight), id(flying.guard),
+                                    id(self.tracker(result.core))), []).append(k)
         for ks in batches.values():
             # Each row planned for the moment its vehicle will act: its own estimate and
             # the neighbours' carried there (command_latency after the step).
@@ -148,14 +149,17 @@ class AgentGroup:
     def neighbour_mask(self, core: AgentCore, own_position, now: float) -> np.ndarray:
         """Which of its tracker's fresh estimates at ``now`` [s] are ``core``'s neighbours
         at ``own_position`` ``(2,)`` [m] (see :func:`neighbour_masks`)."""
+        if core.flight is None:
+            raise ValueError(f"{core.name}: no tube yet, so no neighbours")
         tracker = self.tracker(core)
         views = tracker.views([now])
-        mask = neighbour_masks([core], tracker, np.asarray(own_position, float)[None],
-                               views.position, views.fresh)[0]
+        mask = neighbour_masks([core], core.flight, tracker,
+                               np.asarray(own_position, float)[None], views.position,
+                               views.fresh)[0]
         return mask[views.fresh[0]]
 
 
-def neighbour_masks(cores: list[AgentCore], tracker: NeighbourTracker,
+def neighbour_masks(cores: list[AgentCore], flight: Flight, tracker: NeighbourTracker,
                     own_positions: np.ndarray, position: np.ndarray,
                     fresh: np.ndarray) -> np.ndarray:
     """``(len(cores), n)``: which of the shared tracker's ``n`` tracks are each agent's
@@ -163,8 +167,8 @@ def neighbour_masks(cores: list[AgentCore], tracker: NeighbourTracker,
     each agent's instant). Fresh; not itself (its own key; among anonymous tracks, the one
     nearest its own position ``own_positions[a]`` within ``r_s``); within ``track_range``,
     or, where agents park, past the finishing line (whose slot is whose depends on all of
-    those); and not arrived where arrived agents leave the tube. The cores share one
-    flight."""
+    those); and not arrived where arrived agents leave the tube. The cores share
+    ``flight``."""
     rows, n = fresh.shape
     if n == 0:
         return np.zeros((rows, 0), bool)
@@ -183,13 +187,13 @@ def neighbour_masks(cores: list[AgentCore], tracker: NeighbourTracker,
         mine = masked[np.arange(rows), nearest] < np.array([c.safety_radius for c in cores])
         mask[np.flatnonzero(mine), nearest[mine]] = False
     near = d <= np.array([c.track_range for c in cores])[:, None]
-    first = cores[0]
     flat = position.reshape(-1, 2)
-    if first.flight.parks:  # agents that park stay everyone's neighbours
-        near |= first.flight.parking.parkers(flat).reshape(rows, n)
+    if flight.parking is not None:  # agents that park stay everyone's neighbours
+        near |= flight.parking.parkers(flat).reshape(rows, n)
     else:
-        eps_0 = first.law.arrival_tolerance
-        near &= (first.law.tube.locate(flat, eps_0) <= first.law.tube.n_quads).reshape(rows, n)
+        tube = flight.law.tube
+        near &= (tube.locate(flat, flight.law.arrival_tolerance) <= tube.n_quads).reshape(
+            rows, n)
     return mask & near
 
 
@@ -212,7 +216,7 @@ def fly(plans: list[Plan], times: np.ndarray, tracker: NeighbourTracker) -> list
     at its instant ``times[a]`` [s]: the agents' own rows, then the tracks they see (a
     track seen at two instants is two rows)."""
     first = plans[0].core
-    flight, guard = first.flight, first.guard
+    flight, guard = plans[0].flying.flight, plans[0].flying.guard
     # The tracks at each distinct instant (and neighbour speed, for late tracks); each
     # row's at its own.
     instants, stale, block = _instants(times, np.array([p.core.neighbour_speed
@@ -220,7 +224,7 @@ def fly(plans: list[Plan], times: np.ndarray, tracker: NeighbourTracker) -> list
     views = tracker.views(instants, stale)
     rows, n = len(plans), views.fresh.shape[1]
     own_positions = np.array([p.own.position for p in plans])
-    masks = neighbour_masks([p.core for p in plans], tracker, own_positions,
+    masks = neighbour_masks([p.core for p in plans], flight, tracker, own_positions,
                             views.position[block], views.fresh[block])
     pair_i, column = np.nonzero(masks)
     # A track seen at one instant is one row whoever sees it; seen at two, two rows.
@@ -288,12 +292,12 @@ def _detours(plans: list[Plan], times: np.ndarray, lead: np.ndarray, pair_i: np.
     progress = None
     budget = PLANS_PER_STEP
     for a, plan in enumerate(plans):
-        core = plan.core
+        core, law = plan.core, plan.flying.law
         if core.held.window <= 0.0 or core.arrived or not plan.inside:
             core.held.clear()
             continue
         if progress is None:
-            progress = core.law.tube.progress(lead[:rows])
+            progress = law.tube.progress(lead[:rows])
         now = float(times[a])
         since = core.held.observe(now, float(progress[a]))
         others = lead[pair_j[pair_i == a]]
@@ -304,7 +308,7 @@ def _detours(plans: list[Plan], times: np.ndarray, lead: np.ndarray, pair_i: np.
             continue
         side = "none"
         if steer:
-            held, tube = core.held, core.law.tube
+            held, tube = core.held, law.tube
             if held.plan_due(now) and budget > 0:
                 budget -= 1
                 held.planned = now
@@ -315,11 +319,11 @@ def _detours(plans: list[Plan], times: np.ndarray, lead: np.ndarray, pair_i: np.
             else:
                 velocity, side = detour(lead[a], others, tube, core.safety_radius,
                                         core.avoidance_radius, plan.speed,
-                                        core.law.pair_gain, held.way)
+                                        law.pair_gain, held.way)
                 if bias is None:
                     bias = np.zeros((rows, 2))
                 bias[a] = velocity
-        plan.note(Reason.HELD_UP, {"held_for": now - core.held.since + core.held.window,
+        plan.note(Reason.HELD_UP, {"held_for": now - since + core.held.window,
                                    "blockers": len(others), "side": side}, "held_up")
     return bias
 

@@ -53,7 +53,7 @@ from vtube_agent.agent_core import AgentCore
 from vtube_agent.flight_log import FlightLog
 from vtube_agent.hosting import AgentGroup, warm_up
 from vtube_agent.laws import law_class
-from vtube_agent.neighbours import source_class
+from vtube_agent.neighbours import NeighbourSource, source_class
 from vtube_agent.stats import percentiles
 from vtube_agent.status import WARN, Step
 from vtube_msgs_py import qos
@@ -67,7 +67,13 @@ from vtube_msgs_py.cdr import (
     encode_twist_stamped,
 )
 from vtube_msgs_py.conversions import messages_to_exit, polygon_to_tube
-from vtube_msgs_py.node_support import TickingNode, declare_settings, freeze_heap, spin_node
+from vtube_msgs_py.node_support import (
+    LockstepClock,
+    TickingNode,
+    declare_settings,
+    freeze_heap,
+    spin_node,
+)
 from vtube_msgs_py.schedule import Grid, ns
 from vtube_msgs_py.settings import AgentSettings, Settings, setting
 from vtube_msgs_py.topics import (
@@ -85,7 +91,7 @@ from vtube_msgs_py.topics import (
     land_topic,
     pose_topic,
 )
-from vtube_msgs_py.tube import TubeError
+from vtube_msgs_py.tube import Tube, TubeError
 
 #: How many latencies, compute times and guard interventions the diagnostics statistics
 #: cover (the control periods are the agent's own, ``AgentCore.timing``).
@@ -192,13 +198,14 @@ class AgentNode(TickingNode):
         self.land_pub = self.create_publisher(Empty, self._own_topic(p.land_topic, "land",
                                                                      land_topic(name)),
                                               qos.CMD_QOS)
-        self.latencies = deque(maxlen=STATS_WINDOW)
-        self.compute = deque(maxlen=STATS_WINDOW)
-        self.guarded = deque(maxlen=STATS_WINDOW)
-        self.last_step = None
-        self.tube_error = None
-        self.exit_error = None
-        self.tube = None
+        self.latencies: deque[float] = deque(maxlen=STATS_WINDOW)
+        self.compute: deque[float] = deque(maxlen=STATS_WINDOW)
+        self.guarded: deque[float] = deque(maxlen=STATS_WINDOW)
+        self.last_step: Step | None = None
+        self.tube_error: str | None = None
+        self.exit_error: str | None = None
+        self.tube: Tube | None = None
+        self.source: NeighbourSource | None = None  # its host's, on the hosting node
         self.exit_msgs = [None, None]  # the last /vtube/exit and /vtube/exit_slots
         self.flight_log = FlightLog(p.flight_log, name) if p.flight_log else None
         self.core.reports_gap = self.flight_log is not None
@@ -302,7 +309,9 @@ class AgentNode(TickingNode):
 
     def _on_body(self, sec: int, nanosec: int, frame: str, position) -> None:
         """On simulated time: this agent's row of the sim's frame of every body."""
-        if self.flying_from is not None and self.sim_clock.now_ns < self.flying_from:
+        clock = self.sim_clock
+        if self.flying_from is not None and clock is not None and \
+                (clock.now_ns or 0) < self.flying_from:
             return  # before its start after go (as the batch's agents)
         self.core.on_own_pose(position, 0.0, frame, self.age(sec, nanosec), self.now())
 
@@ -379,9 +388,11 @@ def host(node: AgentNode, nodes: list[AgentNode]) -> AgentGroup:
                    qos.TUBE_QOS)
     node.subscribe(String, COMMAND_TOPIC, each(AgentNode._on_command), qos.LATCHED_QOS,
                    raw=True)
-    node.subscribe(String, HEARTBEAT_TOPIC,
-                   lambda data: [n.core.on_heartbeat(node.now()) for n in nodes],
-                   qos.HEARTBEAT_QOS, raw=True)
+    def on_heartbeat(data) -> None:
+        for n in nodes:
+            n.core.on_heartbeat(node.now())
+
+    node.subscribe(String, HEARTBEAT_TOPIC, on_heartbeat, qos.HEARTBEAT_QOS, raw=True)
     # Own poses after the tube: a pose taken before the tube's frame is known is believed.
     if node.sim_clock is None:
         for n in nodes:
@@ -427,14 +438,16 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, rate: 
     instants too; each agent steps from its first instant at or after its
     ``start_delay``."""
     clock = node.sim_clock
-    started = []
+    if not isinstance(clock, LockstepClock):
+        raise RuntimeError(f"{node.get_name()}: on simulated time without the sim's instants")
+    started: list[int] = []
     commands_pub = node.create_publisher(MultiDOFJointTrajectory, SIM_COMMANDS_TOPIC,
                                          qos.SIM_COMMANDS_QOS)
     sent: list = [None]  # (instant [ns], bytes) of the last commands
 
     def step(now: float) -> None:
         which = [k for k, n in enumerate(nodes)
-                 if n.flying_from is None or clock.now_ns >= n.flying_from]
+                 if n.flying_from is None or (clock.now_ns or 0) >= n.flying_from]
         if not which:
             return
         steps = group.step(now, which)

@@ -72,9 +72,11 @@ class OwnModel:
         # plain floats (this runs for every agent at every pose and step).
         self._t: list[float] = []
         self._seg: list[tuple[float, float, float, float, float, float]] = []
-        self._last = None  # (t, _displacement(t)) of the last instant asked for
+        # (t, _displacement(t)) of the last instant asked for
+        self._last: tuple[float, tuple[float, float, float, float]] | None = None
         self._poses: list[tuple[float, float, float]] = []  # (capture, offset x, offset y)
-        self._stats = None  # (mean offset, spread, newest capture) of _poses
+        # (mean offset, spread, newest capture) of _poses
+        self._stats: tuple[float, float, float, float] | None = None
         self._suspect: list[tuple[float, float, float]] = []
         self.jumps = 0  # poses believed after a jump
         self.suspect_since: float | None = None

@@ -126,7 +126,7 @@ class NeighbourTracker:
         self.count = np.zeros(0, np.int64)
         self.keys: list = []
         self.anonymous = np.zeros(0, np.bool_)  # per track: no key (from a frame)
-        self._fit = None
+        self._fit: TrackFit | None = None
         self.jumps = 0  # keyed tracks restarted after a jump
 
     def __len__(self) -> int:

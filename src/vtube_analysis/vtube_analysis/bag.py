@@ -25,6 +25,7 @@ import struct
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
@@ -203,8 +204,11 @@ def read_trajectories(path, tube_topic: str = TUBE_TOPIC) -> Trajectories:
             exit_area = _read_exit(reader, path, tube)
             go_ns = _read_go(reader)
             truth = _read_ground_truth(reader, path, tube)
-            times, positions, source = truth if truth else (*_read_pose_topics(
-                reader, path, tube), "pose topics")
+            if truth is None:
+                times, positions = _read_pose_topics(reader, path, tube)
+                source = "pose topics"
+            else:
+                times, positions, source = truth
     except (AnyReaderError, ReaderError, OSError) as exc:
         raise BagError(f"{path}: not a readable rosbag2: {exc}") from None
     names = sorted((n for n in times if times[n]), key=natural_key)
@@ -281,7 +285,7 @@ def _check_frame(path, topic, frame_id: str, tube: Tube) -> None:
                        f"frame {tube.frame_id!r}")
 
 
-def _read_ground_truth(reader, path: Path, tube: Tube):
+def _read_ground_truth(reader, path: Path, tube: Tube) -> tuple[dict, dict, str] | None:
     truth = [c for c in reader.connections
              if c.topic == GROUND_TRUTH_TOPIC and c.msgtype == POSE_ARRAY_TYPE]
     label = [c for c in reader.connections if c.topic == AGENT_NAMES_TOPIC]
@@ -292,8 +296,8 @@ def _read_ground_truth(reader, path: Path, tube: Tube):
         names = [n for n in reader.deserialize(raw, conn.msgtype).data.split(",") if n]
     if not names:
         return None
-    times = {n: [] for n in names}
-    positions = {n: [] for n in names}
+    times: dict[str, list] = {n: [] for n in names}
+    positions: dict[str, list] = {n: [] for n in names}
     for conn, bag_ns, raw in reader.messages(connections=truth):
         msg = reader.deserialize(raw, conn.msgtype)
         _check_frame(path, conn.topic, msg.header.frame_id, tube)
@@ -307,14 +311,14 @@ def _read_ground_truth(reader, path: Path, tube: Tube):
     return times, positions, "ground truth"
 
 
-def _read_pose_topics(reader, path: Path, tube: Tube):
-    pose_conns = {}
+def _read_pose_topics(reader, path: Path, tube: Tube) -> tuple[dict, dict]:
+    pose_conns: dict[str, list] = {}
     for c in reader.connections:
         match = POSE_TOPIC.match(c.topic)
         if c.msgtype == POSE_TYPE and match:
             pose_conns.setdefault(match["name"], []).append(c)
-    times = {name: [] for name in pose_conns}
-    positions = {name: [] for name in pose_conns}
+    times: dict[str, list] = {name: [] for name in pose_conns}
+    positions: dict[str, list] = {name: [] for name in pose_conns}
     name_of = {c.id: name for name, cs in pose_conns.items() for c in cs}
     conns = [c for cs in pose_conns.values() for c in cs]
     for conn, bag_ns, raw in _messages(reader, conns):
@@ -337,7 +341,8 @@ def read_agent_diagnostics(path) -> dict:
     with AnyReader([Path(path)], default_typestore=typestore()) as reader:
         conns = [c for c in reader.connections if c.topic == DIAGNOSTICS_TOPIC]
         for conn, _, raw in _messages(reader, conns):
-            for status in reader.deserialize(raw, conn.msgtype).status:
+            msg: Any = reader.deserialize(raw, conn.msgtype)
+            for status in msg.status:
                 if status.name.startswith("vtube_agent: "):
                     last[status.hardware_id] = {kv.key: kv.value for kv in status.values}
     return last

@@ -190,7 +190,7 @@ def compute_metrics(tube: Tube, names: list, times: dict, positions: dict,
 def rest_time(metrics: RunMetrics) -> float | None:
     """The grid time from which on every agent stays slower than ``REST_SPEED`` to the end
     of the run [s], or None (someone still moves at the end)."""
-    moving = ~(metrics.speeds <= REST_SPEED).all(axis=1)
+    moving = np.asarray(~(metrics.speeds <= REST_SPEED).all(axis=1))
     if moving[-1:].any() or not metrics.grid.size:
         return None
     last = np.flatnonzero(moving)
@@ -231,12 +231,14 @@ def never_arrived(metrics: RunMetrics, safety_radius: float,
     dead = dead or {}
     if not metrics.grid.size:
         return {}
+    tube = metrics.tube
+    if tube is None:
+        raise ValueError("never_arrived: the metrics carry no tube")
     done = arrived_at_end(metrics, safety_radius)
     end = metrics.positions[-1]
-    outside = airspace_distance(metrics.tube, metrics.exit_area,
-                                np.nan_to_num(end)) < 0.0
+    outside = airspace_distance(tube, metrics.exit_area, np.nan_to_num(end)) < 0.0
     recent = metrics.positions[metrics.grid >= metrics.grid[-1] - REST_END]
-    still = settled(metrics.tube, np.nan_to_num(recent), safety_radius)
+    still = settled(tube, np.nan_to_num(recent), safety_radius)
     out = {}
     for a, name in enumerate(metrics.names):
         if done[a]:

@@ -32,7 +32,8 @@ def clearance_lines(scenario: Scenario) -> list[str]:
              f"{'bottom r_t':>11} {'its margin':>11}"]
     for c in rows:
         bottom = "-" if c.bottom_half_width is None else f"{c.bottom_half_width:.3f}"
-        its = "-" if c.bottom_margin is None else f"{c.bottom_half_width - c.bottom_margin:.3f}"
+        its = "-" if c.bottom_margin is None or c.bottom_half_width is None else \
+            f"{c.bottom_half_width - c.bottom_margin:.3f}"
         lines.append(f"{c.quadrangle:>3} {c.revised_radius:>10.3f} {c.needed:>8.3f} "
                      f"{c.half_width:>8.3f} {c.margin:>8.3f} {bottom:>11} {its:>11}")
     return lines
@@ -125,6 +126,8 @@ def arrival_line(scenario: Scenario) -> str:
                     "fly on along t_c,N; add an exit section to park them)")
         return f"after the finishing line: {scenario.on_arrival} (agents.on_arrival)"
     area = scenario.exit_area
+    if area is None:
+        return f"after the finishing line: {scenario.on_arrival}, but no exit area"
     return (f"after the finishing line: {scenario.on_arrival} in the exit area, "
             f"{len(area.slots)} slots for {scenario.n_agents} agents, filled farthest from the "
             f"line first")

@@ -83,12 +83,13 @@ class CbfQp:
         inside = self.tube.contains(positions[:rows])
         for i in idx[idx < rows]:
             p = positions[i]
-            rows, bounds = [], []
+            normals: list = []
+            bounds: list = []
             d = p - positions[idx]
             dist2 = (d * d).sum(axis=1)
             near = (dist2 < self.sensing_radius ** 2) & (idx != i)
             for dp, dd in zip(d[near], dist2[near], strict=True):
-                rows.append(-2.0 * dp)
+                normals.append(-2.0 * dp)
                 bounds.append(0.5 * self.gamma * (dd - r2) ** 3)
             if inside[i]:
                 c = _closest_on_segments(np.broadcast_to(p, self.leg_a.shape), self.leg_a,
@@ -97,11 +98,11 @@ class CbfQp:
                 dc2 = (dc * dc).sum(axis=1)
                 for v, vv in zip(dc[dc2 < self.sensing_radius ** 2],
                                  dc2[dc2 < self.sensing_radius ** 2], strict=True):
-                    rows.append(-2.0 * v)
+                    normals.append(-2.0 * v)
                     bounds.append(self.gamma * (vv - self.safety_radius ** 2) ** 3)
-            rows.extend(self.speed_dirs)
+            normals.extend(self.speed_dirs)
             bounds.extend(np.full(SPEED_POLYGON_SIDES, self.speed_face * max_speeds[i]))
-            a = np.array(rows)
+            a = np.array(normals)
             b = np.array(bounds)
             try:
                 # quadprog: min 1/2 x^T G x - a^T x  s.t.  C^T x >= b.
@@ -154,6 +155,6 @@ class Orca:
             self.sim.set_agent_velocity(i, (float(velocities[i, 0]), float(velocities[i, 1])))
             self.sim.set_agent_pref_velocity(i, (float(nominal[i, 0]), float(nominal[i, 1])))
         self.sim.do_step()
-        for i in np.flatnonzero(active):
-            out[i] = self.sim.get_agent_velocity(i).to_tuple()
+        for k in np.flatnonzero(active):
+            out[k] = self.sim.get_agent_velocity(int(k)).to_tuple()
         return out

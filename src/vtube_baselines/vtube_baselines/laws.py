@@ -49,6 +49,7 @@ class CbfLaw(Law):
 
     name = "cbf"
     Settings = CbfSettings
+    settings: CbfSettings
 
     def __init__(self, tube, safety_radius, avoidance_radius, settings=None):
         super().__init__(tube, safety_radius, avoidance_radius, settings or CbfSettings())
@@ -57,7 +58,9 @@ class CbfLaw(Law):
         self.stats = {"infeasible_qp_steps": 0}
 
     def commands(self, positions, max_speeds, rows=None, arrived=None, velocities=None,
-                 dt=None, keep_arrived=False) -> Commands:
+                 dt=None, keep_arrived=False, candidates=None, bias=None) -> Commands:
+        """See ``Law.commands``; ``candidates`` and ``bias`` are not taken (it finds its
+        own neighbours, and takes no detour)."""
         pos = as_points("positions", positions)
         rows = pos.shape[0] if rows is None else rows
         vm = as_speeds(max_speeds, rows)
@@ -75,6 +78,7 @@ class OrcaLaw(Law):
 
     name = "orca"
     Settings = OrcaSettings
+    settings: OrcaSettings
 
     def __init__(self, tube, safety_radius, avoidance_radius, settings=None):
         super().__init__(tube, safety_radius, avoidance_radius, settings or OrcaSettings())
@@ -82,7 +86,9 @@ class OrcaLaw(Law):
         self._key = None
 
     def commands(self, positions, max_speeds, rows=None, arrived=None, velocities=None,
-                 dt=None, keep_arrived=False) -> Commands:
+                 dt=None, keep_arrived=False, candidates=None, bias=None) -> Commands:
+        """See ``Law.commands``; ``candidates`` and ``bias`` are not taken (it finds its
+        own neighbours, and takes no detour)."""
         pos = as_points("positions", positions)
         m = pos.shape[0]
         rows = m if rows is None else rows

@@ -126,8 +126,11 @@ def main(argv=None) -> int:
             # Fast DDS's server can hang in its shutdown when told to stop as its parent
             # dies (PDEATHSIG): give it SHUTDOWN_GRACE, then leave regardless, so that no
             # server outlives the lab it served.
-            closer = threading.Thread(target=lambda: (node.destroy_node(),
-                                                      rclpy.try_shutdown()), daemon=True)
+            def close() -> None:
+                node.destroy_node()
+                rclpy.try_shutdown()
+
+            closer = threading.Thread(target=close, daemon=True)
             closer.start()
             closer.join(SHUTDOWN_GRACE)
             if closer.is_alive():

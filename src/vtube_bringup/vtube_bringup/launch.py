@@ -48,14 +48,15 @@ from vtube_analysis.report import summary_line, write_report
 from vtube_analysis.tube_check import arrival_line
 from vtube_bringup.environment import pick_domain_id, ros_environment, udp_port_is_free
 from vtube_bringup.monitor import Monitor
-from vtube_bringup.supervisor import Supervisor
+from vtube_bringup.supervisor import Child, Supervisor
 from vtube_msgs_py.exit_area import resolve_on_arrival
 from vtube_msgs_py.node_support import make_executor, step_nodes
 from vtube_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from vtube_msgs_py.schedule import draw_schedule
-from vtube_msgs_py.settings import AgentSettings, LoopSettings
+from vtube_msgs_py.settings import AgentSettings, LoopSettings, Settings
 from vtube_msgs_py.topics import GO
 from vtube_msgs_py.tube import TubeError
+from vtube_sim.vehicle import make_vehicle
 
 #: CPU use is reported from this long after the start on (start-up excluded) [s].
 STEADY_AFTER = 10.0
@@ -138,19 +139,18 @@ def apply_overrides(scenario: Scenario, overrides) -> Scenario:
     Raises:
         ValueError: a malformed item, an unknown section or key, or a bad value.
     """
-    sections = {"sim": (LoopSettings, scenario.sim), "agents": (AgentSettings, scenario.agent)}
-    changes = {"sim": {}, "agents": {}}
+    sections: dict[str, Settings] = {"sim": scenario.sim, "agents": scenario.agent}
+    changes: dict[str, dict] = {"sim": {}, "agents": {}}
     for item in overrides:
         key, sep, text = item.partition("=")
         section, dot, name = key.partition(".")
         if not sep or not dot or section not in sections:
             raise ValueError(f"--set: expected sim.KEY=VALUE or agents.KEY=VALUE, got {item!r}")
         changes[section][name] = yaml.safe_load(text)
-    out = {}
-    for section, (cls, current) in sections.items():
-        merged = {**current.as_dict(), **changes[section]}
-        out[section] = cls.from_mapping(merged, section)
-    return replace(scenario, sim=out["sim"], agent=out["agents"])
+    sim = LoopSettings.from_mapping({**scenario.sim.as_dict(), **changes["sim"]}, "sim")
+    agent = AgentSettings.from_mapping({**scenario.agent.as_dict(), **changes["agents"]},
+                                       "agents")
+    return replace(scenario, sim=sim, agent=agent)
 
 
 def agent_parameters(scenario: Scenario, i: int, control_rate: float,
@@ -235,8 +235,9 @@ def plan(scenario_path: Path, scenario: Scenario, out: Path,
 
 
 def validate(scenario: Scenario) -> None:
-    """Everything the agents would refuse, before any process starts; also compiles (or
-    loads) the agents' kernels once, so that they find them cached."""
+    """Everything the agents or the sim would refuse, before any process starts; also
+    compiles (or loads) the agents' kernels once, so that they find them cached."""
+    make_vehicle(scenario.sim)
     law_for(scenario)
     resolve_on_arrival(scenario.agent.on_arrival, scenario.exit_area is not None)
     for i in range(scenario.n_agents):
@@ -315,7 +316,7 @@ class Launch:
         self.sup = Supervisor(env, out / "logs")
         self.interrupted: list[bool] = []
         self.monitor: Monitor | None = None
-        self.recorder = None
+        self.recorder: Child | None = None
         self.hosts: dict = {}  # agent process: its agents
         self.dead: dict[str, str] = {}  # agent: what the launcher knows of its death
         self.exited: set[str] = set()  # the processes whose end it told
@@ -327,6 +328,13 @@ class Launch:
         self.go_wall = 0.0
         self.snapshot: dict = {}
         self.snapshot_at = 0.0
+
+    @property
+    def live(self) -> Monitor:
+        """The run's monitor, once :meth:`start` has made it."""
+        if self.monitor is None:
+            raise RuntimeError("vtube-launch: the run's monitor is not started")
+        return self.monitor
 
     # ------------------------------------------------------------------ phases
     def start(self, recorder: Process, rest: list[Process]) -> None:
@@ -362,7 +370,7 @@ class Launch:
     def wait_for_go(self) -> bool:
         """Until go: with ``autostart``, say go once every agent is ready; whether go came
         (not: interrupted, agents not ready within ``STARTUP_TIMEOUT``, a crash)."""
-        monitor, opts = self.monitor, self.opts
+        monitor, opts = self.live, self.opts
         asked = False  # said go, waiting for the tube server's latched echo
         while not self.interrupted:
             step_nodes(self.spinner, [monitor], max_wait=0.05)
@@ -391,9 +399,13 @@ class Launch:
         """From go until every living agent is done plus ``FINISH_MARGIN``, ``duration``
         [s] after go, simulated time standing still, a crash or an interrupt; the progress
         line on the way."""
-        monitor, opts = self.monitor, self.opts
+        monitor, opts = self.live, self.opts
+        if self.go_at is None:
+            raise RuntimeError("vtube-launch: fly before go")
+        go_at: float = self.go_at
         tty = opts.progress and sys.stderr.isatty()
-        done_at, last_print = None, 0.0
+        done_at: float | None = None
+        last_print = 0.0
         still = (monitor.now(), time.monotonic())  # when the run's time last moved
         while not self.interrupted:
             step_nodes(self.spinner, [monitor], max_wait=0.05)
@@ -406,12 +418,12 @@ class Launch:
                 break
             if monitor.go_time is not None:
                 # On the sim clock go takes effect a little after it was said: from then.
-                self.go_at = monitor.go_time
-            elapsed = now - self.go_at
+                go_at = self.go_at = monitor.go_time
+            elapsed = now - go_at
             self._news(elapsed)
             if not self.snapshot and wall - self.go_wall >= STEADY_AFTER:
                 self.snapshot, self.snapshot_at = self.sup.cpu_seconds(), time.monotonic()
-            if done_at is None and monitor.all_done(self.dead, self.go_at):
+            if done_at is None and monitor.all_done(self.dead, go_at):
                 done_at = elapsed
             if (done_at is not None and elapsed >= done_at + FINISH_MARGIN) or \
                     elapsed >= duration or self._crashed():
@@ -427,14 +439,14 @@ class Launch:
         end_wall = time.monotonic()
         flown = 0.0
         if self.go_at is not None:
-            flown = self.monitor.now() - self.go_at
+            flown = self.live.now() - self.go_at
             self.factor = _factor(flown, end_wall - self.go_wall)
         if self.opts.progress:
-            print(self.monitor.line(flown, self.factor, self.dead), file=sys.stderr)
+            print(self.live.line(flown, self.factor, self.dead), file=sys.stderr)
         self.crashed = self.sup.crashed()
         self.usage = self.sup.usage(self.snapshot, time.monotonic() - self.snapshot_at)
         self.sup.stop([c for c in self.sup.children if c is not self.recorder])
-        self.sup.stop([self.recorder])
+        self.sup.stop([c for c in (self.recorder,) if c is not None])
 
     def close(self) -> None:
         """Whatever happened: the monitor and ROS shut down, every child stopped."""
@@ -477,9 +489,9 @@ class Launch:
     def _news(self, elapsed: float | None) -> None:
         """What happened since the last look, named at once (:func:`_news`; on the wall
         clock also :func:`_sim_news`); ``elapsed`` since go [s], None before."""
-        _news(self.sup, self.hosts, self.monitor, self.dead, self.exited, elapsed)
+        _news(self.sup, self.hosts, self.live, self.dead, self.exited, elapsed)
         if not self.opts.sim_clock:
-            _sim_news(self.monitor, self.quiet, elapsed)
+            _sim_news(self.live, self.quiet, elapsed)
 
 
 def _news(sup: Supervisor, hosts: dict, monitor: Monitor, dead: dict, exited: set,

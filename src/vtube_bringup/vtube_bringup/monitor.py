@@ -47,7 +47,7 @@ class Monitor(TickingNode):
         self.passed = np.zeros(scenario.n_agents, bool)
         self.first_positions = None
         self.min_pair, self.min_boundary = np.inf, np.inf
-        self.states = {}  # agent: state from its last diagnostics
+        self.states: dict[str, str] = {}  # agent: state from its last diagnostics
         self.heard: set[str] = set()  # agents heard since they were last forgotten
         # Agents the sim names dead (sim clock) or silent (wall clock), newest first seen.
         self.sim_lost: dict[str, str] = {}

@@ -220,9 +220,9 @@ def make_exit_area(tube: Tube, polygon, slots=None, *, safety_radius: float | No
     for q in range(1, tube.n_quads):
         if not _convex_separated(poly, tube.quadrangle(q)):
             raise TubeError(f"exit.polygon: overlaps quadrangle {q} of the tube")
-    if avoidance_radius is None and slots is None:
-        raise TubeError("exit: without the agents' radii the slots must be given")
     if slots is None:
+        if avoidance_radius is None:
+            raise TubeError("exit: without the agents' radii the slots must be given")
         chosen = grid_slots(poly, finish, 2.0 * avoidance_radius, avoidance_radius)
     else:
         chosen = fill_order(_as_points("slots", slots, 1, "slots"), finish)

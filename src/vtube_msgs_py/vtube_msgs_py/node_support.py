@@ -25,7 +25,7 @@ import signal
 import sys
 import time
 from collections import deque
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import rclpy
@@ -263,7 +263,7 @@ class LockstepClock(SimClock):
 
     def _hand_out_loose(self) -> None:
         loose, self.loose = self.loose, []
-        _hand_out(loose, self.seconds(self.now_ns))
+        _hand_out(loose, self.seconds(self.now_ns or 0))
 
     def flush(self) -> None:
         self.dispatch()
@@ -411,7 +411,8 @@ class TickingNode(Node):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self._jobs = []
+        #: Each job as ``[period, job, due, grid, next instant (ns)]``.
+        self._jobs: list[list[Any]] = []
         self._direct = []  # subscriptions whose messages take_all takes
         #: On simulated time (``use_sim_time``): this process's clock; else None (wall).
         self.sim_clock: SimClock | None = None
@@ -444,7 +445,7 @@ class TickingNode(Node):
         """Run ``job(now)`` every ``period`` seconds [s] on the node's clock; with ``grid``
         (simulated time) exactly at its instants from now on (``_run_on_grid``). Returns the
         job's entry (for :meth:`regrid`)."""
-        entry = [period, job, self.now() + period, None, None]
+        entry: list[Any] = [period, job, self.now() + period, None, None]
         self._jobs.append(entry)
         if grid is not None:
             self.regrid(entry, grid)
@@ -452,12 +453,19 @@ class TickingNode(Node):
 
     def regrid(self, entry: list, grid: Grid) -> None:
         """A job runs at the instants of ``grid`` from now on (simulated time)."""
-        entry[3], entry[4] = grid, grid.first_from(self.sim_clock.now_ns or 0)
-        entry[2] = self.sim_clock.seconds(entry[4])
+        clock = self._sim()
+        entry[3], entry[4] = grid, grid.first_from(clock.now_ns or 0)
+        entry[2] = clock.seconds(entry[4])
+
+    def _sim(self) -> SimClock:
+        """Its simulated clock (a node on simulated time has one)."""
+        if self.sim_clock is None:
+            raise RuntimeError(f"{self.get_name()}: not on simulated time")
+        return self.sim_clock
 
     def once(self, delay: float, job) -> None:
         """Run ``job(now)`` once, ``delay`` seconds from now [s]."""
-        entry = [None, None, self.now() + delay, None, None]
+        entry: list[Any] = [None, None, self.now() + delay, None, None]
 
         def run(now):
             self._jobs.remove(entry)
@@ -479,7 +487,9 @@ class TickingNode(Node):
         middleware received it, not the later moment it is handled, and when it was
         published."""
         sub = self.create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
-        sub.vtube_with_info = with_info
+        # Read by take_all and the lockstep clock's hand-out, which see only the
+        # subscription.
+        sub.vtube_with_info = with_info  # type: ignore[attr-defined]
         self._direct.append(sub)
         return sub
 
@@ -524,13 +534,14 @@ class TickingNode(Node):
         """A grid job runs exactly at its instants: the sim waits at each instant of an
         agent that flies. Instants it did not wait for (none of the job's agents had
         started) are passed over, never run late."""
-        grid, now_ns = job[3], self.sim_clock.now_ns
+        clock = self._sim()
+        grid, now_ns = job[3], clock.now_ns or 0
         if now_ns > job[4]:
             job[4] = grid.first_from(now_ns)
         if now_ns == job[4]:
             job[1](now)
             job[4] = grid.first_from(now_ns + 1)
-        job[2] = self.sim_clock.seconds(job[4])
+        job[2] = clock.seconds(job[4])
 
     @property
     def subscription_handles(self) -> list:

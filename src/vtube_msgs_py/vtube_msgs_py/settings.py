@@ -79,6 +79,11 @@ class Settings:
         """Cross-field checks; raise ``ValueError`` naming the fields and values."""
 
     @classmethod
+    def field_names(cls) -> set[str]:
+        """The names of its fields."""
+        return {f.name for f in fields(cls)}
+
+    @classmethod
     def from_mapping(cls, data, section: str | None = None):
         """Build from a mapping (a scenario section); unknown keys are errors."""
         section = section or cls.SECTION
@@ -111,7 +116,8 @@ def _checked(section: str, f: dataclasses.Field, value):
         if not isinstance(value, (bool, np.bool_)):
             raise ValueError(f"{where}: must be true or false, got {value!r}")
         return bool(value)
-    if kind is tuple and f.default and all(isinstance(x, float) for x in f.default):
+    if kind is tuple and isinstance(f.default, tuple) and f.default and \
+            all(isinstance(x, float) for x in f.default):
         if not isinstance(value, (list, tuple)) or not all(
                 isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
                 for x in value):
@@ -298,10 +304,10 @@ class LoopSettings(Settings):
     response_time: float = setting(
         0.0, "each vehicle's velocity response: the time constant of a first-order lag, or "
         "1 / natural frequency of a second-order one (0: at once)", "s", 0.0, 10.0)
-    vehicle: str = setting("first_order", "the simulated vehicles' velocity response: "
-                           "first_order | second_order (a damped velocity loop, as a "
-                           "quadrotor's; needs response_time > 0)",
-                           choices=("first_order", "second_order"))
+    vehicle: str = setting("first_order", "the simulated vehicles' model, by its name in "
+                           "vtube_sim.vehicle.VEHICLES, which checks it: first_order (a "
+                           "lag) or second_order (a damped velocity loop, as a quadrotor's; "
+                           "needs response_time > 0)")
     damping: float = setting(0.7, "second_order: damping ratio of the velocity loop (1: "
                              "critical, below: overshoot)", "", 0.0, 10.0, low_open=True)
     start_spread: float = setting(
@@ -341,9 +347,6 @@ class LoopSettings(Settings):
         if self.stamp_delay > self.latency:
             raise ValueError(f"sim.stamp_delay: {self.stamp_delay:g} s must not exceed the "
                              f"latency {self.latency:g} s")
-        if self.vehicle == "second_order" and self.response_time <= 0:
-            raise ValueError(f"sim.response_time: a second_order vehicle needs one > 0, got "
-                             f"{self.response_time:g}")
 
     @property
     def ideal(self) -> bool:

@@ -387,7 +387,8 @@ class Tube:
                     f"quadrangle {q}: half-width r_t = {c.half_width:.6g} m is not above the "
                     f"revised safety radius {c.needed:.6g} m (Theorem 2 (iii), r_s = "
                     f"{safety_radius:.6g} m)")
-            if c.bottom_half_width is not None and c.bottom_half_width <= c.bottom_margin:
+            if c.bottom_half_width is not None and c.bottom_margin is not None and \
+                    c.bottom_half_width <= c.bottom_margin:
                 raise TubeError(
                     f"quadrangle {q}: bottom trapezoid half-width {c.bottom_half_width:.6g} m "
                     f"is not above its revised safety radius {c.bottom_margin:.6g} m")

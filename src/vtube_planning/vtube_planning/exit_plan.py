@@ -75,7 +75,8 @@ def exit_around(occ: OccupancyMap, tube: Tube, goal, n_agents: int, safety_radiu
     r_a = avoidance_radius
     goal = np.asarray(goal, float)
     edges = _edge_cells(occ)
-    tubes, found = [], []
+    tubes: list = []
+    found: list = []
     for cut in np.arange(0.0, reach + 1e-9, r_a):
         ended = _cut(tube, goal, cut, r_a)
         if ended is None:

@@ -167,9 +167,8 @@ def _read_image(path: Path, image: Path) -> np.ndarray:
 
     try:
         with Image.open(image) as im:
-            if im.mode in ("RGBA", "LA"):
-                im = im.convert(im.mode[:-1])
-            pixels = np.asarray(im, dtype=float)
+            plain = im.convert(im.mode[:-1]) if im.mode in ("RGBA", "LA") else im
+            pixels = np.asarray(plain, dtype=float)
     except FileNotFoundError:
         raise MapError(f"{path}: image: {image} does not exist") from None
     except (OSError, UnidentifiedImageError) as exc:

@@ -113,9 +113,9 @@ def _grid_graph(ok: np.ndarray, cost: np.ndarray):
         src.append(index[a][both])
         dst.append(index[b][both])
         w.append(math.hypot(dr, dc) * 0.5 * (cost[a][both] + cost[b][both]))
-    src, dst, w = np.concatenate(src), np.concatenate(dst), np.concatenate(w)
     n = rows * cols
-    return coo_matrix((w, (src, dst)), shape=(n, n)).tocsr()
+    return coo_matrix((np.concatenate(w), (np.concatenate(src), np.concatenate(dst))),
+                      shape=(n, n)).tocsr()
 
 
 def shortest_path(ok: np.ndarray, clearance: np.ndarray, need: float, start, goal):
@@ -130,8 +130,8 @@ def shortest_path(ok: np.ndarray, clearance: np.ndarray, need: float, start, goa
     cells = [g]
     while cells[-1] != s:
         cells.append(pred[cells[-1]])
-    cells = np.array(cells[::-1])
-    return np.stack([cells // cols, cells % cols], axis=1)
+    path = np.array(cells[::-1])
+    return np.stack([path // cols, path % cols], axis=1)
 
 
 def bottleneck(clearance: np.ndarray, start, goal) -> float:
@@ -273,7 +273,8 @@ def place_agents(start, heading: float, widths: tuple[float, float], length: flo
     s = SPACING * 2.0 * r_s
     t = np.array([math.cos(heading), math.sin(heading)])
     across = np.array([-t[1], t[0]])
-    out, depth = [], max(1.2 * r_s, r_a)
+    out: list = []
+    depth = max(1.2 * r_s, r_a)
     while len(out) < n:
         if depth + r_s > length:
             raise PlanError(f"{n} agents do not fit in the first quadrangle ({length:.2f} m "

@@ -144,7 +144,7 @@ class _Run:
         self.links = Links.of(scenario)
         # (t, positions, progress) over the last REST_END
         self.track: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
-        self.done_at = None
+        self.done_at: float | None = None
         self.step_times: list[float] = []
         self.bar = tqdm(total=int(math.ceil(duration)), unit="s", disable=not progress or None,
                         file=sys.stderr, mininterval=0.5, desc="vtube-batch")
@@ -364,10 +364,10 @@ class _Deferred:
         hosts = self.host[which]
         for h in np.unique(hosts):
             rows = np.flatnonzero(hosts == h)
-            for k, result in zip(rows, self.hosts[h].step(times[rows],
-                                                          self.local[which[rows]]),
-                                 strict=True):
-                results[k] = result
+            for row, result in zip(rows, self.hosts[h].step(times[rows],
+                                                            self.local[which[rows]]),
+                                   strict=True):
+                results[row] = result
         spent = (time.perf_counter() - begin) / len(which)
         k = 0
         for step in self.waiting:
@@ -466,7 +466,7 @@ class RealLoop:
                               run.duration, drawn.stalls) if loop.stall_every else None
         # The vehicles' failsafe (if any): when each one's command stops acting (NEVER: never).
         self.failsafe = loop.cmd_timeout is not None
-        self.timeout = ns(loop.cmd_timeout) if self.failsafe else NEVER
+        self.timeout = NEVER if loop.cmd_timeout is None else ns(loop.cmd_timeout)
         self.expires = np.full(m, NEVER, dtype=np.int64)
         # Without a failsafe a vehicle whose link goes down stops at once.
         self.cuts = deque([] if self.failsafe else self.links.starts_ns())
@@ -606,11 +606,12 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
         BagError: ``out/bag`` exists.
     """
     loop = loop or scenario.sim
-    changes = {k: v for k, v in (("duration", duration), ("dt", dt)) if v is not None}
-    for name, value in changes.items():
-        if not np.isfinite(value) or value <= 0:
+    for name, value in (("duration", duration), ("dt", dt)):
+        if value is not None and not (np.isfinite(value) and value > 0):
             raise ValueError(f"--{name}: must be finite and > 0, got {value}")
-    loop = replace(loop, **changes)
+    loop = replace(loop, duration=loop.duration if duration is None else duration,
+                   dt=loop.dt if dt is None else dt)
+    make_vehicle(loop)  # a vehicle the world cannot build: refused before the bag exists
     built = law_for(scenario, law)
     scenario = replace(scenario, law=built.name, sim=loop)
     # The ideal loop flies one Flight for the swarm; a real loop's agents build their own
@@ -619,8 +620,8 @@ def simulate(scenario: Scenario, out: Path, duration: float | None = None,
     if loop.ideal:
         flight = Flight(built, scenario.exit_area, scenario.agent.on_arrival)
         parking = flight.parking
-    elif resolve_on_arrival(scenario.agent.on_arrival,
-                            scenario.exit_area is not None) in (PARK, LAND):
+    elif scenario.exit_area is not None and resolve_on_arrival(
+            scenario.agent.on_arrival, True) in (PARK, LAND):
         parking = Parking.for_law(built, scenario.exit_area)
     out.mkdir(parents=True, exist_ok=True)
     bag_path = out / "bag"

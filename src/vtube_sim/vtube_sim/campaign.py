@@ -174,13 +174,18 @@ def fault_time(scenario) -> float:
     return round(0.2 * length / float(np.median(scenario.max_speeds)), 1)
 
 
+def _run_job(job: tuple, out: str) -> dict:
+    """One job ``(path, name, loop, told, law[, faults])`` run into ``out``."""
+    path, name, loop, told, law, *faults = job
+    return run_cell(path, name, loop, told, law, out, *faults)
+
+
 def run_all(jobs: list[tuple], workers: int, tmp: Path) -> list[dict]:
     outs = [str(tmp / f"run{k}") for k in range(len(jobs))]
     if workers <= 1:
-        return [run_cell(*job[:5], out, *job[5:]) for job, out in zip(jobs, outs, strict=True)]
+        return [_run_job(job, out) for job, out in zip(jobs, outs, strict=True)]
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(run_cell, *job[:5], out, *job[5:])
-                   for job, out in zip(jobs, outs, strict=True)]
+        futures = [pool.submit(_run_job, job, out) for job, out in zip(jobs, outs, strict=True)]
         return [f.result() for f in futures]
 
 

@@ -123,7 +123,7 @@ class LockstepWorld:
             self.state = self.vehicle.step(self.state, self.commands, dt)
         self.t_ns = t_ns
         if self.go_ns is not None and not self.started and t_ns >= self.go_ns:
-            self._start()
+            self._start(self.go_ns)
         self.captured = None
         if self._frame_ns() <= t_ns:
             self.mocap.capture(self.tau(t_ns), self.state.position)
@@ -141,10 +141,10 @@ class LockstepWorld:
             self._act(i, v)
         return delivered
 
-    def _start(self) -> None:
-        """Go takes effect: the batch's time 0."""
+    def _start(self, go_ns: int) -> None:
+        """Go takes effect at ``go_ns``: the batch's time 0."""
         self.started = True
-        self.origin_ns = self.go_ns
+        self.origin_ns = go_ns
         self.frames = 0
         self.mocap = make_mocap(self.loop, draw_schedule(self.loop, len(self.phases),
                                                          self.rate).mocap)

@@ -254,7 +254,7 @@ class SimNode(TickingNode):
         self.heard = np.full(m, -math.inf)  # [wall] each agent's last awaited command
         self.waiting_since: float | None = None  # [wall] the instant's wait began
         self.clock_sent = -math.inf  # [wall]
-        self.pace = None  # (wall, simulated [ns]) that the pace counts from
+        self.pace: tuple[float, int] | None = None  # (wall, simulated [ns]) it counts from
         self.go_wall: float | None = None  # [wall] when go took effect
         self.go_seen = False
         self.deaths: list[str] = []
@@ -287,7 +287,7 @@ class SimNode(TickingNode):
         if len(waiting):
             if self.waiting_since is None:
                 self.waiting_since = wall
-            self._deadlines(waiting, wall)
+            self._deadlines(waiting, wall, self.waiting_since)
             if len(world.waiting()):
                 if wall - self.clock_sent >= CLOCK_REPEAT:
                     self._publish_clock()
@@ -316,14 +316,15 @@ class SimNode(TickingNode):
         if frames or len(world.waiting()):
             self._publish_clock()
 
-    def _deadlines(self, waiting, wall: float) -> None:
+    def _deadlines(self, waiting, wall: float, waited_from: float) -> None:
         """Declare dead, in one line each, the agents due now that are silent past their
-        deadline: ``lockstep_timeout`` after their last command, ``startup_timeout`` from
-        the sim's start before their first."""
+        deadline: ``lockstep_timeout`` after their last command (or after ``waited_from``
+        [s, wall], when the instant's wait began, if later), ``startup_timeout`` from the
+        sim's start before their first."""
         p = self.params
         for i in waiting:
             joined = math.isfinite(self.heard[i])
-            since = max(self.heard[i], self.waiting_since) if joined else self.started_wall
+            since = max(self.heard[i], waited_from) if joined else self.started_wall
             limit = p.lockstep_timeout if joined else p.startup_timeout
             if wall - since > limit:
                 self.world.kill(int(i))
@@ -344,7 +345,8 @@ class SimNode(TickingNode):
         wall = time.monotonic()
         if self.pace is None:
             self.pace = (wall, self.world.t_ns)
-        target = self.pace[0] + (t_ns - self.pace[1]) * 1e-9 / rate
+        start_wall, start_ns = self.pace
+        target = start_wall + (t_ns - start_ns) * 1e-9 / rate
         if target - wall > 1e-4:
             time.sleep(min(target - wall, LOCKSTEP_WAIT))
             return False

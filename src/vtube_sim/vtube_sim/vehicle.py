@@ -58,6 +58,12 @@ class Vehicle:
 
     name: ClassVar[str] = ""
 
+    @classmethod
+    def of_loop(cls, loop) -> Vehicle:
+        """The model with a scenario's ``sim`` settings (``LoopSettings``: its
+        ``response_time`` and whatever else the model takes)."""
+        raise NotImplementedError
+
     def step(self, state: VehicleState, command: np.ndarray, dt: float) -> VehicleState:
         """The state after ``dt`` [s] with ``command`` ``(M, 2)`` [m/s] held."""
         raise NotImplementedError
@@ -91,6 +97,10 @@ class FirstOrderLag(Vehicle):
     def __init__(self, response_time: float = 0.0):
         self.response_time = _positive_or_zero("response_time", response_time)
 
+    @classmethod
+    def of_loop(cls, loop) -> Vehicle:
+        return cls(loop.response_time)
+
     def step(self, state, command, dt):
         u = np.asarray(command, dtype=float)
         if self.response_time == 0.0:
@@ -113,7 +123,11 @@ class SecondOrderLag(Vehicle):
         self.response_time = _positive_or_zero("response_time", response_time)
         self.damping = _positive_or_zero("damping", damping)
         if self.response_time == 0.0:
-            raise ValueError("sim.response_time: a second-order vehicle needs one > 0, got 0")
+            raise ValueError("sim.response_time: a second_order vehicle needs one > 0, got 0")
+
+    @classmethod
+    def of_loop(cls, loop) -> Vehicle:
+        return cls(loop.response_time, loop.damping)
 
     def step(self, state, command, dt):
         u = np.asarray(command, dtype=float)
@@ -127,13 +141,20 @@ class SecondOrderLag(Vehicle):
         return VehicleState(*new)
 
 
-#: Every vehicle model, by name.
-VEHICLES = {FirstOrderLag.name: FirstOrderLag, SecondOrderLag.name: SecondOrderLag}
+#: Every vehicle model, by name: the one place a model is registered (``sim.vehicle``
+#: names one; the settings do not list them).
+VEHICLES: dict[str, type[Vehicle]] = {FirstOrderLag.name: FirstOrderLag,
+                                      SecondOrderLag.name: SecondOrderLag}
 
 
 def make_vehicle(loop) -> Vehicle:
     """The vehicle model of a scenario's ``sim`` settings (``vehicle``, ``response_time``,
-    ``damping``)."""
-    if loop.vehicle == SecondOrderLag.name:
-        return SecondOrderLag(loop.response_time, loop.damping)
-    return FirstOrderLag(loop.response_time)
+    ``damping``).
+
+    Raises:
+        ValueError: an unknown ``sim.vehicle``, or settings the model refuses, naming the
+            key and its value.
+    """
+    if loop.vehicle not in VEHICLES:
+        raise ValueError(f"sim.vehicle: must be one of {tuple(VEHICLES)}, got {loop.vehicle!r}")
+    return VEHICLES[loop.vehicle].of_loop(loop)

@@ -18,7 +18,6 @@ every row is a neighbour of the others. No IDs: a row is only a position.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -29,6 +28,9 @@ import numpy as np
 from vtube_agent.arrays import per_row
 from vtube_msgs_py.settings import Settings
 from vtube_msgs_py.tube import Tube
+
+#: The base of every law's settings (``Law.Settings`` is each law's own).
+LawSettings = Settings
 
 #: Entry point group through which other packages register laws (name = law name).
 ENTRY_POINT_GROUP = "vtube.laws"
@@ -67,7 +69,7 @@ class Law:
     takes_bias: ClassVar[bool] = False
 
     def __init__(self, tube: Tube, safety_radius: float, avoidance_radius: float,
-                 settings: Settings):
+                 settings: LawSettings):
         if not (np.isfinite(safety_radius) and safety_radius > 0):
             raise ValueError(f"agents.safety_radius: must be finite and > 0, got "
                              f"{safety_radius!r}")
@@ -88,6 +90,11 @@ class Law:
         """How the real loop's guard shares a pair's gap (a ``vtube_agent.guard.Split``), or
         None: in halves, the reciprocal form."""
         return None
+
+    def pair_gain(self, distance: float) -> float:
+        """The avoidance gain ``b_ij`` at a pair's ``distance`` [m], in 1/s: laws that
+        take ``bias`` (:attr:`takes_bias`) have one."""
+        raise NotImplementedError(f"law {self.name}: no pair_gain (it takes no bias)")
 
     @property
     def arrival_tolerance(self) -> float:
@@ -131,7 +138,7 @@ def _registry() -> dict:
     from vtube_agent.laws.paper import ModifiedLaw, PanelLaw
     from vtube_agent.laws.vtube import VtubeLaw
 
-    laws = {law.name: law for law in (ModifiedLaw, PanelLaw, VtubeLaw)}
+    laws: dict[str, object] = {law.name: law for law in (ModifiedLaw, PanelLaw, VtubeLaw)}
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         laws.setdefault(ep.name, ep)
     return laws
@@ -185,7 +192,7 @@ def law_for(scenario, name: str | None = None) -> Law:
     mine, theirs = law_class(name).Settings, law_class(scenario.law).Settings
     shared = {}
     if issubclass(mine, theirs) or issubclass(theirs, mine):
-        known = {f.name for f in dataclasses.fields(mine)}
+        known = mine.field_names()
         shared = {k: v for k, v in scenario.controller.items() if k in known}
     return make_law(name, scenario.tube, scenario.safety_radius, scenario.avoidance_radius,
                     shared)

@@ -212,6 +212,7 @@ class _PaperLaw(Law):
     """The paper's laws; subclasses choose the tube keeping term."""
 
     Settings = PaperSettings
+    settings: PaperSettings
     panel = False
     neighbour_lists = True
     takes_bias = True

@@ -167,6 +167,7 @@ class VtubeLaw(_PaperLaw):
 
     name = "vtube"
     Settings = VtubeSettings
+    settings: VtubeSettings
 
     def __init__(self, tube, safety_radius, avoidance_radius, settings=None):
         super().__init__(tube, safety_radius, avoidance_radius, settings or VtubeSettings())

@@ -25,13 +25,14 @@ class NeighbourSource:
         core: Where the positions go: the group of the host's agents
             (``vtube_agent.hosting.AgentGroup``), one agent's or many.
         settings: This source's settings (declared as node parameters).
-        own_topic: The agent's own pose topic, never a neighbour.
+        own_topic: The agent's own pose topic, never a neighbour (None: a host of many,
+            whose agents each leave out their own).
     """
 
     name: ClassVar[str] = ""
     Settings: ClassVar[type[Settings]] = Settings
 
-    def __init__(self, node, core, settings, own_topic: str):
+    def __init__(self, node, core, settings, own_topic: str | None):
         self.node, self.core, self.settings, self.own_topic = node, core, settings, own_topic
 
 
