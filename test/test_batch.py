@@ -13,8 +13,9 @@ from judge import judge_bag
 from rosbags.highlevel import AnyReader
 
 from vtube_msgs_py.scenario import load_scenario
-from vtube_sim.batch import RealLoop, simulate
+from vtube_sim.batch import simulate
 from vtube_sim.campaign import HARSHEST, LOOPS
+from vtube_sim.real_loop import RealLoop
 
 PAPER = load_scenario("config/paper_sim.yaml")
 

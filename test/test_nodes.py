@@ -21,7 +21,8 @@ from vtube_agent.node import AgentNode
 from vtube_bringup.environment import pick_domain_id, ros_environment
 from vtube_msgs_py import cdr, qos
 from vtube_msgs_py.conversions import polygon_to_tube, tube_to_polygon
-from vtube_msgs_py.node_support import Arrival, make_executor, step_nodes
+from vtube_msgs_py.node_support import make_executor, step_nodes
+from vtube_msgs_py.sim_clock import Arrival
 from vtube_msgs_py.topics import (
     COMMAND_REQUEST_TOPIC,
     DIAGNOSTICS_TOPIC,

@@ -83,7 +83,7 @@ def alcove():
     return b
 
 
-#: Eight agents of the issue's size (r_s 0.3 m, r_a 0.6 m, 1 m/s).
+#: Eight agents of a lab's size (r_s 0.3 m, r_a 0.6 m, 1 m/s).
 BIG = ["--agents", "8", "--safety-radius", "0.3", "--avoidance-radius", "0.6",
        "--max-speed", "1.0"]
 

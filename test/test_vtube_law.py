@@ -176,7 +176,7 @@ def _pass_times(traj, tube, names):
 
 @pytest.fixture(scope="module")
 def slow_agent_runs(tmp_path_factory):
-    """config/slow_crowd with the issue's slow agent, 0.2 m/s, over 45 s, with both
+    """config/slow_crowd with its slow agent at 0.2 m/s, over 45 s, with both
     laws (ideal loop)."""
     base = load_scenario("config/slow_crowd.yaml")
     speeds = base.max_speeds.copy()

@@ -17,7 +17,7 @@ service bridge or crazyswarm2's).
 
 On simulated time (``use_sim_time:=true``) the process is in lockstep with the sim: its time
 and the messages of each instant come from the sim's counted instants
-(``node_support.LockstepClock``, ``/vtube/sim_instant``), its control instants are
+(``sim_clock.LockstepClock``, ``/vtube/sim_instant``), its control instants are
 ``control_phase`` plus whole periods, its agents' own poses come in the sim's one message a
 frame (``/vtube/bodies``, keyed by the order of ``/vtube/agent_names``), their commands of an
 instant leave in one message stamped with it (``/vtube/sim_commands``, keyed by name; the
@@ -67,15 +67,10 @@ from vtube_msgs_py.cdr import (
     encode_twist_stamped,
 )
 from vtube_msgs_py.conversions import messages_to_exit, polygon_to_tube
-from vtube_msgs_py.node_support import (
-    LockstepClock,
-    TickingNode,
-    declare_settings,
-    freeze_heap,
-    spin_node,
-)
+from vtube_msgs_py.node_support import TickingNode, declare_settings, freeze_heap, spin_node
 from vtube_msgs_py.schedule import Grid, ns
 from vtube_msgs_py.settings import AgentSettings, Settings, setting
+from vtube_msgs_py.sim_clock import LockstepClock
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
     BODIES_TOPIC,

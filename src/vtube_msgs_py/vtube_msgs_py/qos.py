@@ -125,7 +125,7 @@ MAP_QOS = LATCHED_QOS
 
 #: ``/clock`` of a simulated run: reliable, keep the last 1000. The sim publishes a time at
 #: every instant of its world; a node attributes each message it takes to the first clock
-#: message that followed it (``node_support.SimClock``), so it must not lose one between
+#: message that followed it (``sim_clock.SimClock``), so it must not lose one between
 #: two of its turns.
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1000,
