@@ -156,8 +156,8 @@ class AgentCore:
         #: numpy calls per step, for a flight log: ``vtube_agent.flight_log``).
         self.reports_gap = False
         self.own_key = own_key
-        #: Laws, flights and guards by tube, shared with the agents of its host
-        #: (``AgentGroup``, stateless laws only): alone, its own.
+        #: What it flies each tube with (a :class:`Flying` by tube), shared with the agents
+        #: of its host (``AgentGroup``, stateless laws only): alone, its own.
         self.shared: dict = {}
         self.tube_key: tuple | None = None  # the tube it flies, as ``shared`` keys it
         self.frame_id: str | None = None
