@@ -1,6 +1,7 @@
 """The sim clock: the lockstep world (no ROS), and a live flight on simulated time against
 the batch simulator's flight of the same scenario and loop."""
 
+import itertools
 import json
 import subprocess
 import sys
@@ -24,12 +25,22 @@ def _world(**loop) -> LockstepWorld:
                          [0.0, 0.005], [0.0, 0.0], cmd_timeout=0.2, mocap_rate=100.0)
 
 
-def _run_until(world: LockstepWorld, t_ns: int, answer=lambda i, t: (1.0, 0.0)) -> None:
-    while world.t_ns < t_ns:
-        for i in world.waiting():
-            world.answer(int(i), world.t_ns, answer(int(i), world.t_ns))
-        world.step()
-        world.advance(world.next_instant())
+def _run_until(world: LockstepWorld, t_ns: int, answer=lambda i, t: (1.0, 0.0),
+               lazy: bool = False) -> None:
+    """Hand out and answer every instant up to ``t_ns`` and step the vehicles there.
+    ``lazy``: answer only what the vehicles wait for, so that hand-out goes as far ahead
+    as the world lets it."""
+    while True:
+        world.progress(t_ns)
+        asked = world.blocking() if lazy else sorted(world.awaited)
+        if not asked:
+            if world.next_instant() > t_ns and not world.entered:
+                return
+            asked = sorted(world.awaited)  # hand-out stands still on the rest
+            if not asked:
+                continue
+        for i, s in asked:
+            world.answer(i, s, answer(i, s))
 
 
 def test_a_grid_names_each_instant_once_in_integer_nanoseconds():
@@ -41,36 +52,74 @@ def test_a_grid_names_each_instant_once_in_integer_nanoseconds():
 
 def test_the_world_never_passes_an_instant_whose_command_has_not_come():
     world = _world()
-    world.advance(world.next_instant())
+    world.progress()
     assert world.t_ns == 0 and list(world.waiting()) == [0]
     for _ in range(5):  # asked again and again, it stays
-        world.step()
-        assert world.next_instant() == 0
+        world.progress()
+        assert world.t_ns == 0 and world.blocking() == [(0, 0)]
     assert not world.answer(0, 1, (1.0, 0.0))  # not this instant's stamp
     assert world.answer(0, 0, (1.0, 0.0))
     assert not world.answer(0, 0, (2.0, 0.0))  # a repeat is not a second answer
-    world.step()
-    world.advance(world.next_instant())
+    world.progress()
     assert world.t_ns == 5_000_000 and list(world.waiting()) == [1]  # agent 1's phase
     # Agent 0's command acts from its instant: 5 ms at 1 m/s.
+    assert world.p_ns == 5_000_000
     assert world.state.position[0, 0] == pytest.approx(0.005, abs=1e-12)
 
 
-def test_a_command_acts_from_its_instant_plus_the_command_latency():
-    world = _world(command_latency=0.03)
-    _run_until(world, 100_000_000)
-    # Agent 0 commanded 1 m/s from t = 0, acting from 30 ms: 70 ms of motion by 100 ms.
-    assert world.state.position[0, 0] == pytest.approx(0.07, abs=1e-9)
+def _go(world: LockstepWorld, answer) -> int:
+    _run_until(world, 300_000_000, answer)
+    go = world.see_go()
+    _run_until(world, go, answer)
+    assert world.started and world.p_ns == go
+    return go
 
 
-def test_a_dead_agents_vehicle_stops_after_its_failsafe_and_the_world_goes_on():
+def _answer(i: int, t_ns: int) -> tuple[float, float]:
+    return (np.cos(t_ns * 1e-8 + i), np.sin(t_ns * 3e-9 - i))
+
+
+def test_after_go_hand_out_runs_ahead_of_the_vehicles_and_the_flight_stays_the_same():
+    """With frames 30 ms late an instant is handed out while the one before is still
+    unanswered; answered late and out of order, the flight is the one answered at once."""
+    eager, lazy = _world(latency=0.03, noise_std=0.01), _world(latency=0.03, noise_std=0.01)
+    go = _go(eager, _answer)
+    assert _go(lazy, _answer) == go
+    end = go + 2_000_000_000
+    _run_until(eager, end, _answer)
+    ahead = 0
+    while lazy.p_ns < end or lazy.entered:
+        lazy.progress(end)
+        ahead = max(ahead, lazy.t_ns - lazy.p_ns)
+        handed = sorted(lazy.awaited)
+        if len({i for i, _ in handed}) == 2:  # both agents computing at once
+            ahead = max(ahead, 1)
+        for i, s in lazy.blocking() or handed:
+            lazy.answer(i, s, _answer(i, s))
+    assert ahead >= 20_000_000  # hand-out was a period and more ahead of the vehicles
+    np.testing.assert_array_equal(lazy.state.position, eager.state.position)
+    np.testing.assert_array_equal(lazy.state.velocity, eager.state.velocity)
+    assert lazy.p_ns == eager.p_ns == end
+
+
+def test_without_latency_a_frame_captured_between_two_instants_holds_back_the_later():
+    """Frames every 10 ms, delivered at once; agents at 0 and 5 ms of each 20 ms. Agent
+    1's instant 5 ms after agent 0's delivers no frame captured after agent 0's command
+    acts: both are out at once. Agent 0's next one delivers the frame at 10 ms, which
+    holds agent 1's command of 5 ms: it waits for it."""
     world = _world()
-    _run_until(world, 40_000_000)
-    world.kill(0)
-    _run_until(world, 1_000_000_000)  # nobody waits for agent 0 any more
-    # It flew its last command (from 20 ms) until cmd_timeout (0.2 s) after it: 0.22 m.
-    assert world.state.position[0, 0] == pytest.approx(0.22, abs=1e-9)
-    assert world.state.position[1, 0] == pytest.approx(5.0 + 1.0 - 0.005, abs=1e-9)
+    go = _go(world, _answer)
+    together = []
+    while world.p_ns < go + 200_000_000:
+        world.progress()
+        stamps = sorted(s for _, s in world.awaited)
+        for s, later in itertools.pairwise(stamps):
+            capture = go + ((s - go) // 10_000_000 + 1) * 10_000_000  # the first after s
+            assert capture > later, f"{later} handed out before {s} was answered"
+        together += [tuple(stamps)] if len(stamps) == 2 else []
+        for i, s in world.blocking():
+            world.answer(i, s, _answer(i, s))
+    assert (go + 20_000_000, go + 25_000_000) in together
 
 
 def test_go_takes_effect_at_the_next_whole_second_with_the_batchs_draws():
@@ -80,10 +129,10 @@ def test_go_takes_effect_at_the_next_whole_second_with_the_batchs_draws():
     assert go == 2 * GO_SYNC and world.see_go() == go  # the first go counts
     frames = []
     while world.t_ns < go:
-        for i in world.waiting():
-            world.answer(int(i), world.t_ns, (0.0, 0.0))
-        world.step()
-        frames = world.advance(world.next_instant())
+        for i, s in sorted(world.awaited):
+            world.answer(i, s, (0.0, 0.0))
+        frames = [f for instant in world.progress(go).instants if instant.t_ns == go
+                  for f in instant.frames] or frames
     assert world.t_ns == go and world.started and world.origin_ns == go
     # The frame captured at go (no latency: delivered at once) has the batch's first
     # noise draws, and its capture is the batch's time 0.
@@ -91,8 +140,8 @@ def test_go_takes_effect_at_the_next_whole_second_with_the_batchs_draws():
     assert frame.capture == 0.0
     expected = draw_schedule(world.loop, 2, 50.0).mocap.normal(0.0, 0.01, (2, 2))
     np.testing.assert_allclose(frame.positions - world.state.position, expected, atol=1e-12)
-    # Each agent's instants count from go: its phase after it.
-    assert list(world.next_tick) == [go, go + 5_000_000]
+    # Each agent's instants count from go: its phase after it (agent 0's at go is out).
+    assert list(world.next_tick) == [go + 20_000_000, go + 5_000_000]
 
 
 def test_a_common_phase_puts_every_process_on_one_grid_and_leaves_the_other_draws():

@@ -91,6 +91,9 @@ from vtube_msgs_py.tube import Tube, TubeError
 #: How many latencies, compute times and guard interventions the diagnostics statistics
 #: cover (the control periods are the agent's own, ``AgentCore.timing``).
 STATS_WINDOW = 500
+#: On simulated time, the commands of this many of a process's last instants are kept to
+#: send again when the sim asks for one again (it may hand out several ahead).
+RESENT = 16
 
 
 @dataclass(frozen=True)
@@ -438,7 +441,7 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, rate: 
     started: list[int] = []
     commands_pub = node.create_publisher(MultiDOFJointTrajectory, SIM_COMMANDS_TOPIC,
                                          qos.SIM_COMMANDS_QOS)
-    sent: list = [None]  # (instant [ns], bytes) of the last commands
+    sent: dict[int, bytes] = {}  # instant [ns] -> its commands, the last few
 
     def step(now: float) -> None:
         which = [k for k, n in enumerate(nodes)
@@ -453,7 +456,9 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, rate: 
             *divmod(t_ns, 1_000_000_000), nodes[0].core.frame_id or "",
             [nodes[k].agent_name for k in which], [result.output for result in steps])
         commands_pub.publish(data)
-        sent[0] = (t_ns, data)
+        sent[t_ns] = data
+        if len(sent) > RESENT:
+            del sent[min(sent)]
 
     job = node.every(1.0 / rate, step, grid=Grid.of(rate, phase))
 
@@ -472,8 +477,8 @@ def _lockstep(node: AgentNode, nodes: list[AgentNode], group: AgentGroup, rate: 
                 for n in nodes:
                     n.core.command_at = 0.0
                     n.flying_from = go_ns + n.start_ns
-        if sent[0] is not None and sent[0][0] == t_ns:
-            commands_pub.publish(sent[0][1])
+        if t_ns in sent:  # the sim asks again for an instant answered
+            commands_pub.publish(sent[t_ns])
 
     clock.listeners.append(on_instant)
 

@@ -363,7 +363,8 @@ def wait_for_messages(executor, nodes, timeout: float, subs: list | None = None)
 
 def _step_sim(executor, ticking, max_wait: float, executor_period: float) -> None:
     """One turn on simulated time: wait for a message, take everything, hand it out by the
-    clock (``SimClock.dispatch``), then run the jobs due at the newest clock."""
+    clock (``SimClock.dispatch``; in lockstep, the jobs due at each instant after it), then
+    run the jobs due at the newest clock."""
     clock = ticking[0].sim_clock
     period = max(n.sim_turn_period for n in ticking)
     if period > 0:
@@ -376,12 +377,19 @@ def _step_sim(executor, ticking, max_wait: float, executor_period: float) -> Non
         wait_for_messages(executor, ticking, max_wait)
     for n in ticking:
         n.take_all()
-    clock.dispatch()
+
+    def run_due() -> None:
+        if clock.now_ns is not None:
+            now = clock.seconds(clock.now_ns)
+            for n in ticking:
+                n.run_due(now)
+
+    if isinstance(clock, LockstepClock):
+        clock.dispatch(each=run_due)  # the jobs of each instant at it
+    else:
+        clock.dispatch()
     turn_executor(executor, executor_period)
-    if clock.now_ns is not None:
-        now = clock.seconds(clock.now_ns)
-        for n in ticking:
-            n.run_due(now)
+    run_due()
 
 
 def freeze_heap() -> None:

@@ -168,7 +168,10 @@ class LockstepClock(SimClock):
         else:
             entry[1].append(msg)
 
-    def dispatch(self) -> None:
+    def dispatch(self, each=None) -> None:
+        """Hand out every instant whose messages have all come, in order, calling
+        ``each()`` after each (a process runs the jobs due at each instant, not only at the
+        newest: the sim may hand out a later instant before this one is answered)."""
         sub = self.subscription
         if sub is None:
             return
@@ -229,6 +232,8 @@ class LockstepClock(SimClock):
                 self.given[key] = self.given.get(key, 0) + due[key]
                 _hand_out([(s, m) for m in ready], now)
             self._hand_out_loose()
+            if each is not None:
+                each()
         if self.now_ns is not None:
             self._hand_out_loose()
 

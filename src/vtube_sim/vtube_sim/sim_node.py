@@ -22,9 +22,11 @@ Two clocks (``clock``):
   arrived. An agent that has commanded and then goes silent for ``SILENT_AFTER`` is named
   at once, in one line and on ``/diagnostics`` (``silent``), and again when it is back.
 * ``sim``: the sim owns simulated time. Its world (``vtube_sim.lockstep``) steps from one
-  instant to the next; at each it publishes the frames that arrive, then ``/clock``; at an
-  agent's control instant it waits until that agent's command stamped with the instant has
-  arrived, so the flight does not depend on how fast anyone computes. On this clock the
+  instant to the next; at each it publishes the frames that arrive, then the instant and
+  ``/clock``. Its vehicles never pass a command's instant until that command (stamped with
+  its instant) has arrived, and it hands out an instant ahead of them only where every frame
+  the instant delivers has been captured, so the flight does not depend on how fast anyone
+  computes, and processes compute at once where the latencies allow. On this clock the
   agents' own poses are one message a frame, ``/vtube/bodies`` (every body, NaN where the
   frame does not see it), and each agent process sends its agents' commands of an instant
   in one message, ``/vtube/sim_commands``, instead of a topic per agent each way: at 100
@@ -73,7 +75,7 @@ from vtube_msgs_py.node_support import (
     wait_for_messages,
 )
 from vtube_msgs_py.scenario import ScenarioError, load_scenario
-from vtube_msgs_py.schedule import ns
+from vtube_msgs_py.schedule import NEVER, ns
 from vtube_msgs_py.settings import LoopSettings, Settings, setting
 from vtube_msgs_py.topics import (
     AGENT_NAMES_TOPIC,
@@ -259,8 +261,9 @@ class SimNode(TickingNode):
         self.go_seen = False
         self.deaths: list[str] = []
         self.idle_at = -math.inf  # [wall] the last _idle
+        self.asked: dict[int, np.ndarray] = {}  # instant [ns] -> its counts, while awaited
         self.turn = self._turn_lockstep
-        self._publish_clock()
+        self.clock_pub.publish(encode_clock(0))
 
     def _on_swarm_command(self, data: bytes) -> None:
         if decode_string(data).strip() == GO and not self.go_seen:
@@ -269,52 +272,65 @@ class SimNode(TickingNode):
             self.go_pub.publish(encode_clock(go_ns))
             self.get_logger().info(f"go takes effect at t = {go_ns * 1e-9:.3f} s")
 
-    def _publish_clock(self) -> None:
-        """The instant: the agents' (counted), then ``/clock``."""
+    def _publish_instant(self, t_ns: int, counts: np.ndarray) -> None:
+        """An instant (the agents', counted), then ``/clock`` at hand-out's instant."""
         world = self.world
-        self.instant_pub.publish(encode_uint64_array(
-            [world.t_ns, world.go_ns or 0, *self.counts]))
-        self.clock_pub.publish(encode_clock(world.t_ns))
+        self.instant_pub.publish(encode_uint64_array([t_ns, world.go_ns or 0, *counts]))
+        self.clock_pub.publish(encode_clock(max(world.t_ns, 0)))
         self.clock_sent = time.monotonic()
 
     def _turn_lockstep(self, executor) -> None:
-        """One turn of the sim clock: take the commands; wait while an agent due now has not
-        answered (declaring it dead past its deadline), else pace, then go to the next
-        instant and publish what it brings, then the instant."""
+        """One turn of the sim clock: step the world as far as the commands that have come
+        allow and hand out what it may, publishing each capture's truth, each instant's
+        frames, then the instant; where it can do nothing, wait for commands (declaring
+        dead, past its deadline, an agent the vehicles wait for) or for the pace."""
         wall = time.monotonic()
         world = self.world
-        waiting = world.waiting()
-        if len(waiting):
-            if self.waiting_since is None:
-                self.waiting_since = wall
-            self._deadlines(waiting, wall, self.waiting_since)
-            if len(world.waiting()):
-                if wall - self.clock_sent >= CLOCK_REPEAT:
-                    self._publish_clock()
-                # Only the subscriptions that have a message: 100 commands' takes a turn
-                # cost the sim a fifth of its time.
-                self.take_all(wait_for_messages(executor, [self], LOCKSTEP_WAIT))
-                return
-        world.step()  # the commands of the agents due now act
-        self.waiting_since = None
-        self._idle(executor)
-        t_ns = world.next_instant()
-        if not self._paced(t_ns):
-            return
-        frames = world.advance(t_ns)
+        limit, sleep = self._pace_limit(wall)
+        done = world.progress(limit)
+        for t_ns, positions in done.truths:
+            sec, nanosec = divmod(t_ns, 1_000_000_000)
+            self.truth_pub.publish(encode_pose_array(sec, nanosec, self.frame_id, positions))
+        origin = world.origin_ns
+        for instant in done.instants:
+            for frame in instant.frames:
+                self._publish_frame(frame, lambda t: divmod(origin + ns(t), 1_000_000_000))
+            # An instant that brings the agents nothing and asks nothing of them (a
+            # capture still on its way, a record, a command that starts to act) is not
+            # published.
+            if instant.brings_anything:
+                if len(instant.due):
+                    self.asked[instant.t_ns] = self.counts.copy()
+                self._publish_instant(instant.t_ns, self.counts)
         if world.started and self.go_wall is None:
             self.go_wall = time.monotonic()
-        if world.captured is not None:
-            sec, nanosec = divmod(t_ns, 1_000_000_000)
-            self.truth_pub.publish(encode_pose_array(sec, nanosec, self.frame_id,
-                                                     world.captured))
-        origin = world.origin_ns
-        for frame in frames:
-            self._publish_frame(frame, lambda t: divmod(origin + ns(t), 1_000_000_000))
-        # An instant that brings the agents nothing and asks nothing of them (a capture
-        # still on its way, a record, a command that starts to act) is not published.
-        if frames or len(world.waiting()):
-            self._publish_clock()
+        self._idle(executor)
+        if done.truths or done.instants:
+            self.waiting_since = None
+            return
+        blocking = world.blocking()
+        if not blocking:
+            if sleep > 0:
+                time.sleep(sleep)
+            return
+        if self.waiting_since is None:
+            self.waiting_since = wall
+        self._deadlines(sorted({i for i, _ in blocking}), wall, self.waiting_since)
+        if wall - self.clock_sent >= CLOCK_REPEAT:
+            self._repeat(blocking)
+        # Only the subscriptions that have a message: 100 commands' takes a turn cost the
+        # sim a fifth of its time.
+        self.take_all(wait_for_messages(executor, [self], LOCKSTEP_WAIT))
+
+    def _repeat(self, blocking) -> None:
+        """Every instant the vehicles wait for, again (its counts as they were): a process
+        that answered it sends its commands again, one that joined late gets it."""
+        stamps = {s for _, s in blocking}
+        for t_ns in sorted(stamps):
+            self._publish_instant(t_ns, self.asked.get(t_ns, self.counts))
+        awaited = {s for _, s in self.world.awaited}
+        for t_ns in [t for t in self.asked if t not in awaited]:
+            del self.asked[t_ns]
 
     def _deadlines(self, waiting, wall: float, waited_from: float) -> None:
         """Declare dead, in one line each, the agents due now that are silent past their
@@ -331,28 +347,28 @@ class SimNode(TickingNode):
                 what = f"silent for {wall - since:.1f} s" if joined else \
                     f"no command in {limit:g} s since the sim started"
                 line = (f"{self.names[i]} is dead: {what} at t = "
-                        f"{self.world.t_ns * 1e-9:.3f} s; its vehicle stops after "
+                        f"{max(self.world.t_ns, 0) * 1e-9:.3f} s; its vehicle stops after "
                         f"cmd_timeout {p.cmd_timeout:g} s; the run goes on")
                 self.deaths.append(self.names[i])
                 self.get_logger().error(line)
 
-    def _paced(self, t_ns: int) -> bool:
-        """Whether the wall clock allows simulated time to reach ``t_ns``
-        (``real_time_factor``); else wait a little (a turn)."""
+    def _pace_limit(self, wall: float) -> tuple[int, float]:
+        """How far the wall clock lets simulated time go now (``real_time_factor``) [ns],
+        and how long to sleep [s] if the next instant is beyond it."""
         rate = self.params.real_time_factor
         if rate <= 0:
-            return True
-        wall = time.monotonic()
+            return NEVER, 0.0
+        world = self.world
+        t_ns = world.next_instant()
         if self.pace is None:
-            self.pace = (wall, self.world.t_ns)
+            self.pace = (wall, max(world.t_ns, 0))
         start_wall, start_ns = self.pace
         target = start_wall + (t_ns - start_ns) * 1e-9 / rate
-        if target - wall > 1e-4:
-            time.sleep(min(target - wall, LOCKSTEP_WAIT))
-            return False
         if wall - target > 0.1:  # fell behind: slower from here, no burst to catch up
             self.pace = (wall, t_ns)
-        return True
+            return t_ns, 0.0
+        limit = start_ns + int((wall - start_wall) * rate * 1e9)
+        return limit, min(max(target - wall, 0.0), LOCKSTEP_WAIT)
 
     def _idle(self, executor) -> None:
         """The executor, the periodic jobs (diagnostics), on the wall clock, and what came
@@ -508,7 +524,7 @@ class SimNode(TickingNode):
         dead agents."""
         world = self.world
         values = {"agents": len(self.names), "clock": "sim",
-                  "sim_time": f"{world.t_ns * 1e-9:.3f}",
+                  "sim_time": f"{max(world.t_ns, 0) * 1e-9:.3f}",
                   "rejected_commands": self.rejected,
                   "dead": ",".join(self.deaths)}
         if world.started and self.go_wall is not None:
@@ -518,10 +534,10 @@ class SimNode(TickingNode):
                 values["real_time_factor"] = f"{world.tau(world.t_ns) / wall:.3f}"
         level, message = (2, "dead: " + ", ".join(self.deaths)) if self.deaths else \
             (0, "lockstep with every agent")
-        waiting = world.waiting()
-        if len(waiting) and self.waiting_since is not None:
+        waiting = sorted({i for i, _ in world.blocking()})
+        if waiting and self.waiting_since is not None:
             values["waiting_for"] = ",".join(self.names[i] for i in waiting)
-        sec, nanosec = divmod(world.t_ns, 1_000_000_000)
+        sec, nanosec = divmod(max(world.t_ns, 0), 1_000_000_000)
         self.diag_pub.publish(diagnostics(Time(sec=sec, nanosec=nanosec), "vtube_sim", "sim",
                                           level, message, values))
 
