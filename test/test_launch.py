@@ -341,7 +341,8 @@ def test_no_autostart_waits_for_the_operators_go(tmp_path):
     carries the variables the operator needs."""
     out, port = tmp_path / "run", _free_udp_port()
     proc = subprocess.Popen([*LAUNCH, "config/paper_lab.yaml", "--out", str(out), "--quiet",
-                             "--no-autostart", "--discovery-server", str(port)],
+                             "--no-autostart", "--discovery-server", str(port),
+                             "--real-time-factor", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = ""
