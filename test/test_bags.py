@@ -27,7 +27,7 @@ from vtube_analysis.bag import (
 )
 from vtube_msgs_py import cdr
 from vtube_msgs_py.scenario import load_scenario
-from vtube_msgs_py.topics import TUBE_TOPIC
+from vtube_msgs_py.topics import AGENT_NAMES_TOPIC, GROUND_TRUTH_TOPIC, TUBE_TOPIC
 
 LAB = load_scenario("config/paper_lab.yaml")
 LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
@@ -195,5 +195,46 @@ def test_a_bad_pose_in_a_bag_is_named(tmp_path, payload, message):
     bag.write_raw("/agent_0/pose", 5, cdr.encode_pose_stamped(0, 0, "world", 0.4, 0.0))
     bag.write_raw("/agent_0/pose", 10, payload)
     bag.close()
+    with pytest.raises(BagError, match=message):
+        read_trajectories(tmp_path / "bag")
+
+
+def _truth_bag(path: Path, frames) -> None:
+    """A bag of two agents' ground truth: the tube, the names, then ``frames`` (payloads)."""
+    bag = BagWriter(path)
+    bag.open()
+    bag.add_topic(TUBE_TOPIC, "geometry_msgs/msg/PolygonStamped", qos_metadata(True))
+    bag.write_raw(TUBE_TOPIC, 1, cdr.encode_polygon_stamped(0, 0, "world", LAB.tube.outline()))
+    bag.add_topic(AGENT_NAMES_TOPIC, "std_msgs/msg/String", qos_metadata(True))
+    bag.write_raw(AGENT_NAMES_TOPIC, 1, cdr.encode_string("agent_0,agent_1"))
+    bag.add_topic(GROUND_TRUTH_TOPIC, "geometry_msgs/msg/PoseArray", qos_metadata(False))
+    for k, payload in enumerate(frames):
+        bag.write_raw(GROUND_TRUTH_TOPIC, 10 + k, payload)
+    bag.close()
+
+
+def test_the_ground_truth_is_read_frame_by_frame_in_the_order_of_the_names(tmp_path):
+    """Each agent's ground truth, timed by the frames' stamps (a zero stamp by the bag's
+    receive time), in the order /vtube/agent_names gives."""
+    _truth_bag(tmp_path / "bag", [
+        cdr.encode_pose_array(0, 0, "world", [[-2.0, 0.1], [-2.5, -0.2]]),
+        cdr.encode_pose_array(0, 50_000_000, "world", [[-1.9, 0.1], [-2.4, -0.3]])])
+    traj = read_trajectories(tmp_path / "bag")
+    assert traj.source == "ground truth" and traj.names == ["agent_0", "agent_1"]
+    assert traj.t0 == 10e-9
+    np.testing.assert_array_equal(traj.times["agent_1"], [0.0, 0.05 - 10e-9])
+    np.testing.assert_array_equal(traj.positions["agent_0"], [[-2.0, 0.1], [-1.9, 0.1]])
+    np.testing.assert_array_equal(traj.positions["agent_1"], [[-2.5, -0.2], [-2.4, -0.3]])
+
+
+@pytest.mark.parametrize("payload, message", [
+    (cdr.encode_pose_array(1, 0, "map", [[0.5, 0.0], [0.0, 0.0]]),
+     "/vtube/ground_truth: pose frame 'map' is not the tube frame 'world'"),
+    (cdr.encode_pose_array(1, 0, "world", [[0.5, 0.0], [0.0, 0.0]])[:60],
+     "/vtube/ground_truth: PoseArray: 2 poses do not fit in 60 bytes"),
+    (cdr.encode_pose_array(1, 0, "world", [[0.5, 0.0]]),
+     "/vtube/ground_truth: 1 poses for 2 names on /vtube/agent_names")])
+def test_a_bad_ground_truth_frame_is_named(tmp_path, payload, message):
+    _truth_bag(tmp_path / "bag", [payload])
     with pytest.raises(BagError, match=message):
         read_trajectories(tmp_path / "bag")

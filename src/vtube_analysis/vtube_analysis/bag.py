@@ -296,19 +296,24 @@ def _read_ground_truth(reader, path: Path, tube: Tube) -> tuple[dict, dict, str]
         names = [n for n in reader.deserialize(raw, conn.msgtype).data.split(",") if n]
     if not names:
         return None
-    times: dict[str, list] = {n: [] for n in names}
-    positions: dict[str, list] = {n: [] for n in names}
+    stamps: list[int] = []
+    frames: list[np.ndarray] = []
     for conn, bag_ns, raw in reader.messages(connections=truth):
-        msg = reader.deserialize(raw, conn.msgtype)
-        _check_frame(path, conn.topic, msg.header.frame_id, tube)
-        if len(msg.poses) != len(names):
-            raise BagError(f"{path}: {GROUND_TRUTH_TOPIC}: {len(msg.poses)} poses for "
+        # Straight from the CDR bytes, a frame at a time (rosbags' deserialiser and a
+        # Python loop over the poses took most of a report's reading).
+        try:
+            sec, nanosec, frame, xy = cdr.decode_pose_array(raw)
+        except ValueError as exc:
+            raise BagError(f"{path}: {conn.topic}: {exc}") from None
+        _check_frame(path, conn.topic, frame, tube)
+        if len(xy) != len(names):
+            raise BagError(f"{path}: {GROUND_TRUTH_TOPIC}: {len(xy)} poses for "
                            f"{len(names)} names on {AGENT_NAMES_TOPIC}")
-        stamp = _stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec, bag_ns)
-        for name, pose in zip(names, msg.poses, strict=True):
-            times[name].append(stamp)
-            positions[name].append((pose.position.x, pose.position.y))
-    return times, positions, "ground truth"
+        stamps.append(_stamp_ns(sec, nanosec, bag_ns))
+        frames.append(xy)
+    every = np.stack(frames) if frames else np.zeros((0, len(names), 2))
+    return ({n: stamps for n in names}, {n: every[:, k] for k, n in enumerate(names)},
+            "ground truth")
 
 
 def _read_pose_topics(reader, path: Path, tube: Tube) -> tuple[dict, dict]:
