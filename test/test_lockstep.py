@@ -13,7 +13,7 @@ import yaml
 
 from vtube_msgs_py.schedule import Grid, draw_schedule
 from vtube_msgs_py.settings import LoopSettings
-from vtube_sim.lockstep import GO_SYNC, LockstepWorld
+from vtube_sim.lockstep import GO_SYNC, LockstepWorld, Waits
 from vtube_sim.vehicle import make_vehicle
 
 LAUNCH = [sys.executable, "-m", "vtube_bringup.launch"]
@@ -255,3 +255,21 @@ def test_on_the_sim_clock_a_killed_agent_is_declared_dead_and_the_run_goes_on(tm
     at = float(dead[0].split(" at t = ")[1].split(" s")[0]) - traj.t0
     tail = traj.positions["agent_2"][traj.times["agent_2"] > at + 0.5]
     assert len(tail) > 100 and np.ptp(tail, axis=0).max() < 1e-12
+
+
+def test_an_agent_is_silent_from_when_the_vehicles_wait_for_it():
+    """The deadline's clock: an agent handed an instant ahead of the vehicles, which waited
+    for another agent meanwhile, is silent only from when they need its command, not from
+    its last answer long before; an agent the vehicles wait for is silent from then on."""
+    waits = Waits(2)
+    assert not waits.joined(0)
+    waits.answered(0, 10.0)
+    waits.answered(1, 10.0)
+    assert waits.joined(0)
+    assert waits.update([(1, 5)], 10.2) == {1: 0.0}
+    assert waits.update([(1, 5)], 11.3) == {1: pytest.approx(1.1)}  # past a 1 s timeout
+    # Agent 1 is dead; the vehicles move on to agent 0's instant, handed out at 10.1.
+    assert waits.update([(0, 7)], 11.35) == {0: 0.0}
+    assert waits.update([(0, 7)], 11.6) == {0: pytest.approx(0.25)}
+    waits.answered(0, 11.5)  # it answered an instant the vehicles wait for since 11.35
+    assert waits.update([(0, 7), (0, 9)], 11.7) == {0: pytest.approx(0.2)}

@@ -27,6 +27,7 @@ at rest and its frames have draws of their own.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -320,3 +321,37 @@ class LockstepWorld:
         until its failsafe."""
         self.dead[i] = True
         self.awaited = {(j, s) for j, s in self.awaited if j != i}
+
+
+class Waits:
+    """How long each agent the vehicles wait for has kept them waiting [s, wall].
+
+    An agent is silent from the later of its last answer and the moment the vehicles began
+    to wait for the command they wait for: an instant handed out ahead of the vehicles
+    (two frontiers) counts only from when they need its command, however long ago the
+    agent last answered (it had nothing to answer while the vehicles waited for another).
+
+    Args:
+        agents: How many agents.
+    """
+
+    def __init__(self, agents: int):
+        self.heard = np.full(agents, -math.inf)  # [wall] each agent's last awaited command
+        self.since: dict[tuple[int, int], float] = {}  # (agent, instant [ns]) -> [wall]
+
+    def answered(self, i: int, wall: float) -> None:
+        """Agent i's awaited command came at ``wall`` [s]."""
+        self.heard[i] = wall
+
+    def joined(self, i: int) -> bool:
+        """Whether agent i has answered once."""
+        return bool(math.isfinite(self.heard[i]))
+
+    def update(self, blocking: list[tuple[int, int]], wall: float) -> dict[int, float]:
+        """The agents of ``blocking`` (``LockstepWorld.blocking``, at ``wall`` [s]), each
+        with how long it has been silent since the vehicles began to wait for it [s]."""
+        self.since = {key: self.since.get(key, wall) for key in blocking}
+        silent: dict[int, float] = {}
+        for (i, _), began in self.since.items():
+            silent[i] = max(silent.get(i, 0.0), wall - max(float(self.heard[i]), began))
+        return silent

@@ -94,7 +94,7 @@ from vtube_msgs_py.topics import (
     pose_topic,
 )
 from vtube_sim.faults import Links
-from vtube_sim.lockstep import LockstepWorld
+from vtube_sim.lockstep import LockstepWorld, Waits
 from vtube_sim.mocap import make_mocap
 from vtube_sim.vehicle import VehicleState, make_vehicle
 
@@ -253,8 +253,7 @@ class SimNode(TickingNode):
         self.subscribe(MultiDOFJointTrajectory, SIM_COMMANDS_TOPIC, self._on_commands,
                        qos.SIM_COMMANDS_QOS, raw=True)
         self.started_wall = time.monotonic()
-        self.heard = np.full(m, -math.inf)  # [wall] each agent's last awaited command
-        self.waiting_since: float | None = None  # [wall] the instant's wait began
+        self.waits = Waits(m)
         self.clock_sent = -math.inf  # [wall]
         self.pace: tuple[float, int] | None = None  # (wall, simulated [ns]) it counts from
         self.go_wall: float | None = None  # [wall] when go took effect
@@ -306,16 +305,13 @@ class SimNode(TickingNode):
             self.go_wall = time.monotonic()
         self._idle(executor)
         if done.truths or done.instants:
-            self.waiting_since = None
             return
         blocking = world.blocking()
         if not blocking:
             if sleep > 0:
                 time.sleep(sleep)
             return
-        if self.waiting_since is None:
-            self.waiting_since = wall
-        self._deadlines(sorted({i for i, _ in blocking}), wall, self.waiting_since)
+        self._deadlines(self.waits.update(blocking, wall), wall)
         if wall - self.clock_sent >= CLOCK_REPEAT:
             self._repeat(blocking)
         # Only the subscriptions that have a message: 100 commands' takes a turn cost the
@@ -332,20 +328,19 @@ class SimNode(TickingNode):
         for t_ns in [t for t in self.asked if t not in awaited]:
             del self.asked[t_ns]
 
-    def _deadlines(self, waiting, wall: float, waited_from: float) -> None:
-        """Declare dead, in one line each, the agents due now that are silent past their
-        deadline: ``lockstep_timeout`` after their last command (or after ``waited_from``
-        [s, wall], when the instant's wait began, if later), ``startup_timeout`` from the
-        sim's start before their first."""
+    def _deadlines(self, silent: dict[int, float], wall: float) -> None:
+        """Declare dead, in one line each, the agents the vehicles wait for that are silent
+        past their deadline: ``lockstep_timeout`` since the vehicles began to wait for them
+        or since their last command, whichever is later (``Waits``); ``startup_timeout``
+        from the sim's start before their first."""
         p = self.params
-        for i in waiting:
-            joined = math.isfinite(self.heard[i])
-            since = max(self.heard[i], waited_from) if joined else self.started_wall
-            limit = p.lockstep_timeout if joined else p.startup_timeout
-            if wall - since > limit:
+        for i, quiet in sorted(silent.items()):
+            joined = self.waits.joined(i)
+            if (quiet if joined else wall - self.started_wall) > \
+                    (p.lockstep_timeout if joined else p.startup_timeout):
                 self.world.kill(int(i))
-                what = f"silent for {wall - since:.1f} s" if joined else \
-                    f"no command in {limit:g} s since the sim started"
+                what = f"silent for {quiet:.1f} s" if joined else \
+                    f"no command in {p.startup_timeout:g} s since the sim started"
                 line = (f"{self.names[i]} is dead: {what} at t = "
                         f"{max(self.world.t_ns, 0) * 1e-9:.3f} s; its vehicle stops after "
                         f"cmd_timeout {p.cmd_timeout:g} s; the run goes on")
@@ -399,7 +394,7 @@ class SimNode(TickingNode):
             if not np.all(np.isfinite(v)):
                 self.rejected += 1
             elif self.world.answer(i, stamp_ns, v):
-                self.heard[i] = time.monotonic()
+                self.waits.answered(i, time.monotonic())
 
     def _on_cmd(self, i: int, data: bytes, arrival: Arrival, stamped: bool = False) -> None:
         try:
@@ -534,8 +529,8 @@ class SimNode(TickingNode):
                 values["real_time_factor"] = f"{world.tau(world.t_ns) / wall:.3f}"
         level, message = (2, "dead: " + ", ".join(self.deaths)) if self.deaths else \
             (0, "lockstep with every agent")
-        waiting = sorted({i for i, _ in world.blocking()})
-        if waiting and self.waiting_since is not None:
+        waiting = sorted({i for i, s in world.blocking() if (i, s) in self.waits.since})
+        if waiting:
             values["waiting_for"] = ",".join(self.names[i] for i in waiting)
         sec, nanosec = divmod(max(world.t_ns, 0), 1_000_000_000)
         self.diag_pub.publish(diagnostics(Time(sec=sec, nanosec=nanosec), "vtube_sim", "sim",
