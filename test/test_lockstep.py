@@ -53,7 +53,7 @@ def test_a_grid_names_each_instant_once_in_integer_nanoseconds():
 def test_the_world_never_passes_an_instant_whose_command_has_not_come():
     world = _world()
     world.progress()
-    assert world.t_ns == 0 and list(world.waiting()) == [0]
+    assert world.t_ns == 0 and {i for i, _ in world.awaited} == {0}
     for _ in range(5):  # asked again and again, it stays
         world.progress()
         assert world.t_ns == 0 and world.blocking() == [(0, 0)]
@@ -61,7 +61,7 @@ def test_the_world_never_passes_an_instant_whose_command_has_not_come():
     assert world.answer(0, 0, (1.0, 0.0))
     assert not world.answer(0, 0, (2.0, 0.0))  # a repeat is not a second answer
     world.progress()
-    assert world.t_ns == 5_000_000 and list(world.waiting()) == [1]  # agent 1's phase
+    assert world.t_ns == 5_000_000 and {i for i, _ in world.awaited} == {1}  # agent 1's phase
     # Agent 0's command acts from its instant: 5 ms at 1 m/s.
     assert world.p_ns == 5_000_000
     assert world.state.position[0, 0] == pytest.approx(0.005, abs=1e-12)

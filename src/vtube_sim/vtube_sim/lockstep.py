@@ -168,12 +168,13 @@ class LockstepWorld:
         the instant handed out last [ns], which the sim announces before its clock gets
         there."""
         if self.go_ns is None:
-            self.go_ns = Grid(GO_SYNC, 0).first_from(max(self.t_ns, 0) + 1)
+            self.go_ns = Grid(GO_SYNC, 0).first_from(self.clock_ns + 1)
         return self.go_ns
 
-    def waiting(self) -> np.ndarray:
-        """The agents handed an instant whose command has not arrived."""
-        return np.unique(np.array([i for i, _ in self.awaited], dtype=int))
+    @property
+    def clock_ns(self) -> int:
+        """The sim's ``/clock``: the instant hand-out entered last, 0 before the first [ns]."""
+        return max(self.t_ns, 0)
 
     def blocking(self) -> list[tuple[int, int]]:
         """``(agent, instant [ns])`` of the commands the vehicles cannot be stepped past

@@ -275,7 +275,7 @@ class SimNode(TickingNode):
         """An instant (the agents', counted), then ``/clock`` at hand-out's instant."""
         world = self.world
         self.instant_pub.publish(encode_uint64_array([t_ns, world.go_ns or 0, *counts]))
-        self.clock_pub.publish(encode_clock(max(world.t_ns, 0)))
+        self.clock_pub.publish(encode_clock(world.clock_ns))
         self.clock_sent = time.monotonic()
 
     def _turn_lockstep(self, executor) -> None:
@@ -301,6 +301,8 @@ class SimNode(TickingNode):
                 if len(instant.due):
                     self.asked[instant.t_ns] = self.counts.copy()
                 self._publish_instant(instant.t_ns, self.counts)
+        if done.instants:
+            self._forget_answered()
         if world.started and self.go_wall is None:
             self.go_wall = time.monotonic()
         self._idle(executor)
@@ -324,6 +326,9 @@ class SimNode(TickingNode):
         stamps = {s for _, s in blocking}
         for t_ns in sorted(stamps):
             self._publish_instant(t_ns, self.asked.get(t_ns, self.counts))
+
+    def _forget_answered(self) -> None:
+        """The counts of instants every agent has answered are needed no more."""
         awaited = {s for _, s in self.world.awaited}
         for t_ns in [t for t in self.asked if t not in awaited]:
             del self.asked[t_ns]
@@ -342,7 +347,7 @@ class SimNode(TickingNode):
                 what = f"silent for {quiet:.1f} s" if joined else \
                     f"no command in {p.startup_timeout:g} s since the sim started"
                 line = (f"{self.names[i]} is dead: {what} at t = "
-                        f"{max(self.world.t_ns, 0) * 1e-9:.3f} s; its vehicle stops after "
+                        f"{self.world.clock_ns * 1e-9:.3f} s; its vehicle stops after "
                         f"cmd_timeout {p.cmd_timeout:g} s; the run goes on")
                 self.deaths.append(self.names[i])
                 self.get_logger().error(line)
@@ -356,7 +361,7 @@ class SimNode(TickingNode):
         world = self.world
         t_ns = world.next_instant()
         if self.pace is None:
-            self.pace = (wall, max(world.t_ns, 0))
+            self.pace = (wall, world.clock_ns)
         start_wall, start_ns = self.pace
         target = start_wall + (t_ns - start_ns) * 1e-9 / rate
         if wall - target > 0.1:  # fell behind: slower from here, no burst to catch up
@@ -519,7 +524,7 @@ class SimNode(TickingNode):
         dead agents."""
         world = self.world
         values = {"agents": len(self.names), "clock": "sim",
-                  "sim_time": f"{max(world.t_ns, 0) * 1e-9:.3f}",
+                  "sim_time": f"{world.clock_ns * 1e-9:.3f}",
                   "rejected_commands": self.rejected,
                   "dead": ",".join(self.deaths)}
         if world.started and self.go_wall is not None:
@@ -532,7 +537,7 @@ class SimNode(TickingNode):
         waiting = sorted({i for i, s in world.blocking() if (i, s) in self.waits.since})
         if waiting:
             values["waiting_for"] = ",".join(self.names[i] for i in waiting)
-        sec, nanosec = divmod(max(world.t_ns, 0), 1_000_000_000)
+        sec, nanosec = divmod(world.clock_ns, 1_000_000_000)
         self.diag_pub.publish(diagnostics(Time(sec=sec, nanosec=nanosec), "vtube_sim", "sim",
                                           level, message, values))
 
