@@ -189,3 +189,24 @@ def test_equality_and_hash():
     assert a == b and hash(a) == hash(b) and a != c
     with pytest.raises(ValueError):
         a.left[0, 0] = 3.0
+
+
+def test_progress_rises_along_a_tube_that_turns_back_on_itself():
+    # A U-turn: every point of the leg back is behind section 1's line too; its progress
+    # is that of the quadrangle it is in, rising to the finishing line and past it.
+    from vtube_msgs_py.scenario import scenario_from_dict
+    from vtube_sim.shapes import u_turn
+
+    scenario = scenario_from_dict(u_turn())
+    tube = scenario.tube
+    mid = 0.5 * (tube.left + tube.right)
+    along = np.concatenate([np.linspace(mid[k], mid[k + 1], 20, endpoint=False)
+                            for k in range(tube.n_quads)] + [mid[-1:]])
+    progress = tube.progress(along)
+    assert np.all(np.diff(progress) > 0.0)
+    np.testing.assert_allclose(tube.progress(mid), tube.centreline_cumulative, atol=1e-9)
+    # The exit area lies behind the start section's line, past the finishing line.
+    slot = np.asarray(scenario.exit_area.slots[0])[None]
+    assert tube.progress(slot)[0] > tube.centreline_cumulative[-1]
+    # Behind the start: the (negative) distance past it.
+    assert tube.progress(np.array([[-0.5, 0.0]]))[0] == pytest.approx(-0.5)

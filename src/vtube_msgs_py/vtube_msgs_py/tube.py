@@ -466,17 +466,24 @@ class Tube:
 
     def progress(self, points) -> np.ndarray:
         """How far along the tube each point ``(M, 2)`` is [m], continuous everywhere in
-        and near the tube: in ``Q_q`` (the first section ``q`` that the point is behind),
-        the centreline length up to section ``q - 1`` plus ``Q_q``'s times
-        ``d_0 / (d_0 + d_1)``, its distances ``d_0`` past section ``q - 1`` and ``d_1``
-        before section ``q``; behind the start section, the (negative) distance past it;
-        past the finishing line, the whole length plus the distance past it."""
+        the tube: in ``Q_q`` (:meth:`locate`'s quadrangle), the centreline length up to
+        section ``q - 1`` plus ``Q_q``'s times ``d_0 / (d_0 + d_1)``, its distances ``d_0``
+        past section ``q - 1`` and ``d_1`` before section ``q``; behind the start section,
+        the (negative) distance past it; past the finishing line, the whole length plus the
+        distance past it. The quadrangle is the one the point is in (outside the tube,
+        the one it violates least, the later of two alike), not the first section it is
+        behind: where the tube turns back on itself (a U-turn), a point of a later leg is
+        behind an earlier section's line too, and would read as a point of that earlier
+        quadrangle, its progress falling as it flies on."""
         pts = np.atleast_2d(np.asarray(points, dtype=float))
         lines = self.section_lines
         past = pts @ lines[:, :2].T - lines[:, 2]  # (M, N+1): d_k = t_k . (p - p_fl,k)
         n = self.n_quads
-        behind = past[:, 1:] < 0.0
-        q = np.where(behind.any(axis=1), behind.argmax(axis=1) + 1, n + 1)  # 1..N, N+1 past
+        table = self.halfplane_table
+        violation = (table[None, :, :, 2] - pts[:, None, None, 0] * table[None, :, :, 0]
+                     - pts[:, None, None, 1] * table[None, :, :, 1]).max(axis=2)  # (M, N)
+        q = n - np.argmin(violation[:, ::-1], axis=1)  # 1..N, the later of two alike
+        q = np.where((q == n) & (past[:, n] >= 0.0), n + 1, q)  # N+1 past the line
         cum = self.centreline_cumulative
         rows = np.arange(len(pts))
         qq = np.minimum(q, n)
@@ -484,7 +491,7 @@ class Tube:
         inside = cum[qq - 1] + self.centreline_lengths[qq - 1] * d0 / np.maximum(
             d0 + d1, 1e-12)
         out = np.where(q > n, cum[-1] + past[:, n], inside)
-        return np.where(past[:, 0] < 0.0, past[:, 0], out)
+        return np.where((q == 1) & (past[:, 0] < 0.0), past[:, 0], out)
 
     def progress_lipschitz(self, margin: float) -> float:
         """A Lipschitz constant of :meth:`progress` [m/m] over the tube widened by
