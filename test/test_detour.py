@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from vtube_agent.detour import HeldUp, detour, way_round
+from vtube_agent.detour import HeldUp, detour, stopped_ahead, way_round
 from vtube_agent.laws import make_law
 from vtube_msgs_py.tube import Tube
 
@@ -29,6 +29,40 @@ def test_held_up_after_its_window_without_progress():
     assert held.since is None
     held.clear()
     assert held.observe(10.0, 3.0) is None  # a new window
+
+
+def test_a_flow_that_is_only_slow_or_dense_never_holds_an_agent_up():
+    # No progress at all for 4 s, but nothing ahead is stopped.
+    held = HeldUp(2.0, R_S)
+    for k in range(200):
+        assert held.observe(0.02 * k, 1.0, stopped=False) is None
+    # A stopped neighbour ahead at three steps in four (its tracked speed flickers over
+    # the threshold now and then): held up by it once it was there at half the window's
+    # steps, two thirds of the window after it came.
+    for k in range(200, 400):
+        since = held.observe(0.02 * k, 1.0, stopped=k % 4 != 0)
+    assert since == pytest.approx(4.0 + 2.0 * 2.0 / 3.0, abs=0.05)
+    # The way ahead moves again: the detour is handed back within a window.
+    for k in range(400, 460):
+        since = held.observe(0.02 * k, 1.0, stopped=False)
+    assert since is None
+    assert held.stopped_speed == pytest.approx(R_S / 2.0)
+
+
+def test_a_stopped_neighbour_is_one_ahead_within_reach_and_slower_than_the_pace():
+    own, forward, reach = np.array([0.0, 0.0]), np.array([1.0, 0.0]), 2.0 * (R_A + R_S)
+
+    def ahead(others, velocities):
+        return stopped_ahead(own, np.asarray(others, float), np.asarray(velocities, float),
+                             forward, reach, R_S / 2.0)
+
+    assert ahead([[1.0, 0.2]], [[0.0, 0.0]])
+    assert ahead([[1.0, 0.2]], [[0.2, 0.0]])  # below R_S / 2 a second
+    assert not ahead([[1.0, 0.2]], [[0.3, 0.0]])  # moving on
+    assert ahead([[1.0, 0.2], [2.0, 0.0]], [[0.3, 0.0], [0.0, 0.1]])  # one of two
+    assert not ahead([[-1.0, 0.0]], [[0.0, 0.0]])  # behind
+    assert not ahead([[reach + 0.1, 0.0]], [[0.0, 0.0]])  # out of reach
+    assert not ahead(np.zeros((0, 2)), np.zeros((0, 2)))
 
 
 def _detour(own, others, span=5.4):

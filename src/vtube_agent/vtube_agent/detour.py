@@ -70,38 +70,54 @@ PLANS_PER_STEP = 4
 
 
 class HeldUp:
-    """Whether an agent is held up: it made less than ``distance`` [m] of progress along
-    the tube in the last ``window`` [s] of its flight (steps in the tube before arrival)."""
+    """Whether an agent is held up **behind the stopped**, judged over the last ``window``
+    [s] of its flight (its steps in the tube before arrival): it made less than
+    ``distance`` [m] of progress along the tube, and at half the steps of the window or
+    more a neighbour ahead of it within ``2 (r_a + r_s)`` moved slower than ``distance /
+    window`` (dead, landed, hovering, held by its failsafe: :func:`stopped_ahead`). Its own
+    progress alone never decides: in a flow that is only slow or dense every agent ahead
+    moves. The share of steps (not every step) keeps a stopped neighbour stopped through
+    the noise of its tracked speed; a way ahead that moves again hands the detour back
+    within a window."""
 
     def __init__(self, window: float, distance: float):
         self.window, self.distance = float(window), float(distance)
-        self.samples: deque[tuple[float, float]] = deque()
+        #: ``(time [s], progress [m], a stopped neighbour ahead)`` over the window.
+        self.samples: deque[tuple[float, float, bool]] = deque()
+        self._stopped = 0
         #: Since when it is held up [s], or None.
         self.since: float | None = None
         #: Its way round (:func:`way_round`) and when it was planned [s].
         self.way: np.ndarray | None = None
         self.planned = -math.inf
 
+    @property
+    def stopped_speed(self) -> float:
+        """Below this speed a neighbour is stopped [m/s]: the pace that holds the agent up."""
+        return self.distance / self.window
+
     def clear(self) -> None:
         """Not flying the tube (hovering, parking, arrived): no judgement."""
         self.samples.clear()
+        self._stopped = 0
         self.since = None
         self.planned = -math.inf
 
-    def observe(self, now: float, progress: float) -> float | None:
-        """The agent is at ``progress`` [m] at ``now`` [s]; returns :attr:`since`."""
+    def observe(self, now: float, progress: float, stopped: bool = True) -> float | None:
+        """The agent is at ``progress`` [m] at ``now`` [s], with (``stopped``) or without
+        a stopped neighbour ahead; returns :attr:`since`."""
         samples = self.samples
-        samples.append((now, progress))
+        samples.append((now, progress, stopped))
+        self._stopped += stopped
         while len(samples) > 1 and samples[1][0] <= now - self.window:
-            samples.popleft()
-        first_t, first_s = samples[0]
-        if now - first_t < self.window:
-            self.since = None  # not flown long enough to tell
-        elif progress - first_s < self.distance:
+            self._stopped -= samples.popleft()[2]
+        first_t, first_s, _ = samples[0]
+        if now - first_t >= self.window and progress - first_s < self.distance and \
+                2 * self._stopped >= len(samples):
             if self.since is None:
                 self.since = now
         else:
-            self.since = None
+            self.since = None  # not flown long enough to tell, moving, or nothing stopped
         if self.since is None:
             self.planned = -math.inf
         return self.since
@@ -110,6 +126,20 @@ class HeldUp:
         """Whether its way is to be planned (again) now (the planner then sets
         :attr:`planned`)."""
         return now - self.planned >= REPLAN
+
+
+def stopped_ahead(own: np.ndarray, others: np.ndarray, velocities: np.ndarray,
+                  forward: np.ndarray, reach: float, stopped_speed: float) -> bool:
+    """Whether a neighbour of an agent at ``own`` ``(2,)`` among ``others`` ``(K, 2)`` [m],
+    with tracked ``velocities`` ``(K, 2)`` [m/s], is ahead of it along its quadrangle's
+    ``forward`` normal, within ``reach`` [m] (``2 (r_a + r_s)``), and slower than
+    ``stopped_speed`` [m/s]."""
+    if not len(others):
+        return False
+    d = others - own
+    ahead = (d @ forward > 0.0) & (np.hypot(d[:, 0], d[:, 1]) <= reach)
+    speed = np.hypot(velocities[:, 0], velocities[:, 1])
+    return bool((ahead & (speed < stopped_speed)).any())
 
 
 def _grid_graph(free: np.ndarray, cell: float) -> csr_matrix:
@@ -226,4 +256,4 @@ def detour(own: np.ndarray, others: np.ndarray, tube: Tube, safety_radius: float
 
 
 __all__ = ["CELL", "DETOUR_GAIN", "PASS_MARGIN", "PLANS_PER_STEP", "REACH", "REPLAN", "TURN",
-           "HeldUp", "detour", "way_round"]
+           "HeldUp", "detour", "stopped_ahead", "way_round"]

@@ -27,7 +27,7 @@ import numpy as np
 
 from vtube_agent.agent_core import AgentCore, Plan
 from vtube_agent.arrays import per_row
-from vtube_agent.detour import PLANS_PER_STEP, detour, way_round
+from vtube_agent.detour import PLANS_PER_STEP, detour, stopped_ahead, way_round
 from vtube_agent.flight import Flight
 from vtube_agent.guard import smallest_gaps
 from vtube_agent.status import Reason, Step
@@ -240,7 +240,10 @@ def fly(plans: list[Plan], times: np.ndarray, tracker: NeighbourTracker) -> list
     arrived = np.zeros(len(lead), bool)
     arrived[:rows] = [p.core.arrived for p in plans]
     speeds = np.array([p.speed for p in plans])
-    bias = _detours(plans, times, lead, pair_i, pair_j, flight.law.takes_bias)
+    # Each row's velocity: the agents' own estimates, then the tracks' fitted velocities.
+    velocities = np.vstack([np.array([p.own.velocity for p in plans]),
+                            views.velocity[seen % n]])
+    bias = _detours(plans, times, lead, velocities, pair_i, pair_j, flight.law.takes_bias)
     if flight.law.neighbour_lists:
         planned = flight.commands(lead, speeds, rows=rows, arrived=arrived,
                                   dt=first.control_period, candidates=(pair_i, pair_j),
@@ -249,8 +252,6 @@ def fly(plans: list[Plan], times: np.ndarray, tracker: NeighbourTracker) -> list
     else:  # a law with state or its own neighbour search: one agent at a time
         nominal, slots = np.zeros((rows, 2)), np.full(rows, -1, np.int64)
         # Laws that use velocities (ORCA) get the estimates, and the period as their step.
-        velocities = np.vstack([np.array([p.own.velocity for p in plans]),
-                                views.velocity[seen % n]])
         for a in range(rows):
             view = np.concatenate([[a], pair_j[pair_i == a]])
             one = flight.commands(lead[view], speeds[a:a + 1], rows=1,
@@ -279,36 +280,40 @@ def fly(plans: list[Plan], times: np.ndarray, tracker: NeighbourTracker) -> list
     return steps
 
 
-def _detours(plans: list[Plan], times: np.ndarray, lead: np.ndarray, pair_i: np.ndarray,
-             pair_j: np.ndarray, steer: bool) -> np.ndarray | None:
-    """Which plans are held up (``vtube_agent.detour``), noted in their status, and (where
-    the law takes a bias, ``steer``) their detours ``(rows, 2)`` [m/s]; None where none
-    is. An agent is judged on its own planned position (row ``a`` of ``lead``) at its
-    acting instant, only while it flies the tube, and only with a neighbour within
-    ``2 (r_a + r_s)`` of it. At most ``PLANS_PER_STEP`` ways are planned a step, in the
-    plans' order."""
+def _detours(plans: list[Plan], times: np.ndarray, lead: np.ndarray, velocities: np.ndarray,
+             pair_i: np.ndarray, pair_j: np.ndarray, steer: bool) -> np.ndarray | None:
+    """Which plans are held up (``vtube_agent.detour.HeldUp``: behind a stopped
+    neighbour), noted in their status, and (where the law takes a
+    bias, ``steer``) their detours ``(rows, 2)`` [m/s]; None where none is. An agent is
+    judged on its own planned position (row ``a`` of ``lead``, each row's velocity in
+    ``velocities``) at its acting instant, only while it flies the tube. At most
+    ``PLANS_PER_STEP`` ways are planned a step, in the plans' order."""
     rows = len(plans)
     bias = None
-    progress = None
+    progress = quads = None
     budget = PLANS_PER_STEP
     for a, plan in enumerate(plans):
         core, law = plan.core, plan.flying.law
-        if core.held.window <= 0.0 or core.arrived or not plan.inside:
-            core.held.clear()
+        held = core.held
+        if held.window <= 0.0 or core.arrived or not plan.inside:
+            held.clear()
             continue
+        tube = law.tube
         if progress is None:
-            progress = law.tube.progress(lead[:rows])
+            progress = tube.progress(lead[:rows])
+            quads = np.clip(tube.locate(lead[:rows]), 1, tube.n_quads)
         now = float(times[a])
-        since = core.held.observe(now, float(progress[a]))
-        others = lead[pair_j[pair_i == a]]
-        # Held up by others: one of them near (a vehicle that does not follow its commands
-        # makes no progress either, but nobody holds it up).
-        if since is None or not len(others) or np.hypot(*(others - lead[a]).T).min() > \
-                2.0 * (core.avoidance_radius + core.safety_radius):
+        near = pair_j[pair_i == a]
+        others = lead[near]
+        reach = 2.0 * (core.avoidance_radius + core.safety_radius)
+        stopped = stopped_ahead(lead[a], others, velocities[near],
+                                tube.forward_normals[quads[a] - 1], reach,
+                                held.stopped_speed)
+        since = held.observe(now, float(progress[a]), stopped)
+        if since is None:
             continue
         side = "none"
         if steer:
-            held, tube = core.held, law.tube
             if held.plan_due(now) and budget > 0:
                 budget -= 1
                 held.planned = now
@@ -323,7 +328,7 @@ def _detours(plans: list[Plan], times: np.ndarray, lead: np.ndarray, pair_i: np.
                 if bias is None:
                     bias = np.zeros((rows, 2))
                 bias[a] = velocity
-        plan.note(Reason.HELD_UP, {"held_for": now - since + core.held.window,
+        plan.note(Reason.HELD_UP, {"held_for": now - since + held.window,
                                    "blockers": len(others), "side": side}, "held_up")
     return bias
 

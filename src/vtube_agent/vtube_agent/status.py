@@ -56,7 +56,8 @@ class Reason(enum.Enum):
                "more than {threshold:g} m): flying on the model")
     SLOWED = ("slowed to {limit:.2f} m/s: control period p90 {p90_ms:.0f} ms, nominal "
               "{nominal_ms:.0f} ms (the host falls behind)")
-    HELD_UP = "held up for {held_for:.1f} s ({blockers} neighbours near): {way}"
+    HELD_UP = ("held up for {held_for:.1f} s behind a stopped neighbour ({blockers} "
+               "neighbours near): {way}")
     IGNORED_INPUT = "ignored input: {what}"
     CLOCK_AHEAD = ("pose stamps are {age:.3f} s in the future: clocks not synchronised? "
                    "timing poses by arrival with latency_bound {bound:g} s")

@@ -335,6 +335,28 @@ def centreline_remaining(tube: Tube, point: np.ndarray) -> float:
     return float((1.0 - lam[k]) * length[k] + length[k + 1:].sum())
 
 
+def past_for_good(tube: Tube, times: dict, positions: dict, slow: str) -> dict:
+    """When each agent got past the agent ``slow`` for good: per other name, the first of
+    ``slow``'s pose times [s] from which its progress along the tube (interpolated to those
+    times) stays beyond ``slow``'s; None if it is not past at the last. ``times`` and
+    ``positions`` as :class:`~vtube_analysis.bag.Trajectories` holds them."""
+    t_slow = np.asarray(times[slow], float)
+    s_slow = tube.progress(np.asarray(positions[slow], float))
+    out: dict = {}
+    for name in times:
+        if name == slow:
+            continue
+        s = np.interp(t_slow, times[name], tube.progress(np.asarray(positions[name], float)))
+        behind = np.flatnonzero(s <= s_slow)
+        if not len(behind):
+            out[name] = float(t_slow[0])
+        elif behind[-1] == len(s) - 1:
+            out[name] = None
+        else:
+            out[name] = float(t_slow[behind[-1] + 1])
+    return out
+
+
 def passing_efficiency(tube: Tube, starts: np.ndarray, max_speeds: np.ndarray,
                        pass_times: np.ndarray) -> np.ndarray:
     """Free-flight time along the centreline at max speed over the actual passing time,

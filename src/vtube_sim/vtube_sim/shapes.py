@@ -11,7 +11,8 @@ Shapes (``SHAPES``): ``u_turn`` (a leg, a half ring of four quadrangles, a leg b
 finishing line at the start's x), ``s_bend`` (two half rings the other way round each),
 ``funnel`` (a wide mouth narrowing to a neck), ``zigzag`` (legs turning by +-``angle``),
 ``single_file`` (a tube too narrow for two abreast) and ``crowd`` (a wide straight tube,
-densely packed). Swarms start on a grid in the first quadrangle, ``spacing`` apart.
+densely packed); and ``crawler`` (one slow agent ahead of faster ones, not in ``SHAPES``).
+Swarms start on a grid in the first quadrangle, ``SPACING`` apart.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def _grid(m: int, origin_x: float, half_width: float, r_s: float, r_a: float,
     """``m`` positions on a grid from ``origin_x`` along +x, centred on y = 0, rows across
     the tube keeping ``r_a`` clear of the legs at ``+-half_width``."""
     step = spacing * 2.0 * r_s
-    across = max(1, int((2.0 * (half_width - r_a)) // step) + 1)
+    across = max(1, int(2.0 * (half_width - r_a) / step + 1e-9) + 1)
     cols = int(math.ceil(m / across))
     out = []
     for c in range(cols):
@@ -190,7 +191,26 @@ def crowd(m: int = 40, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 1
     return _straight(sections, m, r_s, r_a, max_speed, spread, seed, duration, width / 2)
 
 
+def crawler(m: int = 12, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 1.2,
+            crawl: float = 0.2, width: float = 7.0, across: int = 3,
+            duration: float = 200.0) -> dict:
+    """A straight tube ``width`` [m] wide and 30 m long: ``agent_0`` crawls at ``crawl``
+    [m/s] on the centre line, ahead of the other ``m - 1`` at ``max_speed`` in rows of
+    ``across`` centred on it (one file right behind it: the paper's law holds that file
+    in an exact equilibrium behind it)."""
+    h = width / 2.0
+    sections = [(0.0, 0.0, h), (30.0, 0.0, h)]
+    step = SPACING * 2.0 * r_s
+    front = 1.0 + r_a + step * math.ceil((m - 1) / across)
+    data = _straight(sections, m - 1, r_s, r_a, max_speed, 0.0, 0, duration, h)
+    data["agents"]["positions"] = [[front, 0.0]] + [
+        [front - (k // across + 1) * step, (k % across - (across - 1) / 2.0) * step]
+        for k in range(m - 1)]
+    data["agents"]["max_speed"] = [crawl] + [max_speed] * (m - 1)
+    return data
+
+
 SHAPES = {"u_turn": u_turn, "s_bend": s_bend, "funnel": funnel, "zigzag": zigzag,
           "single_file": single_file, "crowd": crowd}
 
-__all__ = ["SHAPES", "crowd", "funnel", "s_bend", "single_file", "u_turn", "zigzag"]
+__all__ = ["SHAPES", "crawler", "crowd", "funnel", "s_bend", "single_file", "u_turn", "zigzag"]
