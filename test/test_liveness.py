@@ -10,7 +10,7 @@ import pytest
 from vtube_msgs_py.scenario import scenario_from_dict
 from vtube_sim.batch import simulate
 from vtube_sim.campaign import HARSHEST, LOOPS, _told
-from vtube_sim.shapes import u_turn
+from vtube_sim.shapes import SHAPES, SIZES, u_turn
 
 
 def _fly(tmp_path, name: str, data: dict, loop: str = HARSHEST) -> dict:
@@ -34,3 +34,11 @@ def test_a_u_turn_in_the_harshest_loop_is_flown_as_without_the_held_up_rule(tmp_
     assert on["completion_time"] == off["completion_time"]
     assert on["rest_time"] == off["rest_time"]
     assert on["flight_min_pair_distance"] == off["flight_min_pair_distance"]
+
+
+@pytest.mark.parametrize("shape", sorted(SHAPES))
+def test_every_generated_shape_at_every_size_is_a_scenario_its_agents_can_fly(shape):
+    for m in SIZES[shape]:
+        scenario = scenario_from_dict(SHAPES[shape](m=m), source=f"{shape}-{m}")
+        assert scenario.n_agents == m and len(scenario.exit_area.slots) >= m
+        assert scenario.tube.contains(scenario.positions).all()

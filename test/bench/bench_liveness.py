@@ -29,11 +29,9 @@ import numpy as np
 
 from vtube_msgs_py.scenario import scenario_from_dict
 from vtube_sim.campaign import HARSHEST, LOOPS, _told
-from vtube_sim.shapes import SHAPES
+from vtube_sim.shapes import SHAPES, SIZES
 
-#: Swarm sizes per shape; the 60-agent crowd is hosted 10 a process.
-SIZES = {"u_turn": (4, 12), "s_bend": (6, 12), "funnel": (8, 16), "zigzag": (4, 9),
-         "single_file": (4, 8), "crowd": (24, 60)}
+#: The 60-agent crowd is hosted 10 a process.
 HOSTING = {60: 10}
 
 
@@ -74,7 +72,15 @@ def fly(shape: str, m: int, loop_name: str, rule: bool) -> dict:
 
 
 def _fly(args):
-    return fly(*args)
+    """:func:`fly`, or the cell with its one-line error (the benchmark goes on)."""
+    try:
+        return fly(*args)
+    except Exception as exc:  # noqa: BLE001 - a cell that raises is a row, not the end
+        shape, m, loop, rule = args
+        return {"shape": shape, "agents": m, "loop": loop, "rule": rule, "error": str(exc),
+                "passed": 0, "parked": 0, "completion": None, "rest": None,
+                "never_arrived": {}, "ended_in": {}, "inside": 0, "min_pair": float("nan"),
+                "wall": 0.0}
 
 
 def main(argv=None) -> int:
@@ -105,6 +111,10 @@ def main(argv=None) -> int:
         on, off = pair[True], pair[False]
         ratio = (on["completion"] / off["completion"]) if on["completion"] and \
             off["completion"] else None
+        for r in (on, off):
+            if "error" in r:
+                print(f"ERROR: {shape} {m} agents, {loop}, rule {'on' if r['rule'] else 'off'}:"
+                      f" {r['error']}")
         if on["passed"] < m:
             jammed.append(on)
         if ratio is not None and (worst is None or ratio > worst[0]):

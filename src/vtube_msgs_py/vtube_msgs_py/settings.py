@@ -263,9 +263,10 @@ class AgentSettings(Settings):
         math.inf, "fly_on: after arrival, hover this far past the finishing line (inf: fly "
         "on)", "m", 0.0, math.inf)
     held_up_after: float = setting(
-        2.0, "an agent that made less than r_s of progress along the tube in this long is "
-        "held up: it says so and goes round what holds it where there is a lane "
-        "(vtube_agent.detour; 0: never)", "s", 0.0, 600.0)
+        2.0, "an agent that made less than r_s of progress along the tube in this long, "
+        "behind a neighbour slower than r_s in this long, is held up: it says so and goes "
+        "round what holds it where there is a lane (vtube_agent.detour; 0: never)", "s",
+        0.0, 600.0)
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,13 @@ def _ring(centre, inner: float, width: float, start: float, stop: float,
     return left, right
 
 
+def _exit_depth(width: float, m: int, r_a: float) -> float:
+    """How deep an exit area ``width`` [m] across must be for ``m`` slots ``2 r_a`` apart,
+    ``r_a`` inside its edges (``exit_area.grid_slots``), and a metre more [m]."""
+    per_row = max(1, int((width - 2.0 * r_a) / (2.0 * r_a) + 1e-9) + 1)
+    return 2.0 * r_a * math.ceil(m / per_row) + 1.0
+
+
 def _scenario(left, right, positions, r_s, r_a, speeds, exit_polygon, duration) -> dict:
     return {"tube": {"frame_id": "world", "left": left, "right": right},
             "agents": {"safety_radius": r_s, "avoidance_radius": r_a,
@@ -83,8 +90,9 @@ def u_turn(m: int = 12, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 
     right += ring_r
     left.append([0.0, cy + inner])
     right.append([0.0, cy + inner + width])
+    depth = _exit_depth(width, m, r_a)
     exit_polygon = [[0.0, cy + inner], [0.0, cy + inner + width],
-                    [-8.0, cy + inner + width], [-8.0, cy + inner]]
+                    [-depth, cy + inner + width], [-depth, cy + inner]]
     pos = _grid(m, 1.0 + r_a, h, r_s, r_a, SPACING)
     return _scenario(left, right, pos, r_s, r_a, _speeds(m, max_speed, spread, seed),
                      exit_polygon, duration)
@@ -111,8 +119,9 @@ def s_bend(m: int = 12, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 
     left.append([c2[0] + leg, end_y + h])
     right.append([c2[0] + leg, end_y - h])
     x_end = c2[0] + leg
-    exit_polygon = [[x_end, end_y + h], [x_end, end_y - h], [x_end + 8.0, end_y - h],
-                    [x_end + 8.0, end_y + h]]
+    depth = _exit_depth(width, m, r_a)
+    exit_polygon = [[x_end, end_y + h], [x_end, end_y - h], [x_end + depth, end_y - h],
+                    [x_end + depth, end_y + h]]
     pos = _grid(m, 1.0 + r_a, h, r_s, r_a, SPACING)
     return _scenario(left, right, pos, r_s, r_a, _speeds(m, max_speed, spread, seed),
                      exit_polygon, duration)
@@ -124,8 +133,9 @@ def _straight(sections, m, r_s, r_a, max_speed, spread, seed, duration, start_ha
     left = [[x, y + w] for x, y, w in sections]
     right = [[x, y - w] for x, y, w in sections]
     x_end, y_end, w_end = sections[-1]
+    depth = _exit_depth(2.0 * w_end, m, r_a)
     exit_polygon = [[x_end, y_end + w_end], [x_end, y_end - w_end],
-                    [x_end + 10.0, y_end - w_end], [x_end + 10.0, y_end + w_end]]
+                    [x_end + depth, y_end - w_end], [x_end + depth, y_end + w_end]]
     pos = _grid(m, 1.0 + r_a, start_half, r_s, r_a, SPACING)
     return _scenario(left, right, pos, r_s, r_a, _speeds(m, max_speed, spread, seed),
                      exit_polygon, duration)
@@ -164,7 +174,8 @@ def zigzag(m: int = 9, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 1
         left.append((p + w * n).round(6).tolist())
         right.append((p - w * n).round(6).tolist())
     x_end, y_end = float(points[-1][0]), float(points[-1][1])
-    exit_polygon = [left[-1], right[-1], [x_end + 10.0, y_end - h], [x_end + 10.0, y_end + h]]
+    depth = _exit_depth(width, m, r_a)
+    exit_polygon = [left[-1], right[-1], [x_end + depth, y_end - h], [x_end + depth, y_end + h]]
     pos = _grid(m, 1.0 + r_a, h, r_s, r_a, SPACING)
     return _scenario(left, right, pos, r_s, r_a, _speeds(m, max_speed, spread, seed),
                      exit_polygon, duration)
@@ -212,5 +223,9 @@ def crawler(m: int = 12, r_s: float = 0.35, r_a: float = 0.6, max_speed: float =
 
 SHAPES = {"u_turn": u_turn, "s_bend": s_bend, "funnel": funnel, "zigzag": zigzag,
           "single_file": single_file, "crowd": crowd}
+#: The swarm sizes the liveness benchmark flies each shape at (4 to 60 agents).
+SIZES = {"u_turn": (4, 12), "s_bend": (6, 12), "funnel": (8, 16), "zigzag": (4, 9),
+         "single_file": (4, 8), "crowd": (24, 60)}
 
-__all__ = ["SHAPES", "crawler", "crowd", "funnel", "s_bend", "single_file", "u_turn", "zigzag"]
+__all__ = ["SHAPES", "SIZES", "crawler", "crowd", "funnel", "s_bend", "single_file", "u_turn",
+           "zigzag"]
