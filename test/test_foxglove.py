@@ -136,3 +136,118 @@ def test_live_view_through_a_websocket_client():
         node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
+
+
+def _fields(data: bytes) -> dict:
+    """A protobuf message's fields, ``{number: [value]}`` (varints as ints, 64-bit fields
+    as doubles, length-delimited as bytes), read from the wire format."""
+    out: dict = {}
+    i = 0
+    while i < len(data):
+        key, i = _varint(data, i)
+        number, kind = key >> 3, key & 7
+        if kind == 0:
+            value, i = _varint(data, i)
+        elif kind == 1:
+            (value,) = struct.unpack_from("<d", data, i)
+            i += 8
+        elif kind == 2:
+            size, i = _varint(data, i)
+            value, i = data[i:i + size], i + size
+        elif kind == 5:
+            (value,) = struct.unpack_from("<f", data, i)
+            i += 4
+        else:
+            raise ValueError(f"protobuf wire type {kind}")
+        out.setdefault(number, []).append(value)
+    return out
+
+
+def _varint(data: bytes, i: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        b = data[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if not b & 0x80:
+            return value, i
+
+
+def scene_positions(payload: bytes) -> dict:
+    """``{entity id: (x, y)}`` of a ``foxglove.SceneUpdate`` (entities: field 2; an
+    entity's id: 3, its cylinders: 10; a cylinder's pose: 1; a pose's position: 1; x, y:
+    1, 2, absent when 0)."""
+    out = {}
+    for entity in _fields(payload).get(2, []):
+        e = _fields(entity)
+        position = _fields(_fields(_fields(e[10][0])[1][0])[1][0])
+        out[e[3][0].decode()] = (position.get(1, [0.0])[0], position.get(2, [0.0])[0])
+    return out
+
+
+def test_scene_positions_reads_what_the_bridge_writes():
+    from vtube_bringup.foxglove_bridge import agents_scene
+
+    scene = agents_scene({"a": ((1.5, -2.25), 0.2, "flying"), "b": ((0.0, 3.0), 0.2, "")},
+                         "world", 123)
+    assert scene_positions(scene.encode()) == {"a": (1.5, -2.25), "b": (0.0, 3.0)}
+
+
+def _free_tcp_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.live
+@pytest.mark.slow
+@pytest.mark.parametrize("clock", ["sim", "wall"])
+def test_every_agent_moves_in_the_live_view_of_a_launched_flight(tmp_path, clock):
+    """vtube-launch --foxglove on each clock, watched by a WebSocket client: every agent of
+    the scenario is in the agents' scene and moves (on the sim clock the agents' own poses
+    are the sim's /vtube/bodies frames, not topics of their own)."""
+    import subprocess
+    import sys
+
+    from vtube_msgs_py.scenario import load_scenario
+
+    names = load_scenario("config/paper_lab.yaml").names
+    port = _free_tcp_port()
+    proc = subprocess.Popen([sys.executable, "-m", "vtube_bringup.launch",
+                             "config/paper_lab.yaml", "--out", str(tmp_path / "run"),
+                             "--quiet", "--clock", clock, "--duration", "20",
+                             "--foxglove", str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    client = None
+    try:
+        deadline = time.monotonic() + 120.0
+        seen: dict = {}
+        while time.monotonic() < deadline and proc.poll() is None:
+            if client is None:
+                try:
+                    import socket
+                    socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                    client = Client(port)
+                except OSError:
+                    time.sleep(0.5)
+                    continue
+            for payload in list(client.messages.get("/vtube/scene/agents", [])):
+                for name, xy in scene_positions(payload).items():
+                    seen.setdefault(name, set()).add(xy)
+            if all(len(seen.get(n, ())) >= 2 for n in names):
+                break
+            time.sleep(0.5)
+        assert client is not None and client.subprotocol == "foxglove.sdk.v1"
+        assert {n: len(seen.get(n, ())) >= 2 for n in names} == {n: True for n in names}, \
+            f"positions seen per agent: { {n: len(v) for n, v in seen.items()} }"
+    finally:
+        if client is not None:
+            client.close()
+        if proc.poll() is None:
+            proc.terminate()
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()

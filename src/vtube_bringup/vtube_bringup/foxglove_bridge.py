@@ -1,8 +1,11 @@
 """``vtube-foxglove``: a live view of the swarm in Foxglove (or Lichtblick), through the
 ``foxglove-sdk`` WebSocket server (subprotocol ``foxglove.sdk.v1``).
 
-Room: node. Subscribes to the tube (latched), ``/diagnostics``, the swarm command and, for
-every agent that reports on ``/diagnostics``, the pose topic it says it reads. Serves:
+Room: node. Subscribes to the tube (latched), ``/diagnostics``, the swarm command and the
+agents' poses: for every agent that reports on ``/diagnostics``, the pose topic it says it
+reads (the lab's, wall clock), and the sim's frame of every body (``/vtube/bodies`` in the
+order of the latched ``/vtube/agent_names``: on simulated time the agents have no pose
+topics of their own). Serves:
 
 * ``/vtube/tube``: the tube's ``geometry_msgs/msg/PolygonStamped`` as received (CDR);
 * ``/vtube/scene/tube``: a ``foxglove.SceneUpdate`` of lines: outline and cross-sections,
@@ -25,6 +28,7 @@ import threading
 from dataclasses import dataclass
 
 import foxglove
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from foxglove.channels import SceneUpdateChannel
 from foxglove.messages import (
@@ -47,11 +51,13 @@ from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import String
 
 from vtube_msgs_py import qos
-from vtube_msgs_py.cdr import decode_pose_stamped, decode_string
+from vtube_msgs_py.cdr import decode_pose_array, decode_pose_stamped, decode_string
 from vtube_msgs_py.conversions import messages_to_exit, polygon_to_tube
 from vtube_msgs_py.node_support import TickingNode, declare_settings, spin_node
 from vtube_msgs_py.settings import Settings, setting
 from vtube_msgs_py.topics import (
+    AGENT_NAMES_TOPIC,
+    BODIES_TOPIC,
     COMMAND_TOPIC,
     DIAGNOSTICS_TOPIC,
     EXIT_SLOTS_TOPIC,
@@ -175,6 +181,7 @@ class FoxgloveBridge(TickingNode):
         self.statuses = {}  # name: status dict
         self.poses = {}  # name: position
         self.subscribed = {}  # name: pose topic
+        self.body_names: list[str] = []  # the rows of BODIES_TOPIC
         try:
             self.server = foxglove.start_server(name="vtube", host=p.host, port=p.port,
                                                 server_listener=_Latch(self))
@@ -189,6 +196,8 @@ class FoxgloveBridge(TickingNode):
                        qos.TUBE_QOS)
         self.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
                        qos.DIAGNOSTICS_QOS)
+        self.subscribe(String, AGENT_NAMES_TOPIC, self._on_names, qos.LATCHED_QOS, raw=True)
+        self.subscribe(PoseArray, BODIES_TOPIC, self._on_bodies, qos.SIM_POSE_QOS, raw=True)
         self.every(1.0 / p.rate, self._publish_agents)
 
     # ------------------------------------------------------------------ inputs
@@ -242,6 +251,20 @@ class FoxgloveBridge(TickingNode):
                                lambda data, n=name: self._on_pose(n, data), qos.POSE_QOS,
                                raw=True)
             self.status_channel.log(self.statuses[name], log_time=self.stamp_ns())
+
+    def _on_names(self, data: bytes) -> None:
+        self.body_names = decode_string(data).split(",")
+
+    def _on_bodies(self, data: bytes) -> None:
+        """The sim's frame of every body: each named body the frame sees is where its
+        agent is (a body it misses, NaN, keeps its last place)."""
+        try:
+            positions = decode_pose_array(data)[3]
+        except ValueError:
+            return
+        for name, position in zip(self.body_names, positions, strict=False):
+            if name and np.isfinite(position).all():
+                self.poses[name] = position
 
     def _on_pose(self, name: str, data: bytes) -> None:
         try:
