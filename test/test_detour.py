@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from vtube_agent.detour import HeldUp, detour, stopped_ahead, way_round
+from vtube_agent.detour import START_PATIENCE, HeldUp, detour, stopped_ahead, way_round
 from vtube_agent.laws import make_law
 from vtube_msgs_py.tube import Tube
 
@@ -32,21 +32,40 @@ def test_held_up_after_its_window_without_progress():
 
 
 def test_a_flow_that_is_only_slow_or_dense_never_holds_an_agent_up():
-    # No progress at all for 4 s, but nothing ahead is stopped.
     held = HeldUp(2.0, R_S)
-    for k in range(200):
+    for k in range(50):  # flies a metre
+        assert held.observe(0.02 * k, 0.02 * k, stopped=False) is None
+    # Then no progress at all for 4 s, but nothing ahead is stopped.
+    for k in range(50, 250):
         assert held.observe(0.02 * k, 1.0, stopped=False) is None
     # A stopped neighbour ahead at three steps in four (its tracked speed flickers over
     # the threshold now and then): held up by it once it was there at half the window's
     # steps, two thirds of the window after it came.
-    for k in range(200, 400):
+    for k in range(250, 450):
         since = held.observe(0.02 * k, 1.0, stopped=k % 4 != 0)
-    assert since == pytest.approx(4.0 + 2.0 * 2.0 / 3.0, abs=0.05)
+    assert since == pytest.approx(5.0 + 2.0 * 2.0 / 3.0, abs=0.05)
     # The way ahead moves again: the detour is handed back within a window.
-    for k in range(400, 460):
+    for k in range(450, 510):
         since = held.observe(0.02 * k, 1.0, stopped=False)
     assert since is None
     assert held.stopped_speed == pytest.approx(R_S / 2.0)
+
+
+def test_at_a_packed_start_an_agent_waits_for_the_rows_ahead_before_it_goes_round():
+    # Stopped neighbours ahead from the first step, and it has not moved since its flight
+    # began: a queue about to flow. It is judged only after START_PATIENCE windows.
+    held = HeldUp(2.0, R_S)
+    since = [held.observe(0.02 * k, 0.0, stopped=True) for k in range(400)]
+    first = next(0.02 * k for k, s in enumerate(since) if s is not None)
+    assert first == pytest.approx(START_PATIENCE * 2.0, abs=0.021)
+    # Once it has moved, a window is enough: held from when its last two seconds bring
+    # less than r_s (it stopped at 1 m, at 1 s).
+    held.clear()
+    for k in range(50):
+        held.observe(0.02 * k, 0.02 * k, stopped=False)
+    since = [held.observe(1.0 + 0.02 * k, 1.0, stopped=True) for k in range(200)]
+    first = next(1.0 + 0.02 * k for k, s in enumerate(since) if s is not None)
+    assert first == pytest.approx(1.0 - R_S + 2.0, abs=0.03)
 
 
 def test_a_stopped_neighbour_is_one_ahead_within_reach_and_slower_than_the_pace():

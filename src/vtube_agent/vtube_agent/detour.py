@@ -67,6 +67,8 @@ REPLAN = 0.5
 #: way it had, and without one says it is planning. A count, not a time: the same in the
 #: batch and live.
 PLANS_PER_STEP = 4
+#: An agent that has not moved since its flight began is judged after this many windows.
+START_PATIENCE = 3.0
 
 
 class HeldUp:
@@ -78,13 +80,19 @@ class HeldUp:
     progress alone never decides: in a flow that is only slow or dense every agent ahead
     moves. The share of steps (not every step) keeps a stopped neighbour stopped through
     the noise of its tracked speed; a way ahead that moves again hands the detour back
-    within a window."""
+    within a window. Until it has first moved ``distance`` from where its flight began,
+    an agent waits ``START_PATIENCE`` windows: at a packed start the back rows stand behind
+    rows that have not moved yet, a queue about to flow, not a row that never will."""
 
     def __init__(self, window: float, distance: float):
         self.window, self.distance = float(window), float(distance)
         #: ``(time [s], progress [m], a stopped neighbour ahead)`` over the window.
         self.samples: deque[tuple[float, float, bool]] = deque()
         self._stopped = 0
+        #: Where and when its flight began ``(time [s], progress [m])``, and whether it has
+        #: moved ``distance`` since.
+        self.began: tuple[float, float] | None = None
+        self.moved = False
         #: Since when it is held up [s], or None.
         self.since: float | None = None
         #: Its way round (:func:`way_round`) and when it was planned [s].
@@ -100,6 +108,7 @@ class HeldUp:
         """Not flying the tube (hovering, parking, arrived): no judgement."""
         self.samples.clear()
         self._stopped = 0
+        self.began, self.moved = None, False
         self.since = None
         self.planned = -math.inf
 
@@ -111,9 +120,13 @@ class HeldUp:
         self._stopped += stopped
         while len(samples) > 1 and samples[1][0] <= now - self.window:
             self._stopped -= samples.popleft()[2]
+        if self.began is None:
+            self.began = (now, progress)
+        self.moved = self.moved or progress - self.began[1] >= self.distance
         first_t, first_s, _ = samples[0]
-        if now - first_t >= self.window and progress - first_s < self.distance and \
-                2 * self._stopped >= len(samples):
+        patient = not self.moved and now - self.began[0] < START_PATIENCE * self.window
+        if not patient and now - first_t >= self.window and \
+                progress - first_s < self.distance and 2 * self._stopped >= len(samples):
             if self.since is None:
                 self.since = now
         else:
@@ -255,5 +268,5 @@ def detour(own: np.ndarray, others: np.ndarray, tube: Tube, safety_radius: float
     return velocity, side
 
 
-__all__ = ["CELL", "DETOUR_GAIN", "PASS_MARGIN", "PLANS_PER_STEP", "REACH", "REPLAN", "TURN",
-           "HeldUp", "detour", "stopped_ahead", "way_round"]
+__all__ = ["CELL", "DETOUR_GAIN", "PASS_MARGIN", "PLANS_PER_STEP", "REACH", "REPLAN",
+           "START_PATIENCE", "TURN", "HeldUp", "detour", "stopped_ahead", "way_round"]
