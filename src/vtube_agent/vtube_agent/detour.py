@@ -6,9 +6,9 @@ stopped agents (dead, landed, hovering) the line term pulls an agent forward and
 avoidance barrier pushes it back, an exact equilibrium it never leaves, though the tube may
 leave room beside the row; in a pocket between stopped agents and a leg, forward leads
 nowhere. The laws stay as they are; each agent's host (``AgentGroup.step``) watches its progress
-along the tube (:class:`HeldUp`) and, once it has made less than ``r_s`` of it in
-``window`` seconds, adds a **detour** (:func:`detour`) to its law's sum, before the
-saturation:
+along the tube and what is ahead of it (:class:`HeldUp`) and, once it has made less than
+``r_s`` of progress in ``window`` seconds behind a neighbour that does not move, adds a
+**detour** (:func:`detour`) to its law's sum, before the saturation:
 
 * **A way round.** On a grid of ``r_s / 4`` cells over the square of its tracking range
   around it, a cell is free where it is inside the tube ``r_s`` (plus ``PASS_MARGIN r_s``)
@@ -77,12 +77,13 @@ class HeldUp:
     ``distance`` [m] of progress along the tube, and at half the steps of the window or
     more a neighbour ahead of it within ``2 (r_a + r_s)`` moved slower than ``distance /
     window`` (dead, landed, hovering, held by its failsafe: :func:`stopped_ahead`). Its own
-    progress alone never decides: in a flow that is only slow or dense every agent ahead
-    moves. The share of steps (not every step) keeps a stopped neighbour stopped through
-    the noise of its tracked speed; a way ahead that moves again hands the detour back
-    within a window. Until it has first moved ``distance`` from where its flight began,
-    an agent waits ``START_PATIENCE`` windows: at a packed start the back rows stand behind
-    rows that have not moved yet, a queue about to flow, not a row that never will."""
+    progress alone never decides: in a flow that moves (faster than ``distance`` a window),
+    however densely, every agent ahead moves. The share of steps (not every step) keeps a
+    stopped neighbour stopped through the noise of its tracked speed; a way ahead that
+    moves again hands the detour back within a window. Until it has first moved
+    ``distance`` from where its flight began, an agent waits ``START_PATIENCE`` windows: at
+    a packed start the back rows stand behind rows that have not moved yet, a queue about
+    to flow, not a row that never will."""
 
     def __init__(self, window: float, distance: float):
         self.window, self.distance = float(window), float(distance)

@@ -290,7 +290,8 @@ def _detours(plans: list[Plan], times: np.ndarray, lead: np.ndarray, velocities:
     ``PLANS_PER_STEP`` ways are planned a step, in the plans' order."""
     rows = len(plans)
     bias = None
-    progress = quads = None
+    progress: np.ndarray | None = None
+    quads = np.zeros(0, np.int64)
     budget = PLANS_PER_STEP
     for a, plan in enumerate(plans):
         core, law = plan.core, plan.flying.law

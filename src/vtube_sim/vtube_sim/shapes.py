@@ -44,7 +44,8 @@ def _ring(centre, inner: float, width: float, start: float, stop: float,
           n: int, left_inner: bool) -> tuple[list, list]:
     """Sections of a ring from angle ``start`` to ``stop`` [rad] in ``n`` quadrangles (n
     sections after the first): left and right vertices."""
-    left, right = [], []
+    left: list[list[float]] = []
+    right: list[list[float]] = []
     for k in range(1, n + 1):
         a = start + (stop - start) * k / n
         inner_p = [centre[0] + inner * math.cos(a), centre[1] + inner * math.sin(a)]
