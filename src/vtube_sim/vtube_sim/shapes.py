@@ -63,7 +63,21 @@ def _exit_depth(width: float, m: int, r_a: float) -> float:
     return 2.0 * r_a * math.ceil(m / per_row) + 1.0
 
 
-def _scenario(left, right, positions, r_s, r_a, speeds, exit_polygon, duration) -> dict:
+def _swarm(left, right, m, r_s, r_a, max_speed, spread, seed, duration, half) -> dict:
+    """:func:`_scenario` with ``m`` agents on a grid from the start across ``+-half`` [m]."""
+    return _scenario(left, right, _grid(m, 1.0 + r_a, half, r_s, r_a, SPACING), r_s, r_a,
+                     _speeds(m, max_speed, spread, seed), duration)
+
+
+def _scenario(left, right, positions, r_s, r_a, speeds, duration) -> dict:
+    """The scenario of a tube ``left``, ``right`` with an exit area ahead of its finishing
+    line, as wide as it and deep enough for every agent (:func:`_exit_depth`)."""
+    fl, fr = np.asarray(left[-1], float), np.asarray(right[-1], float)
+    across = fr - fl
+    width = float(np.hypot(*across))
+    t = np.array([-across[1], across[0]]) / width  # forward: a quarter turn left of across
+    ahead = _exit_depth(width, len(positions), r_a) * t
+    exit_polygon = [p.round(6).tolist() for p in (fl, fr, fr + ahead, fl + ahead)]
     return {"tube": {"frame_id": "world", "left": left, "right": right},
             "agents": {"safety_radius": r_s, "avoidance_radius": r_a,
                        "positions": positions, "max_speed": speeds},
@@ -91,12 +105,7 @@ def u_turn(m: int = 12, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 
     right += ring_r
     left.append([0.0, cy + inner])
     right.append([0.0, cy + inner + width])
-    depth = _exit_depth(width, m, r_a)
-    exit_polygon = [[0.0, cy + inner], [0.0, cy + inner + width],
-                    [-depth, cy + inner + width], [-depth, cy + inner]]
-    pos = _grid(m, 1.0 + r_a, h, r_s, r_a, SPACING)
-    return _scenario(left, right, pos, r_s, r_a, _speeds(m, max_speed, spread, seed),
-                     exit_polygon, duration)
+    return _swarm(left, right, m, r_s, r_a, max_speed, spread, seed, duration, h)
 
 
 def s_bend(m: int = 12, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 1.2,
@@ -119,13 +128,7 @@ def s_bend(m: int = 12, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 
     end_y = c2[1] + inner + h
     left.append([c2[0] + leg, end_y + h])
     right.append([c2[0] + leg, end_y - h])
-    x_end = c2[0] + leg
-    depth = _exit_depth(width, m, r_a)
-    exit_polygon = [[x_end, end_y + h], [x_end, end_y - h], [x_end + depth, end_y - h],
-                    [x_end + depth, end_y + h]]
-    pos = _grid(m, 1.0 + r_a, h, r_s, r_a, SPACING)
-    return _scenario(left, right, pos, r_s, r_a, _speeds(m, max_speed, spread, seed),
-                     exit_polygon, duration)
+    return _swarm(left, right, m, r_s, r_a, max_speed, spread, seed, duration, h)
 
 
 def _straight(sections, m, r_s, r_a, max_speed, spread, seed, duration, start_half) -> dict:
@@ -133,13 +136,7 @@ def _straight(sections, m, r_s, r_a, max_speed, spread, seed, duration, start_ha
     quadrangle."""
     left = [[x, y + w] for x, y, w in sections]
     right = [[x, y - w] for x, y, w in sections]
-    x_end, y_end, w_end = sections[-1]
-    depth = _exit_depth(2.0 * w_end, m, r_a)
-    exit_polygon = [[x_end, y_end + w_end], [x_end, y_end - w_end],
-                    [x_end + depth, y_end - w_end], [x_end + depth, y_end + w_end]]
-    pos = _grid(m, 1.0 + r_a, start_half, r_s, r_a, SPACING)
-    return _scenario(left, right, pos, r_s, r_a, _speeds(m, max_speed, spread, seed),
-                     exit_polygon, duration)
+    return _swarm(left, right, m, r_s, r_a, max_speed, spread, seed, duration, start_half)
 
 
 def funnel(m: int = 16, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 1.2,
@@ -174,12 +171,7 @@ def zigzag(m: int = 9, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 1
         n = np.array([-math.sin(hd), math.cos(hd)])
         left.append((p + w * n).round(6).tolist())
         right.append((p - w * n).round(6).tolist())
-    x_end, y_end = float(points[-1][0]), float(points[-1][1])
-    depth = _exit_depth(width, m, r_a)
-    exit_polygon = [left[-1], right[-1], [x_end + depth, y_end - h], [x_end + depth, y_end + h]]
-    pos = _grid(m, 1.0 + r_a, h, r_s, r_a, SPACING)
-    return _scenario(left, right, pos, r_s, r_a, _speeds(m, max_speed, spread, seed),
-                     exit_polygon, duration)
+    return _swarm(left, right, m, r_s, r_a, max_speed, spread, seed, duration, h)
 
 
 def single_file(m: int = 6, r_s: float = 0.35, r_a: float = 0.6, max_speed: float = 1.2,
