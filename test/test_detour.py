@@ -72,8 +72,12 @@ def test_a_stopped_neighbour_is_one_ahead_within_reach_and_slower_than_the_pace(
     own, forward, reach = np.array([0.0, 0.0]), np.array([1.0, 0.0]), 2.0 * (R_A + R_S)
 
     def ahead(others, velocities):
-        return stopped_ahead(own, np.asarray(others, float), np.asarray(velocities, float),
-                             forward, reach, R_S / 2.0)
+        others = np.asarray(others, float).reshape(-1, 2)
+        k = len(others)
+        return bool(stopped_ahead(np.vstack([own, others]),
+                                  np.vstack([[0.0, 0.0], np.reshape(velocities, (-1, 2))]),
+                                  np.zeros(k, np.int64), np.arange(1, k + 1), forward[None],
+                                  np.array([reach]), np.array([R_S / 2.0]))[0])
 
     assert ahead([[1.0, 0.2]], [[0.0, 0.0]])
     assert ahead([[1.0, 0.2]], [[0.2, 0.0]])  # below R_S / 2 a second
@@ -82,6 +86,14 @@ def test_a_stopped_neighbour_is_one_ahead_within_reach_and_slower_than_the_pace(
     assert not ahead([[-1.0, 0.0]], [[0.0, 0.0]])  # behind
     assert not ahead([[reach + 0.1, 0.0]], [[0.0, 0.0]])  # out of reach
     assert not ahead(np.zeros((0, 2)), np.zeros((0, 2)))
+    # Every agent of a host in one pass: agent 1 has a stopped neighbour ahead, agent 0
+    # none (its only neighbour is behind it).
+    lead = np.array([[0.0, 0.0], [3.0, 0.0], [-1.0, 0.0], [4.0, 0.0]])
+    velocities = np.zeros((4, 2))
+    both = stopped_ahead(lead, velocities, np.array([0, 1]), np.array([2, 3]),
+                         np.array([forward, forward]), np.array([reach, reach]),
+                         np.array([R_S / 2.0, R_S / 2.0]))
+    assert both.tolist() == [False, True]
 
 
 def _detour(own, others, span=5.4):

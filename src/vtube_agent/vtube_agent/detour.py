@@ -142,18 +142,21 @@ class HeldUp:
         return now - self.planned >= REPLAN
 
 
-def stopped_ahead(own: np.ndarray, others: np.ndarray, velocities: np.ndarray,
-                  forward: np.ndarray, reach: float, stopped_speed: float) -> bool:
-    """Whether a neighbour of an agent at ``own`` ``(2,)`` among ``others`` ``(K, 2)`` [m],
-    with tracked ``velocities`` ``(K, 2)`` [m/s], is ahead of it along its quadrangle's
-    ``forward`` normal, within ``reach`` [m] (``2 (r_a + r_s)``), and slower than
-    ``stopped_speed`` [m/s]."""
-    if not len(others):
-        return False
-    d = others - own
-    ahead = (d @ forward > 0.0) & (np.hypot(d[:, 0], d[:, 1]) <= reach)
-    speed = np.hypot(velocities[:, 0], velocities[:, 1])
-    return bool((ahead & (speed < stopped_speed)).any())
+def stopped_ahead(lead: np.ndarray, velocities: np.ndarray, pair_i: np.ndarray,
+                  pair_j: np.ndarray, forward: np.ndarray, reach: np.ndarray,
+                  stopped_speed: np.ndarray) -> np.ndarray:
+    """Which of ``rows = len(forward)`` agents has a stopped neighbour ahead, ``(rows,)``
+    bool: a pair ``(pair_i, pair_j)`` of rows of ``lead`` ``(R, 2)`` [m] with tracked
+    ``velocities`` ``(R, 2)`` [m/s] whose neighbour ``j`` is ahead of agent ``i`` along its
+    quadrangle's ``forward[i]`` normal, within ``reach[i]`` [m] (``2 (r_a + r_s)``), and
+    slower than ``stopped_speed[i]`` [m/s]. Every agent of a host in one pass over the
+    pairs."""
+    rows = len(forward)
+    d = lead[pair_j] - lead[pair_i]
+    ahead = (np.einsum("ij,ij->i", d, forward[pair_i]) > 0.0) & \
+        (np.hypot(d[:, 0], d[:, 1]) <= reach[pair_i])
+    slow = np.hypot(velocities[pair_j, 0], velocities[pair_j, 1]) < stopped_speed[pair_i]
+    return np.bincount(pair_i[ahead & slow], minlength=rows) > 0
 
 
 def _grid_graph(free: np.ndarray, cell: float) -> csr_matrix:

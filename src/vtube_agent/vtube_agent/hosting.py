@@ -290,29 +290,31 @@ def _detours(plans: list[Plan], times: np.ndarray, lead: np.ndarray, velocities:
     ``PLANS_PER_STEP`` ways are planned a step, in the plans' order."""
     rows = len(plans)
     bias = None
-    progress: np.ndarray | None = None
-    quads = np.zeros(0, np.int64)
-    budget = PLANS_PER_STEP
+    judged = []  # the plans flying the tube, watched; the others' watches cleared
     for a, plan in enumerate(plans):
+        if plan.core.held.window > 0.0 and not plan.core.arrived and plan.inside:
+            judged.append(a)
+        else:
+            plan.core.held.clear()
+    if not judged:
+        return None
+    tube = plans[0].flying.law.tube  # the plans share a flight
+    progress = tube.progress(lead[:rows])
+    quads = np.clip(tube.locate(lead[:rows]), 1, tube.n_quads)
+    stopped = stopped_ahead(
+        lead, velocities, pair_i, pair_j, tube.forward_normals[quads - 1],
+        np.array([2.0 * (p.core.avoidance_radius + p.core.safety_radius) for p in plans]),
+        np.array([p.core.held.stopped_speed for p in plans]))
+    budget = PLANS_PER_STEP
+    for a in judged:
+        plan = plans[a]
         core, law = plan.core, plan.flying.law
         held = core.held
-        if held.window <= 0.0 or core.arrived or not plan.inside:
-            held.clear()
-            continue
-        tube = law.tube
-        if progress is None:
-            progress = tube.progress(lead[:rows])
-            quads = np.clip(tube.locate(lead[:rows]), 1, tube.n_quads)
         now = float(times[a])
-        near = pair_j[pair_i == a]
-        others = lead[near]
-        reach = 2.0 * (core.avoidance_radius + core.safety_radius)
-        stopped = stopped_ahead(lead[a], others, velocities[near],
-                                tube.forward_normals[quads[a] - 1], reach,
-                                held.stopped_speed)
-        since = held.observe(now, float(progress[a]), stopped)
+        since = held.observe(now, float(progress[a]), bool(stopped[a]))
         if since is None:
             continue
+        others = lead[pair_j[pair_i == a]]
         side = "none"
         if steer:
             if held.plan_due(now) and budget > 0:

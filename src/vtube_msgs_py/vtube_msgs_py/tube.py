@@ -479,11 +479,8 @@ class Tube:
         lines = self.section_lines
         past = pts @ lines[:, :2].T - lines[:, 2]  # (M, N+1): d_k = t_k . (p - p_fl,k)
         n = self.n_quads
-        table = self.halfplane_table
-        violation = (table[None, :, :, 2] - pts[:, None, None, 0] * table[None, :, :, 0]
-                     - pts[:, None, None, 1] * table[None, :, :, 1]).max(axis=2)  # (M, N)
-        q = n - np.argmin(violation[:, ::-1], axis=1)  # 1..N, the later of two alike
-        q = np.where((q == n) & (past[:, n] >= 0.0), n + 1, q)  # N+1 past the line
+        q = locate_points(np.ascontiguousarray(pts), self.halfplane_table, self.finish_line,
+                          0.0, True)[0]  # 1..N, N+1 past the line; the later of two alike
         cum = self.centreline_cumulative
         rows = np.arange(len(pts))
         qq = np.minimum(q, n)
@@ -591,16 +588,20 @@ def segment_distance(points, segments) -> np.ndarray:
 
 
 @njit(cache=True)
-def locate_points(pos, halfplanes, finish, eps_0):
+def locate_points(pos, halfplanes, finish, eps_0, later=False):
     """The quadrangle rule, compiled: for each point ``(M, 2)`` the quadrangle (1..N) whose
-    half-planes it violates least, N+1 once it has arrived (nearest quadrangle ``Q_N`` and
-    ``t_c,N . p - c >= -eps_0``), and that least violation [m].
+    half-planes it violates least (of two alike the earlier, or with ``later`` the later),
+    N+1 once it has arrived (nearest quadrangle ``Q_N`` and ``t_c,N . p - c >= -eps_0``),
+    and that least violation [m].
 
     Args:
         pos: ``(M, 2)`` [m].
         halfplanes: :attr:`Tube.halfplane_table`, ``(N, 4, 3)``.
         finish: :attr:`Tube.finish_line`, ``(3,)``.
         eps_0: Arrival tolerance [m].
+        later: Of two quadrangles violated alike, the later (``Tube.progress``: far past
+            a U-turn's finishing line the first leg is as far as the last); the laws take
+            the earlier.
 
     Returns:
         ``(q (M,) int64, violation (M,) float64)``.
@@ -609,12 +610,13 @@ def locate_points(pos, halfplanes, finish, eps_0):
     q = np.empty(m, np.int64)
     violation = np.empty(m)
     for a in range(m):
-        q[a], violation[a] = locate_point(pos[a, 0], pos[a, 1], halfplanes, finish, eps_0)
+        q[a], violation[a] = locate_point(pos[a, 0], pos[a, 1], halfplanes, finish, eps_0,
+                                          later)
     return q, violation
 
 
 @njit(cache=True)
-def locate_point(px, py, halfplanes, finish, eps_0):
+def locate_point(px, py, halfplanes, finish, eps_0, later=False):
     """:func:`locate_points` for one point ``(px, py)`` [m]: ``(q, violation)`` (what an
     agent asks of its own estimate at every step, without the arrays around it)."""
     n = halfplanes.shape[0]
@@ -624,7 +626,7 @@ def locate_point(px, py, halfplanes, finish, eps_0):
         for e in range(4):
             v = halfplanes[k, e, 2] - (halfplanes[k, e, 0] * px + halfplanes[k, e, 1] * py)
             worst = max(worst, v)
-        if worst < best:
+        if worst < best or (later and worst == best):
             best, qi = worst, k
     ahead = finish[0] * px + finish[1] * py - finish[2]
     return (n + 1 if (qi == n - 1 and ahead >= -eps_0) else qi + 1), best
